@@ -1,0 +1,194 @@
+//! Convergence diagnostics per coordinate over several chains (Vehtari,
+//! Gelman, Simpson, Carpenter & Bürkner 2021, "Rank-normalization, folding,
+//! and localization: an improved R̂").
+//!
+//! - [`rhat`]: max of the rank-normalised split-R̂ and the rank-normalised
+//!   split-R̂ of the folded draws `|θ − median|` (their eq. 4–5 plus §4.2).
+//!   [`rhat_basic`]: classic split-R̂ (Gelman et al. BDA3 eq. 11.4) on raw draws.
+//! - [`ess_bulk`]: ESS of the rank-normalised split chains; [`ess_basic`]:
+//!   the same on raw split chains. Both use the multi-chain autocorrelation
+//!   `ρ_t = 1 − (W − mean_m γ_{m,t}) / var⁺` (direct O(N · T) sums, T = lag
+//!   where the estimate is cut) and Geyer's initial monotone sequence:
+//!   `P_k = ρ_{2k} + ρ_{2k+1}` summed while positive, made non-increasing,
+//!   `τ = −1 + 2 Σ P_k` (floored at `1/log10(MN)` as Stan does), `ESS = M N / τ`.
+//!
+//! Defined values: a coordinate constant over all draws (zero width) gets
+//! `R̂ = 1` and `ESS = M N` (total draws). Chains constant within but
+//! different between chains give `R̂ = +inf`. Fewer than 4 draws per chain
+//! or fewer than 1 chain: NaN. Chains of unequal length are truncated to the
+//! shortest.
+
+use statrs::distribution::{ContinuousCDF, Normal};
+
+/// Splits each chain into halves (the middle draw of odd chains is dropped),
+/// truncating to the shortest chain first.
+pub fn split_chains(chains: &[&[f64]]) -> Vec<Vec<f64>> {
+    let n = chains.iter().map(|c| c.len()).min().unwrap_or(0);
+    let h = n / 2;
+    chains
+        .iter()
+        .flat_map(|c| [c[..h].to_vec(), c[n - h..n].to_vec()])
+        .collect()
+}
+
+/// Rank-normalises pooled draws: average ranks `r` (ties), `Φ⁻¹((r − 3/8)/(S + 1/4))`.
+pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let mut all: Vec<(f64, usize, usize)> = chains
+        .iter()
+        .enumerate()
+        .flat_map(|(c, v)| v.iter().enumerate().map(move |(i, &x)| (x, c, i)))
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let s = all.len() as f64;
+    let normal = Normal::standard();
+    let mut out: Vec<Vec<f64>> = chains.iter().map(|c| vec![0.0; c.len()]).collect();
+    let mut i = 0;
+    while i < all.len() {
+        let mut j = i;
+        while j + 1 < all.len() && all[j + 1].0 == all[i].0 {
+            j += 1;
+        }
+        let rank = (i + j) as f64 / 2.0 + 1.0;
+        let z = normal.inverse_cdf((rank - 0.375) / (s + 0.25));
+        for &(_, c, k) in &all[i..=j] {
+            out[c][k] = z;
+        }
+        i = j + 1;
+    }
+    out
+}
+
+fn is_constant(chains: &[Vec<f64>]) -> bool {
+    let mut it = chains.iter().flatten();
+    match it.next() {
+        Some(&first) => it.all(|&x| x == first),
+        None => true,
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// (W, var⁺, chain means) of equal-length chains.
+fn variances(chains: &[Vec<f64>]) -> (f64, f64, Vec<f64>) {
+    let n = chains[0].len() as f64;
+    let mu: Vec<f64> = chains.iter().map(|c| mean(c)).collect();
+    let w = chains
+        .iter()
+        .zip(&mu)
+        .map(|(c, m)| c.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0))
+        .sum::<f64>()
+        / chains.len() as f64;
+    let grand = mean(&mu);
+    let b_over_n = if chains.len() > 1 {
+        mu.iter().map(|m| (m - grand) * (m - grand)).sum::<f64>() / (chains.len() - 1) as f64
+    } else {
+        0.0
+    };
+    (w, w * (n - 1.0) / n + b_over_n, mu)
+}
+
+fn valid(chains: &[Vec<f64>]) -> bool {
+    !chains.is_empty() && chains[0].len() >= 2
+}
+
+/// R̂ of (already split) chains.
+fn rhat_of(chains: &[Vec<f64>]) -> f64 {
+    if !valid(chains) {
+        return f64::NAN;
+    }
+    if is_constant(chains) {
+        return 1.0;
+    }
+    let (w, var_plus, _) = variances(chains);
+    if w == 0.0 {
+        return f64::INFINITY;
+    }
+    (var_plus / w).sqrt()
+}
+
+/// ESS of (already split) chains.
+fn ess_of(chains: &[Vec<f64>]) -> f64 {
+    if !valid(chains) {
+        return f64::NAN;
+    }
+    let n = chains[0].len();
+    let total = (chains.len() * n) as f64;
+    if is_constant(chains) {
+        return total;
+    }
+    let (w, var_plus, mu) = variances(chains);
+    if var_plus == 0.0 {
+        return total;
+    }
+    let nf = n as f64;
+    let rho = |t: usize| -> f64 {
+        let g: f64 = chains
+            .iter()
+            .zip(&mu)
+            .map(|(c, m)| (0..n - t).map(|i| (c[i] - m) * (c[i + t] - m)).sum::<f64>() / nf)
+            .sum::<f64>()
+            / chains.len() as f64;
+        1.0 - (w - g) / var_plus
+    };
+    let mut sum = 0.0;
+    let mut prev = f64::INFINITY;
+    let mut k = 0;
+    while 2 * k + 1 < n {
+        let p = if k == 0 {
+            1.0 + rho(1)
+        } else {
+            rho(2 * k) + rho(2 * k + 1)
+        };
+        if !(p > 0.0) {
+            break;
+        }
+        let p = p.min(prev);
+        sum += p;
+        prev = p;
+        k += 1;
+    }
+    let tau = (-1.0 + 2.0 * sum).max(1.0 / total.log10());
+    total / tau
+}
+
+/// Rank-normalised split-R̂, max of bulk and folded (see module docs).
+pub fn rhat(chains: &[&[f64]]) -> f64 {
+    let split = split_chains(chains);
+    if !valid(&split) {
+        return f64::NAN;
+    }
+    let bulk = rhat_of(&rank_normalise(&split));
+    let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
+    pooled.sort_by(f64::total_cmp);
+    let med = pooled[pooled.len() / 2];
+    let folded: Vec<Vec<f64>> = split
+        .iter()
+        .map(|c| c.iter().map(|x| (x - med).abs()).collect())
+        .collect();
+    let tail = rhat_of(&rank_normalise(&folded));
+    bulk.max(tail)
+}
+
+/// Classic split-R̂ on raw draws.
+pub fn rhat_basic(chains: &[&[f64]]) -> f64 {
+    rhat_of(&split_chains(chains))
+}
+
+/// Bulk ESS: Geyer-IMS ESS of the rank-normalised split chains.
+pub fn ess_bulk(chains: &[&[f64]]) -> f64 {
+    let split = split_chains(chains);
+    if !valid(&split) {
+        return f64::NAN;
+    }
+    if is_constant(&split) {
+        return (split.len() * split[0].len()) as f64;
+    }
+    ess_of(&rank_normalise(&split))
+}
+
+/// Geyer-IMS ESS of the raw split chains.
+pub fn ess_basic(chains: &[&[f64]]) -> f64 {
+    ess_of(&split_chains(chains))
+}

@@ -1,0 +1,252 @@
+//! Interior start points.
+//!
+//! Chebyshev centre of the polytope in null-space coordinates: with
+//! `x = a_p + N z` and `N_i` the i-th row of `N`,
+//!
+//! ```text
+//!   max r   s.t.   lo_i + r‖N_i‖ ≤ (a_p + N z)_i ≤ hi_i − r‖N_i‖   (free muscles i)
+//! ```
+//!
+//! an LP in `(z, r)` solved with Clarabel. `r` is left free, so `r* < 0`
+//! certifies an empty polytope ([`InteriorError::Infeasible`]) and `r* ≈ 0`
+//! a flat one ([`InteriorError::NoInterior`]). Muscles fixed by the
+//! equalities (`‖N_i‖ ≈ 0`) only need `lo_i ≤ a_p,i ≤ hi_i`.
+//! The radius returned is recomputed from the (clamped) point, in z-units.
+
+use crate::basis::Basis;
+use crate::problem::FrameProblem;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use thiserror::Error;
+
+/// A radius at or below `NO_INTERIOR_RTOL · max(1, max_i (hi_i − lo_i))`
+/// counts as "no interior".
+pub const NO_INTERIOR_RTOL: f64 = 1e-9;
+
+/// Why no interior start point exists.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum InteriorError {
+    /// `d = 0`: the feasible set is at most the single point `a_p`.
+    #[error("the polytope is zero-dimensional (rank A = m)")]
+    ZeroDimensional,
+    /// The polytope is empty (model too weak for this frame).
+    #[error(
+        "frame is infeasible (Chebyshev radius {radius:e} < 0, or a fixed muscle out of bounds)"
+    )]
+    Infeasible {
+        /// Optimal radius (negative), or `-inf` for a fixed muscle violating its bounds.
+        radius: f64,
+    },
+    /// Feasible but (numerically) without interior.
+    #[error("polytope has no interior (Chebyshev radius {radius:e})")]
+    NoInterior {
+        /// Radius in z-space.
+        radius: f64,
+    },
+    /// Clarabel did not solve the LP.
+    #[error("Chebyshev LP failed: {status}")]
+    Solver {
+        /// Solver status, formatted.
+        status: String,
+    },
+    /// A user-supplied point has the wrong length or is infeasible.
+    #[error("start point rejected: {reason}")]
+    BadPoint {
+        /// Explanation.
+        reason: String,
+    },
+}
+
+/// Inscribed radius at `x` in z-space: `min_i min(x_i − lo_i, hi_i − x_i) / ‖N_i‖`
+/// over free muscles (`+inf` if none).
+pub fn inscribed_radius(problem: &FrameProblem, basis: &Basis, x: &[f64]) -> f64 {
+    (0..problem.n_cols)
+        .filter(|&i| basis.is_free(i))
+        .map(|i| (x[i] - problem.lo[i]).min(problem.hi[i] - x[i]) / basis.row_norms[i])
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Chebyshev centre `x` (length m) and its radius in z-space.
+pub fn chebyshev_centre(
+    problem: &FrameProblem,
+    basis: &Basis,
+) -> Result<(Vec<f64>, f64), InteriorError> {
+    let (m, d) = (problem.n_cols, basis.dim);
+    if d == 0 {
+        return Err(InteriorError::ZeroDimensional);
+    }
+    let width = (0..m)
+        .map(|i| problem.hi[i] - problem.lo[i])
+        .fold(1.0f64, f64::max);
+    for i in (0..m).filter(|&i| !basis.is_free(i)) {
+        let ap = basis.a_p[i];
+        let slack = 1e-9 * width;
+        if ap < problem.lo[i] - slack || ap > problem.hi[i] + slack {
+            return Err(InteriorError::Infeasible {
+                radius: f64::NEG_INFINITY,
+            });
+        }
+    }
+    // G [z; r] ≤ h, two rows per free muscle.
+    let (mut ri, mut ci, mut vals, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut row = 0;
+    for i in (0..m).filter(|&i| basis.is_free(i)) {
+        for sign in [1.0, -1.0] {
+            for j in 0..d {
+                let nij = basis.null[j * m + i];
+                if nij != 0.0 {
+                    ri.push(row);
+                    ci.push(j);
+                    vals.push(sign * nij);
+                }
+            }
+            ri.push(row);
+            ci.push(d);
+            vals.push(basis.row_norms[i]);
+            // sign=+1: N_i z + r‖N_i‖ ≤ hi − a_p ; sign=−1: −N_i z + r‖N_i‖ ≤ a_p − lo
+            h.push(if sign > 0.0 {
+                problem.hi[i] - basis.a_p[i]
+            } else {
+                basis.a_p[i] - problem.lo[i]
+            });
+            row += 1;
+        }
+    }
+    let g = CscMatrix::new_from_triplets(row, d + 1, ri, ci, vals);
+    let p = CscMatrix::<f64>::zeros((d + 1, d + 1));
+    let mut q = vec![0.0; d + 1];
+    q[d] = -1.0;
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .map_err(|e| InteriorError::Solver {
+            status: format!("{e:?}"),
+        })?;
+    let cones = [SupportedConeT::NonnegativeConeT(row)];
+    let mut solver = DefaultSolver::new(&p, &q, &g, &h, &cones, settings).map_err(|e| {
+        InteriorError::Solver {
+            status: format!("{e:?}"),
+        }
+    })?;
+    solver.solve();
+    let sol = &solver.solution;
+    match sol.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            return Err(InteriorError::Infeasible {
+                radius: f64::NEG_INFINITY,
+            })
+        }
+        s => {
+            return Err(InteriorError::Solver {
+                status: format!("{s:?}"),
+            })
+        }
+    }
+    let r_lp = sol.x[d];
+    if r_lp < -NO_INTERIOR_RTOL * width {
+        return Err(InteriorError::Infeasible { radius: r_lp });
+    }
+    let mut x = vec![0.0; m];
+    basis.to_x(&sol.x[..d], &mut x);
+    clamp_into(problem, &mut x);
+    let radius = inscribed_radius(problem, basis, &x);
+    if radius <= NO_INTERIOR_RTOL * width {
+        return Err(InteriorError::NoInterior { radius });
+    }
+    Ok((x, radius))
+}
+
+pub(crate) fn clamp_into(problem: &FrameProblem, x: &mut [f64]) {
+    for ((xi, &l), &h) in x.iter_mut().zip(&problem.lo).zip(&problem.hi) {
+        *xi = xi.clamp(l, h);
+    }
+}
+
+/// How to pick a chain's start point.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Start {
+    /// The Chebyshev centre.
+    Chebyshev,
+    /// `point + fraction · (cheb − point)`; `point` (e.g. the J_act
+    /// optimum, eq. 4.3) is first projected onto `{A x = b}`. `fraction ∈ (0, 1]`.
+    Toward {
+        /// Reference point, length m.
+        point: Vec<f64>,
+        /// Fraction of the way to the Chebyshev centre.
+        fraction: f64,
+    },
+    /// Thesis comparison mode (Metabolica): start next to the optimum,
+    /// `point + nudge · (cheb − point) / ‖cheb − point‖₂`, i.e. moved inward by
+    /// `nudge` **absolute activation units** (Euclidean, in x-space) toward the
+    /// Chebyshev centre (no further than the centre itself).
+    MetabolicaNudge {
+        /// Reference point, length m.
+        point: Vec<f64>,
+        /// Distance to move, activation units.
+        nudge: f64,
+    },
+}
+
+/// Resolves a [`Start`] to a strictly feasible `x`, given the Chebyshev centre.
+pub fn resolve_start(
+    problem: &FrameProblem,
+    basis: &Basis,
+    cheb: &[f64],
+    start: &Start,
+) -> Result<Vec<f64>, InteriorError> {
+    let (point, step) = match start {
+        Start::Chebyshev => return Ok(cheb.to_vec()),
+        Start::Toward { point, fraction } => {
+            if !(*fraction > 0.0 && *fraction <= 1.0) {
+                return Err(InteriorError::BadPoint {
+                    reason: format!("fraction {fraction} not in (0, 1]"),
+                });
+            }
+            (point, StepKind::Fraction(*fraction))
+        }
+        Start::MetabolicaNudge { point, nudge } => {
+            if !(*nudge > 0.0) || !nudge.is_finite() {
+                return Err(InteriorError::BadPoint {
+                    reason: format!("nudge {nudge} must be > 0"),
+                });
+            }
+            (point, StepKind::Absolute(*nudge))
+        }
+    };
+    if point.len() != problem.n_cols || point.iter().any(|v| !v.is_finite()) {
+        return Err(InteriorError::BadPoint {
+            reason: "wrong length or non-finite".into(),
+        });
+    }
+    let mut z = vec![0.0; basis.dim];
+    basis.to_z(point, &mut z);
+    let mut p = vec![0.0; problem.n_cols];
+    basis.to_x(&z, &mut p);
+    let dist = p
+        .iter()
+        .zip(cheb)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt();
+    let f = match step {
+        StepKind::Fraction(f) => f,
+        StepKind::Absolute(nudge) if dist > 0.0 => (nudge / dist).min(1.0),
+        StepKind::Absolute(_) => 1.0,
+    };
+    let mut x: Vec<f64> = p.iter().zip(cheb).map(|(p, c)| p + f * (c - p)).collect();
+    if inscribed_radius(problem, basis, &x) <= 0.0 {
+        return Err(InteriorError::BadPoint {
+            reason: "moved point is not strictly inside the bounds".into(),
+        });
+    }
+    clamp_into(problem, &mut x);
+    Ok(x)
+}
+
+enum StepKind {
+    Fraction(f64),
+    Absolute(f64),
+}

@@ -1,0 +1,159 @@
+//! Markov kernels on the null-space coordinates `z` (`x = a_p + N z`), all
+//! targeting the uniform distribution on the polytope (science.md §4):
+//!
+//! - [`Walk::RandomWalk`]: bounded Gaussian random walk (Metabolica-style),
+//!   `z' = z + s ξ`, `ξ ~ N(0, I_d)`, rejected when outside the bounds. A
+//!   symmetric proposal + rejection of infeasible points is Metropolis for a
+//!   uniform target.
+//! - [`Walk::HitAndRun`]: uniform direction in `ker A`, exact chord, uniform
+//!   point on the chord (Smith 1984).
+//! - [`Walk::CoordinateHitAndRun`]: the same along one column of `N` at a
+//!   time, chosen uniformly at random each step (a random-scan mixture of
+//!   reversible kernels is reversible; a fixed cycle would not be).
+//!
+//! Every kernel keeps `x` (m-vector) and its own `z` in step; `x` is updated
+//! incrementally in O(m) per step (O(m·d) for the full-direction walks) and
+//! clamped into `[lo, hi]` so round-off never leaves the box. Only *free*
+//! muscles (`‖N_i‖ > 1e-12`, see [`crate::Basis::is_free`]) bound the chords;
+//! fixed ones are constants of the frame. Drift of `A x = b` is removed by
+//! [`Kernel::refresh`] (`x = a_p + N z`), called by the chain driver.
+
+mod coordinate;
+mod hit_and_run;
+mod random_walk;
+
+pub(crate) use coordinate::CoordinateKernel;
+pub(crate) use hit_and_run::HitAndRunKernel;
+pub(crate) use random_walk::RandomWalkKernel;
+
+use crate::rng::Xoshiro256PlusPlus;
+use crate::{Basis, FrameProblem};
+
+/// Step size of the Gaussian random walk, in z-units (= activation units,
+/// `N` being orthonormal).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StepSize {
+    /// Fixed `s`.
+    Fixed(f64),
+    /// Robbins–Monro adaptation of `log s` toward `target_acceptance` during
+    /// burn-in only; frozen afterwards (adapting after burn-in would break
+    /// detailed balance). Starts at `2.38 · max(r0, 0.01 · w) / √d`, with `r0`
+    /// the inscribed radius at the start point and `w` the widest box side.
+    Tuned {
+        /// Target acceptance rate in (0, 1), e.g. 0.234–0.3.
+        target_acceptance: f64,
+    },
+}
+
+/// Which kernel a chain runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Walk {
+    /// Bounded Gaussian random walk.
+    RandomWalk {
+        /// Step size.
+        step: StepSize,
+    },
+    /// Hit-and-run with isotropic directions in `ker A`.
+    HitAndRun,
+    /// Coordinate hit-and-run along columns of `N`.
+    CoordinateHitAndRun {
+        /// Rotate the directions onto the principal axes of the burn-in
+        /// covariance of `z` at the end of burn-in (see `walk/coordinate.rs`).
+        rounding: bool,
+    },
+}
+
+/// A Markov kernel with its private state `z` (the chain driver owns `x`).
+pub(crate) trait Kernel {
+    /// One transition; returns `true` if the state moved.
+    fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool;
+    /// `x = a_p + N z`, clamped to the box (drift control).
+    fn refresh(&mut self, x: &mut [f64]);
+    /// Called after each burn-in step `k` of `burn_in`.
+    fn adapt(&mut self, _k: u64, _burn_in: u64, _moved: bool) {}
+    /// End of burn-in: freeze adaptation (may change coordinates, not `x`).
+    fn finish_burn_in(&mut self) {}
+    /// Current step size (random walk only).
+    fn step_size(&self) -> Option<f64> {
+        None
+    }
+    /// Whether rounding was applied (coordinate hit-and-run only).
+    fn rounded(&self) -> bool {
+        false
+    }
+}
+
+/// Shared read-only geometry of one frame.
+pub(crate) struct Geometry<'a> {
+    pub m: usize,
+    pub d: usize,
+    pub lo: &'a [f64],
+    pub hi: &'a [f64],
+    pub a_p: &'a [f64],
+    /// Indices of free muscles.
+    pub free: Vec<usize>,
+}
+
+impl<'a> Geometry<'a> {
+    pub fn new(problem: &'a FrameProblem, basis: &'a Basis) -> Self {
+        let free = (0..problem.n_cols).filter(|&i| basis.is_free(i)).collect();
+        Geometry {
+            m: problem.n_cols,
+            d: basis.dim,
+            lo: &problem.lo,
+            hi: &problem.hi,
+            a_p: &basis.a_p,
+            free,
+        }
+    }
+
+    /// Exact chord `{t : lo ≤ x + t u ≤ hi}` over free muscles; contains 0
+    /// when `x` is feasible.
+    #[inline]
+    pub fn chord(&self, x: &[f64], u: &[f64]) -> (f64, f64) {
+        let (mut t_lo, mut t_hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for &i in &self.free {
+            let ui = u[i];
+            if ui != 0.0 {
+                let r = 1.0 / ui;
+                let a = (self.lo[i] - x[i]) * r;
+                let b = (self.hi[i] - x[i]) * r;
+                t_lo = t_lo.max(a.min(b));
+                t_hi = t_hi.min(a.max(b));
+            }
+        }
+        (t_lo.min(0.0), t_hi.max(0.0))
+    }
+
+    /// `x += t u`, clamped into the box.
+    #[inline]
+    pub fn move_along(&self, x: &mut [f64], u: &[f64], t: f64) {
+        for (((xi, &ui), &l), &h) in x.iter_mut().zip(u).zip(self.lo).zip(self.hi) {
+            *xi = (*xi + t * ui).clamp(l, h);
+        }
+    }
+
+    /// `x = a_p + dirs · z` (dirs column-major m × d), clamped.
+    pub fn recompute(&self, dirs: &[f64], z: &[f64], x: &mut [f64]) {
+        x.copy_from_slice(self.a_p);
+        for (col, &zj) in dirs.chunks_exact(self.m).zip(z) {
+            for (xi, &nij) in x.iter_mut().zip(col) {
+                *xi += nij * zj;
+            }
+        }
+        for ((xi, &l), &h) in x.iter_mut().zip(self.lo).zip(self.hi) {
+            *xi = xi.clamp(l, h);
+        }
+    }
+}
+
+/// `out = dirs · v` (dirs column-major m × d).
+#[inline]
+pub(crate) fn mat_vec(dirs: &[f64], m: usize, v: &[f64], out: &mut [f64]) {
+    out.iter_mut().for_each(|o| *o = 0.0);
+    for (col, &vj) in dirs.chunks_exact(m).zip(v) {
+        for (o, &nij) in out.iter_mut().zip(col) {
+            *o += nij * vj;
+        }
+    }
+}

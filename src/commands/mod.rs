@@ -1,0 +1,2 @@
+//! The CLI's subcommands as library functions, so tests drive them directly.
+pub mod solve;

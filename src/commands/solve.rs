@@ -1,0 +1,192 @@
+//! `musclespace solve`: J_act, forces, residuals and LP ranges per frame.
+
+use crate::config::LoadedConfig;
+use crate::inputs::Inputs;
+use crate::output::{write_frame_table, write_json};
+use crate::problem::ProblemSpec;
+use crate::progress::{Progress, ProgressMode};
+use crate::solve::{solve_all, FrameSolution, FrameStatus, SolveOptions};
+use anyhow::{Context, Result};
+use serde_json::json;
+use std::path::Path;
+
+pub struct SolveOutcome {
+    pub inputs: Inputs,
+    pub spec: ProblemSpec,
+    pub solutions: Vec<FrameSolution>,
+}
+
+impl SolveOutcome {
+    pub fn n_not_optimal(&self) -> usize {
+        self.solutions
+            .iter()
+            .filter(|s| s.status != FrameStatus::Optimal)
+            .count()
+    }
+}
+
+pub fn options(lc: &LoadedConfig) -> SolveOptions {
+    SolveOptions {
+        tolerance: lc.config.solver.tolerance,
+        max_iterations: lc.config.solver.max_iterations,
+        radius: lc.config.sampling.as_ref().and_then(|s| s.radius),
+        ranges: true,
+    }
+}
+
+pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> {
+    let (inputs, spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
+    let opts = options(lc);
+    let p = Progress::new(progress, "solve", spec.frames.len() as u64);
+    let solutions = solve_all(&spec, &inputs, &opts, &|| p.tick());
+    p.finish();
+    Ok(SolveOutcome {
+        inputs,
+        spec,
+        solutions,
+    })
+}
+
+pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let spec = &out.spec;
+    let m = spec.n_muscles();
+    let times: Vec<f64> = out.solutions.iter().map(|s| s.time_s).collect();
+    let acts: Vec<Vec<f64>> = out
+        .solutions
+        .iter()
+        .map(|s| s.activation[..m].to_vec())
+        .collect();
+    write_frame_table(&dir.join("j_act.csv"), &times, &spec.muscle_names, &acts)?;
+    let forces: Vec<Vec<f64>> = out
+        .solutions
+        .iter()
+        .map(|s| {
+            (0..m)
+                .map(|i| s.activation[i] * spec.max_force_n[i])
+                .collect()
+        })
+        .collect();
+    let force_names: Vec<String> = spec.muscle_names.iter().map(|n| format!("{n}_n")).collect();
+    write_frame_table(
+        &dir.join("j_act_force_n.csv"),
+        &times,
+        &force_names,
+        &forces,
+    )?;
+    let mins: Vec<Vec<f64>> = out.solutions.iter().map(|s| s.range_min.clone()).collect();
+    let maxs: Vec<Vec<f64>> = out.solutions.iter().map(|s| s.range_max.clone()).collect();
+    write_frame_table(
+        &dir.join("range_min.csv"),
+        &times,
+        &spec.muscle_names,
+        &mins,
+    )?;
+    write_frame_table(
+        &dir.join("range_max.csv"),
+        &times,
+        &spec.muscle_names,
+        &maxs,
+    )?;
+    let frames: Vec<_> = out
+        .solutions
+        .iter()
+        .map(|s| {
+            let residuals: serde_json::Map<_, _> = spec
+                .root_names
+                .iter()
+                .zip(&s.root_residuals)
+                .map(|(n, v)| (n.clone(), json!(finite(*v))))
+                .collect();
+            let reserves: serde_json::Map<_, _> = spec
+                .reserves
+                .iter()
+                .enumerate()
+                .map(|(q, r)| {
+                    (
+                        r.name.clone(),
+                        json!(finite(s.activation[m + q] * r.optimal_force)),
+                    )
+                })
+                .collect();
+            let mut f = serde_json::to_value(&s.status).expect("serialisable");
+            let o = f.as_object_mut().expect("tagged enum is an object");
+            o.insert("frame".into(), json!(s.frame_idx));
+            o.insert("time_s".into(), json!(s.time_s));
+            o.insert("residual_forces".into(), json!(residuals));
+            o.insert("reserve_forces".into(), json!(reserves));
+            o.insert(
+                "equilibrium_error".into(),
+                json!(finite(s.equilibrium_error)),
+            );
+            o.insert(
+                "range_equilibrium_error".into(),
+                json!(finite(s.range_equilibrium_error)),
+            );
+            o.insert("qp_iterations".into(), json!(s.qp_iterations));
+            f
+        })
+        .collect();
+    let count = |k: &str| {
+        out.solutions
+            .iter()
+            .filter(|s| status_name(&s.status) == k)
+            .count()
+    };
+    let summary = json!({
+        "tool": "musclespace",
+        "version": env!("CARGO_PKG_VERSION"),
+        "config": lc.path.display().to_string(),
+        "inputs": out.inputs.source,
+        "units": {
+            "activation": "1 (force / max isometric force)",
+            "residual_forces": "N·m (rotational) or N (translational)",
+            "reserve_forces": "N·m (rotational) or N (translational)",
+            "equilibrium_error": "max |A·x − tau| over the problem coordinates, N·m or N",
+        },
+        "muscles": spec.muscle_names,
+        "coordinates": spec.coord_names,
+        "root_coordinates": spec.root_names,
+        "reserves": spec.reserves.iter().map(|r| json!({"name": r.name, "coordinate": spec.coord_names[r.row], "optimal_force": r.optimal_force})).collect::<Vec<_>>(),
+        "activation_radius": options(lc).radius,
+        "counts": {"frames": out.solutions.len(), "optimal": count("optimal"), "infeasible": count("infeasible"), "numerical_trouble": count("numerical_trouble")},
+        "frames": frames,
+    });
+    write_json(&dir.join("solve_summary.json"), &summary)
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+pub fn status_name(s: &FrameStatus) -> &'static str {
+    match s {
+        FrameStatus::Optimal => "optimal",
+        FrameStatus::Infeasible { .. } => "infeasible",
+        FrameStatus::NumericalTrouble { .. } => "numerical_trouble",
+    }
+}
+
+/// One line per frame that is not optimal, for the terminal.
+pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
+    out.solutions
+        .iter()
+        .filter_map(|s| match &s.status {
+            FrameStatus::Optimal => None,
+            FrameStatus::Infeasible { unbalanced } => Some(format!(
+                "frame {} (t = {} s): infeasible; cannot balance {}",
+                s.frame_idx,
+                s.time_s,
+                unbalanced
+                    .iter()
+                    .map(|u| format!("{} (short by {:.4})", u.coordinate, u.shortfall))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )),
+            FrameStatus::NumericalTrouble { detail } => Some(format!(
+                "frame {} (t = {} s): numerical trouble: {detail}",
+                s.frame_idx, s.time_s
+            )),
+        })
+        .collect()
+}

@@ -1,0 +1,389 @@
+//! The TOML run configuration. Unknown keys are rejected and every error names
+//! the key path (`problem.muscles[2]`). Relative paths resolve against the
+//! config file's folder. `configs/default.toml` is the commented reference,
+//! embedded and printed by `musclespace config template`.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+pub const TEMPLATE: &str = include_str!("../configs/default.toml");
+pub const SCHEMA_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub schema_version: u32,
+    pub inputs: InputsConfig,
+    #[serde(default)]
+    pub frames: FramesConfig,
+    #[serde(default)]
+    pub problem: ProblemConfig,
+    #[serde(default)]
+    pub actuators: ActuatorsConfig,
+    #[serde(default)]
+    pub residuals: ResidualsConfig,
+    #[serde(default)]
+    pub solver: SolverConfig,
+    pub sampling: Option<SamplingConfig>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputsConfig {
+    /// Name of a built-in example (`gait10dof18musc_walk`).
+    pub builtin: Option<String>,
+    /// A bundle directory (meta.json + .npy).
+    pub bundle: Option<PathBuf>,
+    /// OpenSim files: model, inverse dynamics, MuscleAnalysis folder.
+    pub model: Option<PathBuf>,
+    pub inverse_dynamics: Option<PathBuf>,
+    pub moment_arms: Option<PathBuf>,
+    /// Overrides the body mass from the bundle (kg).
+    pub body_mass_kg: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FramesConfig {
+    pub start_s: Option<f64>,
+    pub end_s: Option<f64>,
+    #[serde(default = "one")]
+    pub stride: usize,
+}
+
+impl Default for FramesConfig {
+    fn default() -> Self {
+        FramesConfig {
+            start_s: None,
+            end_s: None,
+            stride: 1,
+        }
+    }
+}
+
+fn one() -> usize {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemConfig {
+    #[serde(default = "all_glob")]
+    pub muscles: Vec<String>,
+    #[serde(default)]
+    pub exclude: Vec<String>,
+    pub coordinates: Option<Vec<String>>,
+    #[serde(default = "crossing")]
+    pub crossing_threshold_m: f64,
+}
+
+impl Default for ProblemConfig {
+    fn default() -> Self {
+        ProblemConfig {
+            muscles: all_glob(),
+            exclude: Vec::new(),
+            coordinates: None,
+            crossing_threshold_m: crossing(),
+        }
+    }
+}
+
+fn all_glob() -> Vec<String> {
+    vec!["*".into()]
+}
+fn crossing() -> f64 {
+    1e-5
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReserveMode {
+    Model,
+    None,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorsConfig {
+    pub muscle_bounds: Option<[f64; 2]>,
+    #[serde(default = "reserve_model")]
+    pub reserves: ReserveMode,
+    pub reserve_optimal_force: Option<f64>,
+    #[serde(default = "reserve_bounds")]
+    pub reserve_control_bounds: [f64; 2],
+}
+
+impl Default for ActuatorsConfig {
+    fn default() -> Self {
+        ActuatorsConfig {
+            muscle_bounds: None,
+            reserves: reserve_model(),
+            reserve_optimal_force: None,
+            reserve_control_bounds: reserve_bounds(),
+        }
+    }
+}
+
+fn reserve_model() -> ReserveMode {
+    ReserveMode::Model
+}
+fn reserve_bounds() -> [f64; 2] {
+    [-1.0, 1.0]
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResidualsConfig {
+    pub optimal_force: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverConfig {
+    #[serde(default = "tol")]
+    pub tolerance: f64,
+    #[serde(default = "max_iter")]
+    pub max_iterations: u32,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        SolverConfig {
+            tolerance: tol(),
+            max_iterations: max_iter(),
+        }
+    }
+}
+
+fn tol() -> f64 {
+    1e-10
+}
+fn max_iter() -> u32 {
+    200
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WalkKind {
+    RandomWalk,
+    HitAndRun,
+    CoordinateHitAndRun,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartKind {
+    /// The Chebyshev centre of the polytope (deepest interior point).
+    Chebyshev,
+    /// J_act pulled `start_fraction` of the way toward the Chebyshev centre.
+    TowardChebyshev,
+    /// Thesis comparison mode: J_act nudged inward by `start_nudge`.
+    Metabolica,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingConfig {
+    pub walk: WalkKind,
+    pub samples_per_frame: u64,
+    #[serde(default = "chains")]
+    pub chains_per_frame: u32,
+    #[serde(default = "thin")]
+    pub thin: u64,
+    #[serde(default = "burn_in")]
+    pub burn_in: u64,
+    pub seed: u64,
+    pub radius: Option<f64>,
+    pub threads: Option<usize>,
+    pub step_size: Option<f64>,
+    #[serde(default = "target_acceptance")]
+    pub target_acceptance: f64,
+    #[serde(default = "start_kind")]
+    pub start: StartKind,
+    #[serde(default = "start_fraction")]
+    pub start_fraction: f64,
+    #[serde(default = "start_nudge")]
+    pub start_nudge: f64,
+    #[serde(default)]
+    pub rounding: bool,
+}
+
+fn chains() -> u32 {
+    4
+}
+fn thin() -> u64 {
+    10
+}
+fn burn_in() -> u64 {
+    10_000
+}
+fn target_acceptance() -> f64 {
+    0.25
+}
+fn start_kind() -> StartKind {
+    StartKind::TowardChebyshev
+}
+fn start_fraction() -> f64 {
+    0.5
+}
+fn start_nudge() -> f64 {
+    1e-3
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read config: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: key '{key}': {msg}")]
+    Key {
+        path: PathBuf,
+        key: String,
+        msg: String,
+    },
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+}
+
+/// A parsed config plus the folder its relative paths resolve against.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    pub config: Config,
+    pub path: PathBuf,
+    pub base_dir: PathBuf,
+}
+
+impl LoadedConfig {
+    pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::from_str(&text, path, &base)
+    }
+
+    pub fn from_str(text: &str, path: &Path, base_dir: &Path) -> Result<LoadedConfig, ConfigError> {
+        let de = toml::de::Deserializer::parse(text).map_err(|e| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            msg: format!("TOML syntax: {}", e.message()),
+        })?;
+        let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+            let key = e.path().to_string();
+            ConfigError::Key {
+                path: path.to_path_buf(),
+                key: if key == "." {
+                    "(top level)".into()
+                } else {
+                    key
+                },
+                msg: e.into_inner().message().to_string(),
+            }
+        })?;
+        let lc = LoadedConfig {
+            config,
+            path: path.to_path_buf(),
+            base_dir: base_dir.to_path_buf(),
+        };
+        lc.validate()?;
+        Ok(lc)
+    }
+
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let key = |k: &str, msg: String| ConfigError::Key {
+            path: self.path.clone(),
+            key: k.into(),
+            msg,
+        };
+        if c.schema_version != SCHEMA_VERSION {
+            return Err(key(
+                "schema_version",
+                format!("is {}, this build reads {SCHEMA_VERSION}", c.schema_version),
+            ));
+        }
+        let i = &c.inputs;
+        let kinds = [i.builtin.is_some(), i.bundle.is_some(), i.model.is_some()];
+        if kinds.iter().filter(|&&k| k).count() != 1 {
+            return Err(key(
+                "inputs",
+                "set exactly one of 'builtin', 'bundle' or 'model'".into(),
+            ));
+        }
+        if i.model.is_some() {
+            for (k, v) in [
+                ("inverse_dynamics", &i.inverse_dynamics),
+                ("moment_arms", &i.moment_arms),
+            ] {
+                if v.is_none() {
+                    return Err(key(
+                        &format!("inputs.{k}"),
+                        "required when 'inputs.model' is set".into(),
+                    ));
+                }
+            }
+        }
+        if c.frames.stride == 0 {
+            return Err(key("frames.stride", "must be at least 1".into()));
+        }
+        if let (Some(a), Some(b)) = (c.frames.start_s, c.frames.end_s) {
+            if a > b {
+                return Err(key(
+                    "frames.end_s",
+                    format!("{b} s is before frames.start_s {a} s"),
+                ));
+            }
+        }
+        if let Some([lo, hi]) = c.actuators.muscle_bounds {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(key(
+                    "actuators.muscle_bounds",
+                    format!("[{lo}, {hi}] is not a finite interval"),
+                ));
+            }
+        }
+        let [rlo, rhi] = c.actuators.reserve_control_bounds;
+        if !(rlo <= 0.0 && rhi >= 0.0) {
+            return Err(key(
+                "actuators.reserve_control_bounds",
+                "must contain 0".into(),
+            ));
+        }
+        if let Some(s) = &c.sampling {
+            if s.samples_per_frame == 0 {
+                return Err(key(
+                    "sampling.samples_per_frame",
+                    "must be at least 1".into(),
+                ));
+            }
+            if s.chains_per_frame == 0 || s.thin == 0 {
+                return Err(key(
+                    "sampling.chains_per_frame",
+                    "chains and thin must be at least 1".into(),
+                ));
+            }
+            if let Some(r) = s.radius {
+                if !(r.is_finite() && r > 0.0) {
+                    return Err(key(
+                        "sampling.radius",
+                        format!("{r} must be a positive activation"),
+                    ));
+                }
+            }
+            if !(0.0..1.0).contains(&s.start_fraction) || s.start_fraction <= 0.0 {
+                return Err(key("sampling.start_fraction", "must be in (0, 1)".into()));
+            }
+        }
+        Ok(())
+    }
+}

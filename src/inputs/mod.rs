@@ -1,0 +1,79 @@
+//! Input readers. Whatever the source (an npy bundle, OpenSim files, the
+//! built-in example), they produce one [`Inputs`]: per-frame moment arms and
+//! generalized forces on one time grid, the muscles and the reserves.
+
+pub mod bundle;
+pub mod npy;
+pub mod opensim;
+pub mod osim;
+pub mod sto;
+
+#[derive(Debug, Clone)]
+pub struct Muscle {
+    pub name: String,
+    pub class: String,
+    pub max_force_n: f64,
+    pub min_activation: f64,
+    pub max_activation: f64,
+}
+
+/// A CoordinateActuator: generalized force = control × optimal_force.
+#[derive(Debug, Clone)]
+pub struct Reserve {
+    pub name: String,
+    pub coord_idx: usize,
+    pub optimal_force: f64,
+    pub min_control: f64,
+    pub max_control: f64,
+}
+
+/// Affine joint-reaction maps: reaction = f0 + G·F (F muscle tensions, N).
+#[derive(Debug, Clone)]
+pub struct JointMaps {
+    pub names: Vec<String>,
+    pub child_bodies: Vec<String>,
+    /// T × J × 6 (Fx,Fy,Fz N; Mx,My,Mz N·m), on the child body, in its frame.
+    pub f0: Vec<f64>,
+    /// T × J × 6 × m.
+    pub g: Vec<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Inputs {
+    /// Human-readable origin (paths), for summaries and messages.
+    pub source: String,
+    pub times_s: Vec<f64>,
+    pub coord_names: Vec<String>,
+    pub coord_is_root: Vec<bool>,
+    /// False where no moment-arm data exists for the coordinate (its row is 0).
+    pub coord_has_moment_arms: Vec<bool>,
+    pub muscles: Vec<Muscle>,
+    pub reserves: Vec<Reserve>,
+    /// T × n × m moment arms, m (N per N on translations).
+    pub moment_arms_m: Vec<f64>,
+    /// T × n generalized forces to balance, N·m or N.
+    pub tau: Vec<f64>,
+    pub body_mass_kg: Option<f64>,
+    pub joints: Option<JointMaps>,
+    /// OpenSim's own StaticOptimization activations (T × m) when the source has them.
+    pub reference_activation: Option<Vec<f64>>,
+}
+
+impl Inputs {
+    pub fn n_frames(&self) -> usize {
+        self.times_s.len()
+    }
+    pub fn n_coords(&self) -> usize {
+        self.coord_names.len()
+    }
+    pub fn n_muscles(&self) -> usize {
+        self.muscles.len()
+    }
+    pub fn moment_arm(&self, frame: usize, coord: usize, muscle: usize) -> f64 {
+        let (n, m) = (self.n_coords(), self.n_muscles());
+        self.moment_arms_m[(frame * n + coord) * m + muscle]
+    }
+    pub fn tau(&self, frame: usize, coord: usize) -> f64 {
+        self.tau[frame * self.n_coords() + coord]
+    }
+}

@@ -1,0 +1,226 @@
+//! Assembles [`Inputs`] from OpenSim's own files: the model `.osim`, the
+//! inverse-dynamics `.sto` and the MuscleAnalysis `*_MomentArm_<coord>.sto`
+//! files (one per coordinate).
+//!
+//! Time-grid rule: the frames are the rows of the moment-arm files, which must
+//! all share one grid. Inverse dynamics is sampled at each frame time: the row
+//! itself when one lies within 1 µs, else linear interpolation between the
+//! bracketing rows; a frame outside the file's time range is an error.
+
+use super::osim::OsimModel;
+use super::sto::{StoTable, TIME_MATCH_S};
+use super::{Inputs, Muscle, Reserve};
+use crate::error::InputError;
+use std::path::{Path, PathBuf};
+
+pub struct OpenSimPaths<'a> {
+    pub model: &'a Path,
+    pub inverse_dynamics: &'a Path,
+    pub moment_arm_dir: &'a Path,
+    pub body_mass_kg: Option<f64>,
+    /// Only moment-arm rows inside this window (s) become frames, so inverse
+    /// dynamics need only cover the frames in use.
+    pub window_s: (f64, f64),
+}
+
+/// The MomentArm file for `coord` in `dir`, if there is exactly one.
+fn moment_arm_file(
+    dir: &Path,
+    files: &[PathBuf],
+    coord: &str,
+) -> Result<Option<PathBuf>, InputError> {
+    let suffix = format!("_MomentArm_{coord}.sto");
+    let hits: Vec<&PathBuf> = files
+        .iter()
+        .filter(|p| {
+            p.file_name()
+                .and_then(|f| f.to_str())
+                .is_some_and(|f| f.ends_with(&suffix))
+        })
+        .collect();
+    match hits.len() {
+        0 => Ok(None),
+        1 => Ok(Some(hits[0].clone())),
+        _ => Err(InputError::format(
+            dir,
+            format!("several files end in '{suffix}': {hits:?}"),
+        )),
+    }
+}
+
+pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
+    let model = OsimModel::read(p.model)?;
+    let dir = p.moment_arm_dir;
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                InputError::MissingFile {
+                    path: dir.to_path_buf(),
+                    what: "MuscleAnalysis moment-arm directory".into(),
+                }
+            } else {
+                InputError::io(dir, e)
+            }
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    let coords: Vec<_> = model.coordinates.iter().filter(|c| !c.locked).collect();
+    let n = coords.len();
+    let m = model.muscles.len();
+    let mut grid: Option<(PathBuf, Vec<f64>)> = None;
+    let mut per_coord: Vec<Option<StoTable>> = Vec::with_capacity(n);
+    for c in &coords {
+        let file = moment_arm_file(dir, &files, &c.name)?;
+        let table = match file {
+            Some(f) => Some(StoTable::read(&f)?),
+            None if c.is_root => None,
+            None => {
+                return Err(InputError::MissingFile {
+                    path: dir.join(format!("*_MomentArm_{}.sto", c.name)),
+                    what: format!("MuscleAnalysis moment arms for coordinate '{}'", c.name),
+                })
+            }
+        };
+        if let Some(t) = &table {
+            match &grid {
+                None => grid = Some((t.path.clone(), t.time_s.clone())),
+                Some((gp, g)) => {
+                    let same = g.len() == t.time_s.len()
+                        && g.iter()
+                            .zip(&t.time_s)
+                            .all(|(a, b)| (a - b).abs() <= TIME_MATCH_S);
+                    if !same {
+                        return Err(InputError::format(
+                            &t.path,
+                            format!(
+                                "time grid differs from {} ({} rows vs {}); MuscleAnalysis files must share one grid",
+                                gp.display(),
+                                t.time_s.len(),
+                                g.len()
+                            ),
+                        ));
+                    }
+                }
+            }
+            for mu in &model.muscles {
+                if t.column_index(&mu.name).is_none() {
+                    return Err(InputError::MissingColumn {
+                        path: t.path.clone(),
+                        column: mu.name.clone(),
+                        hint: format!(
+                            ": muscle '{}' is in the model {} but not in the moment arms",
+                            mu.name,
+                            model.path.display()
+                        ),
+                    });
+                }
+            }
+        }
+        per_coord.push(table);
+    }
+    let (_, times) = grid.ok_or_else(|| InputError::MissingFile {
+        path: dir.join("*_MomentArm_<coord>.sto"),
+        what: "MuscleAnalysis moment arms (none found)".into(),
+    })?;
+    let (w0, w1) = p.window_s;
+    let rows: Vec<usize> = (0..times.len())
+        .filter(|&r| times[r] >= w0 - TIME_MATCH_S && times[r] <= w1 + TIME_MATCH_S)
+        .collect();
+    if rows.is_empty() {
+        return Err(InputError::Selection(format!(
+            "config keys 'frames.start_s'/'frames.end_s' select no row of the moment arms in {} ({}..{} s)",
+            dir.display(),
+            times[0],
+            times[times.len() - 1]
+        )));
+    }
+    let times: Vec<f64> = rows.iter().map(|&r| times[r]).collect();
+    let t_n = times.len();
+    let mut moment_arms_m = vec![0.0; t_n * n * m];
+    for (ci, table) in per_coord.iter().enumerate() {
+        if let Some(tab) = table {
+            let cols: Vec<usize> = model
+                .muscles
+                .iter()
+                .map(|mu| tab.column_index(&mu.name).expect("checked above"))
+                .collect();
+            for (f, &r) in rows.iter().enumerate() {
+                for (mi, &col) in cols.iter().enumerate() {
+                    moment_arms_m[(f * n + ci) * m + mi] = tab.get(r, col);
+                }
+            }
+        }
+    }
+    let id = StoTable::read(p.inverse_dynamics)?;
+    let mut tau = vec![0.0; t_n * n];
+    for (ci, c) in coords.iter().enumerate() {
+        let col = id
+            .column_index(&format!("{}_moment", c.name))
+            .or_else(|| id.column_index(&format!("{}_force", c.name)))
+            .ok_or_else(|| InputError::MissingColumn {
+                path: id.path.clone(),
+                column: format!("{}_moment", c.name),
+                hint: format!(
+                    " (nor '{}_force'): inverse dynamics for coordinate '{}'",
+                    c.name, c.name
+                ),
+            })?;
+        for (f, &t) in times.iter().enumerate() {
+            tau[f * n + ci] = id.sample(col, t).ok_or_else(|| InputError::TimeRange {
+                a: p.moment_arm_dir.to_path_buf(),
+                a_start: times[0],
+                a_end: times[t_n - 1],
+                b: id.path.clone(),
+                b_start: id.time_s[0],
+                b_end: *id.time_s.last().expect("non-empty"),
+                time_s: t,
+            })?;
+        }
+    }
+    let coord_names: Vec<String> = coords.iter().map(|c| c.name.clone()).collect();
+    let reserves = model
+        .coordinate_actuators
+        .iter()
+        .filter_map(|a| {
+            coord_names
+                .iter()
+                .position(|c| *c == a.coordinate)
+                .map(|idx| Reserve {
+                    name: a.name.clone(),
+                    coord_idx: idx,
+                    optimal_force: a.optimal_force,
+                    min_control: a.min_control,
+                    max_control: a.max_control,
+                })
+        })
+        .collect();
+    Ok(Inputs {
+        source: format!(
+            "model {}, inverse dynamics {}, moment arms {}",
+            p.model.display(),
+            p.inverse_dynamics.display(),
+            dir.display()
+        ),
+        times_s: times,
+        coord_is_root: coords.iter().map(|c| c.is_root).collect(),
+        coord_has_moment_arms: per_coord.iter().map(Option::is_some).collect(),
+        coord_names,
+        muscles: model
+            .muscles
+            .iter()
+            .map(|mu| Muscle {
+                name: mu.name.clone(),
+                class: mu.class.clone(),
+                max_force_n: mu.max_isometric_force_n,
+                min_activation: mu.min_control,
+                max_activation: mu.max_control,
+            })
+            .collect(),
+        reserves,
+        moment_arms_m,
+        tau,
+        body_mass_kg: p.body_mass_kg,
+        joints: None,
+        reference_activation: None,
+    })
+}

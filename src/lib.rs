@@ -1,0 +1,15 @@
+//! musclespace: samples the solution space of muscle activations in
+//! musculoskeletal gait simulations. This crate holds all IO (CLI, config,
+//! input readers, solver glue, outputs); the samplers live in
+//! `musclespace-samplers`.
+
+pub mod commands;
+pub mod config;
+pub mod error;
+pub mod example;
+pub mod inputs;
+pub mod load;
+pub mod output;
+pub mod problem;
+pub mod progress;
+pub mod solve;

@@ -1,0 +1,161 @@
+//! The `musclespace` command line.
+//!
+//! Exit codes: 0 success, 2 config error, 3 input error, 4 partial (some
+//! frames infeasible or in numerical trouble; their status is in the summary),
+//! 1 anything else.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use musclespace::commands::solve;
+use musclespace::config::{ConfigError, LoadedConfig, TEMPLATE};
+use musclespace::error::InputError;
+use musclespace::progress::ProgressMode;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "musclespace",
+    version,
+    about = "Samples the solution space of muscle activations in gait simulations"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// Worker threads (default: all cores).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    /// Progress display: a bar on a terminal, log lines otherwise.
+    #[arg(long, global = true, value_enum, default_value = "auto")]
+    progress: ProgressMode,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Static optimization (J_act) and the LP range of every muscle, per frame.
+    Solve {
+        config: PathBuf,
+        /// Output folder (default: `out/<config name>`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Runs `solve` on the built-in example (gait10dof18musc walking).
+    Example {
+        #[arg(long, default_value = "out/example")]
+        out: PathBuf,
+    },
+    /// Config helpers.
+    Config {
+        #[command(subcommand)]
+        action: ConfigAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigAction {
+    /// Prints the commented default config.
+    Template,
+    /// Validates a config and the inputs it points at.
+    Check { config: PathBuf },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if let Some(n) = cli.threads {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+        {
+            eprintln!("error: cannot set {n} threads: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let code = if e.downcast_ref::<ConfigError>().is_some() {
+                2
+            } else if e.downcast_ref::<InputError>().is_some() {
+                3
+            } else {
+                1
+            };
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn default_out(config: &Path) -> PathBuf {
+    let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+    Path::new("out").join(stem)
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Config {
+            action: ConfigAction::Template,
+        } => {
+            print!("{TEMPLATE}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Config {
+            action: ConfigAction::Check { config },
+        } => {
+            let lc = LoadedConfig::load(&config)?;
+            let (inputs, spec) = musclespace::load::problem(&lc)?;
+            println!(
+                "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
+                config.display(),
+                spec.frames.len(),
+                inputs.times_s[spec.frames[0]],
+                inputs.times_s[*spec.frames.last().expect("non-empty")],
+                spec.n_muscles(),
+                spec.n_rows(),
+                spec.coord_names.join(", "),
+                spec.reserves.len(),
+                spec.root_names.len(),
+                spec.root_names.join(", ")
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Solve { config, out } => {
+            let lc = LoadedConfig::load(&config)?;
+            let out = out.unwrap_or_else(|| default_out(&config));
+            solve_and_write(&lc, &out, cli.progress)
+        }
+        Command::Example { out } => {
+            let lc = LoadedConfig::from_str(
+                musclespace::example::EXAMPLE_CONFIG,
+                Path::new("builtin:configs/example.toml"),
+                Path::new("."),
+            )?;
+            solve_and_write(&lc, &out, cli.progress)
+        }
+    }
+}
+
+fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let outcome = solve::solve(lc, progress)?;
+    solve::write(&outcome, lc, out)?;
+    for line in solve::report_problems(&outcome) {
+        eprintln!("warning: {line}");
+    }
+    let bad = outcome.n_not_optimal();
+    println!(
+        "solved {} frames ({} muscles, {} coordinates) in {:.2} s: {} optimal, {} not; results in {}",
+        outcome.solutions.len(),
+        outcome.spec.n_muscles(),
+        outcome.spec.n_rows(),
+        started.elapsed().as_secs_f64(),
+        outcome.solutions.len() - bad,
+        bad,
+        out.display()
+    );
+    Ok(if bad == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(4)
+    })
+}

@@ -1,0 +1,8 @@
+//! One integration binary (fast to link). Tests that need the shared OpenSim
+//! fixtures skip with a message when `../shared` is absent.
+
+mod bad_input;
+mod closed_form;
+mod configs;
+mod fixtures;
+mod solve_fixtures;
