@@ -13,7 +13,7 @@
 //!   `τ = −1 + 2 Σ P_k` (floored at `1/log10(MN)` as Stan does), `ESS = M N / τ`.
 //!
 //! Defined values: a coordinate constant over all draws (zero width) gets
-//! `R̂ = 1` and `ESS = M N` (total draws). Chains constant within but
+//! `R̂ = 1` and `ESS = M N` (chains × shortest length). Chains constant within but
 //! different between chains give `R̂ = +inf`. Fewer than 4 draws per chain
 //! or fewer than 1 chain: NaN. Chains of unequal length are truncated to the
 //! shortest.
@@ -101,10 +101,10 @@ fn rhat_of(chains: &[Vec<f64>]) -> f64 {
     if is_constant(chains) {
         return 1.0;
     }
-    let (w, var_plus, _) = variances(chains);
-    if w == 0.0 {
+    if chains.iter().all(|c| c.iter().all(|&x| x == c[0])) {
         return f64::INFINITY;
     }
+    let (w, var_plus, _) = variances(chains);
     (var_plus / w).sqrt()
 }
 
@@ -183,12 +183,21 @@ pub fn ess_bulk(chains: &[&[f64]]) -> f64 {
         return f64::NAN;
     }
     if is_constant(&split) {
-        return (split.len() * split[0].len()) as f64;
+        return total_draws(chains);
     }
     ess_of(&rank_normalise(&split))
 }
 
+/// `M · N` with `N` the shortest chain (the ESS of a constant coordinate).
+fn total_draws(chains: &[&[f64]]) -> f64 {
+    (chains.len() * chains.iter().map(|c| c.len()).min().unwrap_or(0)) as f64
+}
+
 /// Geyer-IMS ESS of the raw split chains.
 pub fn ess_basic(chains: &[&[f64]]) -> f64 {
-    ess_of(&split_chains(chains))
+    let split = split_chains(chains);
+    if valid(&split) && is_constant(&split) {
+        return total_draws(chains);
+    }
+    ess_of(&split)
 }

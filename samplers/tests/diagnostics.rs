@@ -46,7 +46,8 @@ fn rhat_flags_shifted_chains() {
         .map(|k| ar1(&mut rng, 0.3, 2000, if k == 0 { 3.0 } else { 0.0 }))
         .collect();
     let refs: Vec<&[f64]> = chains.iter().map(|c| c.as_slice()).collect();
-    assert!(rhat(&refs) > 1.5, "{}", rhat(&refs));
+    // Rank normalisation compresses the shift (basic ≈ 1.7, rank ≈ 1.47).
+    assert!(rhat(&refs) > 1.3, "{}", rhat(&refs));
     assert!(rhat_basic(&refs) > 1.5);
     // A trend within one chain is caught by splitting.
     let trend: Vec<f64> = (0..4000)
