@@ -18,10 +18,18 @@ struct Case {
     frame: FrameData,
 }
 
-const OPTS: SolveOptions = SolveOptions { tolerance: 1e-10, max_iterations: 200, radius: None, ranges: true };
+const OPTS: SolveOptions = SolveOptions {
+    tolerance: 1e-10,
+    max_iterations: 200,
+    radius: None,
+    ranges: true,
+};
 
 fn shared_bundle(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures").join(name).join("bundle");
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/fixtures")
+        .join(name)
+        .join("bundle");
     p.is_dir().then_some(p)
 }
 
@@ -46,13 +54,19 @@ fn load(label: &str) -> Option<Case> {
 fn case(label: &str) -> &'static Case {
     static CASES: OnceLock<Vec<(String, Case)>> = OnceLock::new();
     let all = CASES.get_or_init(|| {
-        ["m18", "m43", "m92"].iter().filter_map(|l| load(l).map(|c| (l.to_string(), c))).collect()
+        ["m18", "m43", "m92"]
+            .iter()
+            .filter_map(|l| load(l).map(|c| (l.to_string(), c)))
+            .collect()
     });
     &all.iter().find(|(l, _)| l == label).expect("listed case").1
 }
 
 fn cases() -> Vec<&'static str> {
-    let v: Vec<&str> = ["m18", "m43", "m92"].into_iter().filter(|l| load(l).is_some()).collect();
+    let v: Vec<&str> = ["m18", "m43", "m92"]
+        .into_iter()
+        .filter(|l| load(l).is_some())
+        .collect();
     if v.len() < 3 {
         eprintln!("note: ../shared/fixtures missing; benchmarking only {v:?}");
     }
@@ -62,7 +76,9 @@ fn cases() -> Vec<&'static str> {
 #[divan::bench(args = cases())]
 fn j_act_qp(bencher: divan::Bencher, label: &str) {
     let c = case(label);
-    bencher.counter(divan::counter::ItemsCount::new(1usize)).bench(|| j_act(&c.spec, &c.frame, &OPTS));
+    bencher
+        .counter(divan::counter::ItemsCount::new(1usize))
+        .bench(|| j_act(&c.spec, &c.frame, &OPTS));
 }
 
 #[divan::bench(args = cases(), sample_count = 10, sample_size = 1)]

@@ -39,7 +39,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Runs `solve` on the built-in example (gait10dof18musc walking).
+    /// Samples every frame's solution space (needs a [sampling] table);
+    /// without CONFIG, the built-in example.
+    Run {
+        config: Option<PathBuf>,
+        /// Output folder (default: `out/<config name>`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// `run` on the built-in example (gait10dof18musc walking).
     Example {
         #[arg(long, default_value = "out/example")]
         out: PathBuf,
@@ -124,15 +132,81 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| default_out(&config));
             solve_and_write(&lc, &out, cli.progress)
         }
-        Command::Example { out } => {
-            let lc = LoadedConfig::from_str(
-                musclespace::example::EXAMPLE_CONFIG,
-                Path::new("builtin:configs/example.toml"),
-                Path::new("."),
-            )?;
-            solve_and_write(&lc, &out, cli.progress)
+        Command::Example { out } => run_and_write(
+            &example_config()?,
+            &out,
+            cli.progress,
+            cli.threads.is_some(),
+        ),
+        Command::Run { config: None, out } => {
+            let out = out.unwrap_or_else(|| PathBuf::from("out/example"));
+            run_and_write(
+                &example_config()?,
+                &out,
+                cli.progress,
+                cli.threads.is_some(),
+            )
+        }
+        Command::Run {
+            config: Some(config),
+            out,
+        } => {
+            let lc = LoadedConfig::load(&config)?;
+            let out = out.unwrap_or_else(|| default_out(&config));
+            run_and_write(&lc, &out, cli.progress, cli.threads.is_some())
         }
     }
+}
+
+fn example_config() -> Result<LoadedConfig> {
+    Ok(LoadedConfig::from_str(
+        musclespace::example::EXAMPLE_CONFIG,
+        Path::new("builtin:configs/example.toml"),
+        Path::new("."),
+    )?)
+}
+
+fn run_and_write(
+    lc: &LoadedConfig,
+    out: &Path,
+    progress: ProgressMode,
+    threads_set: bool,
+) -> Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
+    let outcome = match threads {
+        // The config's thread count applies unless --threads was given.
+        Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()?
+            .install(|| musclespace::commands::run::run(lc, progress))?,
+        _ => musclespace::commands::run::run(lc, progress)?,
+    };
+    musclespace::commands::run::write(&outcome, lc, out)?;
+    for line in musclespace::commands::run::frame_lines(&outcome) {
+        println!("{line}");
+    }
+    for line in solve::report_problems(&outcome.solved) {
+        eprintln!("warning: {line}");
+    }
+    let skipped = outcome
+        .frames
+        .iter()
+        .filter(|f| matches!(f, musclespace::commands::run::FrameRun::Skipped(_)))
+        .count();
+    println!(
+        "sampled {} of {} frames ({} actuators) in {:.2} s; diagnostics in {}",
+        outcome.frames.len() - skipped,
+        outcome.frames.len(),
+        outcome.solved.spec.n_actuators(),
+        started.elapsed().as_secs_f64(),
+        out.join("diagnostics.csv").display()
+    );
+    Ok(if skipped == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(4)
+    })
 }
 
 fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Result<ExitCode> {

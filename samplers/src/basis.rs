@@ -60,10 +60,9 @@ pub struct Basis {
 }
 
 /// Full SVD of `a`, sequential. Returns (`U` if requested, `σ`, `V`).
-pub(crate) fn svd_seq(
-    a: MatRef<'_, f64>,
-    want_u: bool,
-) -> Option<(Option<Mat<f64>>, Vec<f64>, Mat<f64>)> {
+type SvdParts = (Option<Mat<f64>>, Vec<f64>, Mat<f64>);
+
+pub(crate) fn svd_seq(a: MatRef<'_, f64>, want_u: bool) -> Option<SvdParts> {
     let (r, c) = a.shape();
     let mut u = want_u.then(|| Mat::<f64>::zeros(r, r));
     let mut v = Mat::<f64>::zeros(c, c);

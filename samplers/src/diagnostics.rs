@@ -141,7 +141,7 @@ fn ess_of(chains: &[Vec<f64>]) -> f64 {
         } else {
             rho(2 * k) + rho(2 * k + 1)
         };
-        if !(p > 0.0) {
+        if p.is_nan() || p <= 0.0 {
             break;
         }
         let p = p.min(prev);

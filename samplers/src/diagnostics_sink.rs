@@ -56,12 +56,12 @@ impl DiagnosticsSink {
         assert_eq!(x.len(), self.n_muscles);
         self.count += 1;
         let inv = 1.0 / self.count as f64;
-        for i in 0..self.n_muscles {
-            self.mean[i] += (x[i] - self.mean[i]) * inv;
-            self.min[i] = self.min[i].min(x[i]);
-            self.max[i] = self.max[i].max(x[i]);
+        for (i, &xi) in x.iter().enumerate() {
+            self.mean[i] += (xi - self.mean[i]) * inv;
+            self.min[i] = self.min[i].min(xi);
+            self.max[i] = self.max[i].max(xi);
         }
-        if idx % self.stride == 0 {
+        if idx.is_multiple_of(self.stride) {
             if self.kept.len() == self.cap * self.n_muscles {
                 let m = self.n_muscles;
                 let halved: Vec<f64> = self
@@ -73,7 +73,7 @@ impl DiagnosticsSink {
                     .collect();
                 self.kept = halved;
                 self.stride *= 2;
-                if idx % self.stride != 0 {
+                if !idx.is_multiple_of(self.stride) {
                     return;
                 }
             }

@@ -200,7 +200,7 @@ pub fn resolve_start(
     let (point, step) = match start {
         Start::Chebyshev => return Ok(cheb.to_vec()),
         Start::Toward { point, fraction } => {
-            if !(*fraction > 0.0 && *fraction <= 1.0) {
+            if fraction.is_nan() || *fraction <= 0.0 || *fraction > 1.0 {
                 return Err(InteriorError::BadPoint {
                     reason: format!("fraction {fraction} not in (0, 1]"),
                 });
@@ -208,7 +208,7 @@ pub fn resolve_start(
             (point, StepKind::Fraction(*fraction))
         }
         Start::MetabolicaNudge { point, nudge } => {
-            if !(*nudge > 0.0) || !nudge.is_finite() {
+            if nudge.is_nan() || *nudge <= 0.0 || !nudge.is_finite() {
                 return Err(InteriorError::BadPoint {
                     reason: format!("nudge {nudge} must be > 0"),
                 });

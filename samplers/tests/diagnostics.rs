@@ -34,7 +34,7 @@ fn ess_matches_ar1_theory() {
             );
         }
         let r = rhat(&refs);
-        assert!(r < 1.01 && r >= 0.99, "ρ={rho}: R̂ {r}");
+        assert!((0.99..1.01).contains(&r), "ρ={rho}: R̂ {r}");
         assert!((rhat_basic(&refs) - 1.0).abs() < 0.01);
     }
 }

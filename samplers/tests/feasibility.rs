@@ -22,9 +22,9 @@ impl SampleSink for CheckSink<'_> {
         }
         let tol = self.problem.residual_tol();
         for x in samples.chunks_exact(self.m) {
-            for i in 0..self.m {
-                if !(self.problem.lo[i] <= x[i] && x[i] <= self.problem.hi[i]) {
-                    return Err(format!("x[{i}] = {} outside bounds", x[i]));
+            for (i, &xi) in x.iter().enumerate() {
+                if !(self.problem.lo[i] <= xi && xi <= self.problem.hi[i]) {
+                    return Err(format!("x[{i}] = {xi} outside bounds"));
                 }
             }
             let r = self.problem.residual_inf(x);

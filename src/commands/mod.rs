@@ -1,2 +1,3 @@
 //! The CLI's subcommands as library functions, so tests drive them directly.
+pub mod run;
 pub mod solve;

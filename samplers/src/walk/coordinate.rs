@@ -142,7 +142,7 @@ impl Kernel for CoordinateKernel<'_> {
             if *stride == 0 {
                 *stride = ((burn_in - half) / (20 * d)).max(1);
             }
-            if (k - half) % *stride == 0 {
+            if (k - half).is_multiple_of(*stride) {
                 snaps.extend_from_slice(&self.z);
             }
         }

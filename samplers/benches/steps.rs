@@ -1,0 +1,93 @@
+//! Micro benchmark: cost of one step per walk at the perf-notes sizes
+//! (5 × 43 and 13 × 92, random A, box [0, 1]). Best of 5 repeats of 1e6 steps.
+//! Run: `cargo bench -p musclespace-samplers --bench steps` (burn-in 20 000 steps;
+//! set `BURN=500000` to let the tuned random walk reach its target acceptance).
+
+use musclespace_samplers::*;
+use rand::{RngExt, SeedableRng};
+use std::time::Instant;
+
+struct Null;
+impl SampleSink for Null {
+    type Error = ();
+    fn batch(&mut self, _: usize, _: usize, _: u64, s: &[f64]) -> Result<bool, ()> {
+        std::hint::black_box(s);
+        Ok(true)
+    }
+}
+
+fn problem(n: usize, m: usize) -> FrameProblem {
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
+    let a: Vec<f64> = (0..n * m)
+        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+        .collect();
+    let x0: Vec<f64> = (0..m).map(|_| 0.2 + 0.6 * rng.random::<f64>()).collect();
+    let b = a
+        .chunks_exact(m)
+        .map(|r| r.iter().zip(&x0).map(|(a, x)| a * x).sum())
+        .collect();
+    FrameProblem {
+        n_rows: n,
+        n_cols: m,
+        a,
+        b,
+        lo: vec![0.0; m],
+        hi: vec![1.0; m],
+    }
+}
+
+fn main() {
+    let walks = [
+        (
+            "coordinate hit-and-run",
+            Walk::CoordinateHitAndRun { rounding: false },
+        ),
+        (
+            "coordinate hit-and-run, rounded",
+            Walk::CoordinateHitAndRun { rounding: true },
+        ),
+        ("hit-and-run", Walk::HitAndRun),
+        (
+            "random walk, tuned 0.25",
+            Walk::RandomWalk {
+                step: StepSize::Tuned {
+                    target_acceptance: 0.25,
+                },
+            },
+        ),
+    ];
+    for (n, m) in [(5, 43), (13, 92)] {
+        let p = problem(n, m);
+        let t = Instant::now();
+        let basis = Basis::new(&p).unwrap();
+        let t_basis = t.elapsed();
+        let t = Instant::now();
+        let (x0, _) = chebyshev_centre(&p, &basis).unwrap();
+        let t_cheb = t.elapsed();
+        println!(
+            "{n} x {m} (d = {}): basis {t_basis:?}, Chebyshev LP {t_cheb:?}",
+            basis.dim
+        );
+        for (name, walk) in walks {
+            let steps = 1_000_000u64;
+            let burn: u64 = std::env::var("BURN")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(20_000);
+            let cfg = ChainConfig::new(walk, 1000, steps / 1000, burn);
+            let mut best = f64::INFINITY;
+            let mut acc = 0.0;
+            for rep in 0..5 {
+                let mut rng = stream(0, 0, rep);
+                let t = Instant::now();
+                let r = run_chain(&p, &basis, &x0, &cfg, &mut rng, 0, 0, &mut Null).unwrap();
+                best = best.min(t.elapsed().as_secs_f64() / r.steps as f64);
+                acc = r.acceptance_rate();
+            }
+            println!(
+                "  {name:34} {:7.1} ns/step  (acceptance {acc:.2})",
+                best * 1e9
+            );
+        }
+    }
+}

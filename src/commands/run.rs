@@ -1,0 +1,278 @@
+//! `musclespace run`: samples every frame's solution polytope with parallel,
+//! reproducible chains and writes per-frame, per-actuator diagnostics.
+//!
+//! Frames are processed in groups (all chains of a group in parallel on the
+//! rayon pool); results are consumed in (frame, chain) order, so every output
+//! is identical for any thread count.
+
+use crate::commands::solve::{self, SolveOutcome};
+use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
+use crate::output::write_atomic;
+use crate::progress::{Progress, ProgressMode};
+use crate::solve::FrameStatus;
+use anyhow::{bail, Context, Result};
+use musclespace_samplers::{
+    chebyshev_centre, resolve_start, run_tasks, Basis, ChainConfig, ChainReport, DiagnosticsSink,
+    FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize, Task, Walk,
+};
+use std::path::Path;
+
+/// What happened to one frame's sampling.
+#[derive(Debug, Clone)]
+pub enum FrameRun {
+    Sampled {
+        diagnostics: FrameDiagnostics,
+        reports: Vec<ChainReport>,
+        dim: usize,
+        rank: usize,
+        condition: f64,
+    },
+    /// Not sampled: the reason (infeasible, no interior, ...).
+    Skipped(String),
+}
+
+pub struct RunOutcome {
+    pub solved: SolveOutcome,
+    pub frames: Vec<FrameRun>,
+}
+
+/// One frame ready to sample.
+pub struct Prepared {
+    pub k: usize,
+    pub problem: FrameProblem,
+    pub basis: Basis,
+    pub start: Vec<f64>,
+}
+
+pub fn walk_of(s: &SamplingConfig) -> Walk {
+    match s.walk {
+        WalkKind::RandomWalk => Walk::RandomWalk {
+            step: match s.step_size {
+                Some(v) => StepSize::Fixed(v),
+                None => StepSize::Tuned {
+                    target_acceptance: s.target_acceptance,
+                },
+            },
+        },
+        WalkKind::HitAndRun => Walk::HitAndRun,
+        WalkKind::CoordinateHitAndRun => Walk::CoordinateHitAndRun {
+            rounding: s.rounding,
+        },
+    }
+}
+
+/// Draws of chain `c` so that the chains of a frame emit `total` in all.
+pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
+    total / chains as u64 + u64::from((c as u64) < total % chains as u64)
+}
+
+/// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
+pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Prepared, String> {
+    let sol = &solved.solutions[k];
+    if sol.status != FrameStatus::Optimal {
+        return Err(format!(
+            "not sampled: J_act is {}",
+            solve::status_name(&sol.status)
+        ));
+    }
+    let fd = solved.spec.frame(&solved.inputs, k);
+    let problem = FrameProblem {
+        n_rows: fd.n_rows,
+        n_cols: fd.n_cols,
+        a: fd.a,
+        b: fd.b,
+        lo: sol.lo.clone(),
+        hi: sol.hi.clone(),
+    };
+    problem
+        .validate()
+        .map_err(|e| format!("bad polytope: {e}"))?;
+    let basis = Basis::new(&problem).map_err(|e| format!("null-space basis: {e}"))?;
+    let (cheb, _r) = chebyshev_centre(&problem, &basis).map_err(|e| format!("no interior: {e}"))?;
+    let start = match s.start {
+        StartKind::Chebyshev => Start::Chebyshev,
+        StartKind::TowardChebyshev => Start::Toward {
+            point: sol.activation.clone(),
+            fraction: s.start_fraction,
+        },
+        StartKind::Metabolica => Start::MetabolicaNudge {
+            point: sol.activation.clone(),
+            nudge: s.start_nudge,
+        },
+    };
+    let start =
+        resolve_start(&problem, &basis, &cheb, &start).map_err(|e| format!("start point: {e}"))?;
+    Ok(Prepared {
+        k,
+        problem,
+        basis,
+        start,
+    })
+}
+
+/// Per-chain sink of a run: diagnostics now; stream writers and reducers hook in here.
+pub struct RunSink {
+    pub diag: DiagnosticsSink,
+}
+
+impl SampleSink for RunSink {
+    type Error = std::convert::Infallible;
+    fn batch(
+        &mut self,
+        f: usize,
+        c: usize,
+        first_step: u64,
+        samples: &[f64],
+    ) -> Result<bool, Self::Error> {
+        self.diag.batch(f, c, first_step, samples)
+    }
+}
+
+pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
+    let Some(s) = lc.config.sampling.clone() else {
+        bail!(
+            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
+            lc.path.display()
+        );
+    };
+    let solved = solve::solve(lc, ProgressMode::None)?;
+    let n_frames = solved.solutions.len();
+    let p = Progress::new(progress, "sample", n_frames as u64);
+    let group = (2 * rayon::current_num_threads()).max(1);
+    let mut frames = Vec::with_capacity(n_frames);
+    for start in (0..n_frames).step_by(group) {
+        let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
+        let prepared: Vec<Result<Prepared, String>> = {
+            use rayon::prelude::*;
+            ks.par_iter().map(|&k| prepare(&solved, &s, k)).collect()
+        };
+        // Chains differ only in their sample count (the remainder goes to the
+        // first chains): one parallel call per distinct count.
+        let m = solved.spec.n_actuators();
+        let frame_of = &solved.spec.frames;
+        let mut outputs = Vec::new();
+        let counts: Vec<u64> = (0..s.chains_per_frame)
+            .map(|c| chain_samples(s.samples_per_frame, s.chains_per_frame, c))
+            .collect();
+        let mut distinct = counts.clone();
+        distinct.dedup();
+        for n in distinct {
+            let tasks: Vec<Task> = prepared
+                .iter()
+                .filter_map(|p| p.as_ref().ok())
+                .flat_map(|p| {
+                    (0..s.chains_per_frame as usize)
+                        .filter(|&c| counts[c] == n)
+                        .map(move |c| Task {
+                            frame_idx: frame_of[p.k],
+                            chain_idx: c,
+                            problem: &p.problem,
+                            basis: &p.basis,
+                            start: &p.start,
+                        })
+                })
+                .collect();
+            let cfg = ChainConfig::new(walk_of(&s), n, s.thin, s.burn_in);
+            outputs.extend(run_tasks(&tasks, &cfg, s.seed, |_, _| RunSink {
+                diag: DiagnosticsSink::new(m),
+            }));
+        }
+        outputs.sort_by_key(|o| (o.frame_idx, o.chain_idx));
+        for (pk, k) in prepared.iter().zip(&ks) {
+            let f = solved.spec.frames[*k];
+            frames.push(match pk {
+                Err(why) => FrameRun::Skipped(why.clone()),
+                Ok(pr) => {
+                    let mine: Vec<_> = outputs.iter().filter(|o| o.frame_idx == f).collect();
+                    let mut reports = Vec::new();
+                    for o in &mine {
+                        match &o.report {
+                            Ok(r) => reports.push(r.clone()),
+                            Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
+                        }
+                    }
+                    let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
+                    FrameRun::Sampled {
+                        diagnostics: FrameDiagnostics::from_chains(&sinks),
+                        reports,
+                        dim: pr.basis.dim,
+                        rank: pr.basis.rank,
+                        condition: pr.basis.condition,
+                    }
+                }
+            });
+            p.tick();
+        }
+    }
+    p.finish();
+    Ok(RunOutcome { solved, frames })
+}
+
+/// `diagnostics.csv`: one row per frame and actuator.
+pub fn diagnostics_csv(out: &RunOutcome) -> String {
+    let mut s = String::from("frame,time,muscle,mean,min,max,ess,rhat,acceptance,status\n");
+    let names = out.solved.spec.actuator_names();
+    for (k, fr) in out.frames.iter().enumerate() {
+        let f = out.solved.spec.frames[k];
+        let t = out.solved.solutions[k].time_s;
+        match fr {
+            FrameRun::Sampled {
+                diagnostics: d,
+                reports,
+                ..
+            } => {
+                let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
+                    / reports.len().max(1) as f64;
+                for (i, n) in names.iter().enumerate() {
+                    s.push_str(&format!(
+                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{acc:?},sampled\n",
+                        d.mean[i], d.min[i], d.max[i], d.ess_bulk[i], d.rhat[i]
+                    ));
+                }
+            }
+            FrameRun::Skipped(why) => {
+                for n in &names {
+                    s.push_str(&format!(
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,\"{}\"\n",
+                        why.replace('"', "'")
+                    ));
+                }
+            }
+        }
+    }
+    s
+}
+
+/// One line per frame for the terminal.
+pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
+    out.frames
+        .iter()
+        .enumerate()
+        .map(|(k, fr)| {
+            let f = out.solved.spec.frames[k];
+            let t = out.solved.solutions[k].time_s;
+            match fr {
+                FrameRun::Sampled { diagnostics: d, reports, dim, rank, condition } => {
+                    let min_ess = d.ess_bulk.iter().cloned().fold(f64::INFINITY, f64::min);
+                    let max_rhat = d.rhat.iter().cloned().fold(0.0, f64::max);
+                    let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
+                    let resid = reports.iter().map(|r| r.max_residual).fold(0.0, f64::max);
+                    format!(
+                        "frame {f:4} t={t:.4} s  d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS={min_ess:.0}  max R-hat={max_rhat:.3}  acceptance={acc:.3}  max |Ax-b|={resid:.1e}",
+                        d.n_draws
+                    )
+                }
+                FrameRun::Skipped(why) => format!("frame {f:4} t={t:.4} s  skipped: {why}"),
+            }
+        })
+        .collect()
+}
+
+pub fn write(out: &RunOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    solve::write(&out.solved, lc, dir)?;
+    write_atomic(
+        &dir.join("diagnostics.csv"),
+        diagnostics_csv(out).as_bytes(),
+    )
+}
