@@ -13,3 +13,4 @@ pub mod output;
 pub mod problem;
 pub mod progress;
 pub mod solve;
+pub mod stream;

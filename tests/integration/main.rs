@@ -5,4 +5,5 @@ mod bad_input;
 mod closed_form;
 mod configs;
 mod fixtures;
+mod sampling;
 mod solve_fixtures;

@@ -1,0 +1,154 @@
+//! Sampling through the engine: the three walks agree on a real frame;
+//! output is independent of thread count and of how frames are split.
+
+use crate::fixtures::{bundle_config, config, fixture};
+use musclespace::commands::run::{diagnostics_csv, prepare, run, walk_of};
+use musclespace::commands::solve::solve;
+use musclespace::config::WalkKind;
+use musclespace::progress::ProgressMode;
+use musclespace_samplers::{run_tasks, ChainConfig, CollectSink, Task};
+
+/// Per-coordinate mean and batch-means standard error over several chains.
+fn mean_and_se(chains: &[Vec<f64>], m: usize, batches_per_chain: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut means = Vec::new();
+    for c in chains {
+        let n = c.len() / m;
+        let b = n / batches_per_chain;
+        for k in 0..batches_per_chain {
+            let rows = &c[k * b * m..(k + 1) * b * m];
+            let mut mu = vec![0.0; m];
+            for r in rows.chunks_exact(m) {
+                for i in 0..m {
+                    mu[i] += r[i] / b as f64;
+                }
+            }
+            means.push(mu);
+        }
+    }
+    let nb = means.len() as f64;
+    let mean: Vec<f64> = (0..m)
+        .map(|i| means.iter().map(|v| v[i]).sum::<f64>() / nb)
+        .collect();
+    let se = (0..m)
+        .map(|i| {
+            (means.iter().map(|v| (v[i] - mean[i]).powi(2)).sum::<f64>() / (nb - 1.0) / nb).sqrt()
+        })
+        .collect();
+    (mean, se)
+}
+
+#[test]
+fn three_walks_agree_on_a_real_gait2392_frame() {
+    let Some(dir) = fixture("gait2392_walk") else {
+        return;
+    };
+    let mut per_walk = Vec::new();
+    for walk in ["hit-and-run", "coordinate-hit-and-run", "random-walk"] {
+        // Mid-stance frame, right leg, 0.1 activation radius.
+        let lc = bundle_config(
+            &dir,
+            &format!(
+                "[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[sampling]\nwalk = \"{walk}\"\nsamples_per_frame = 1\nseed = 7\nradius = 0.1\n"
+            ),
+        );
+        let s = lc.config.sampling.clone().unwrap();
+        let solved = solve(&lc, ProgressMode::None).unwrap();
+        assert_eq!(solved.solutions.len(), 1);
+        let p = prepare(&solved, &s, 0).expect("frame samples");
+        let m = p.problem.n_cols;
+        let (n, thin) = match s.walk {
+            WalkKind::RandomWalk => (20_000, 200),
+            _ => (20_000, 20),
+        };
+        let cfg = ChainConfig::new(walk_of(&s), n, thin, 20_000);
+        let tasks: Vec<Task> = (0..4)
+            .map(|c| Task {
+                frame_idx: 0,
+                chain_idx: c,
+                problem: &p.problem,
+                basis: &p.basis,
+                start: &p.start,
+            })
+            .collect();
+        let out = run_tasks(&tasks, &cfg, s.seed, |_, _| CollectSink::default());
+        let chains: Vec<Vec<f64>> = out.into_iter().map(|o| o.sink.samples).collect();
+        for c in &chains {
+            for x in c.chunks_exact(m) {
+                assert!(p.problem.is_feasible(x));
+            }
+        }
+        per_walk.push((walk, mean_and_se(&chains, m, 20), m));
+    }
+    let m = per_walk[0].2;
+    let mut worst = 0.0f64;
+    for a in 0..3 {
+        for b in a + 1..3 {
+            let ((wa, (ma, sa), _), (wb, (mb, sb), _)) = (&per_walk[a], &per_walk[b]);
+            for i in 0..m {
+                let z = (ma[i] - mb[i]).abs() / (sa[i].powi(2) + sb[i].powi(2)).sqrt().max(1e-12);
+                worst = worst.max(z);
+                assert!(
+                    z < 5.0,
+                    "{wa} vs {wb}, actuator {i}: means {} vs {} (z = {z:.2})",
+                    ma[i],
+                    mb[i]
+                );
+            }
+        }
+    }
+    eprintln!("three walks on gait2392 t=0.85 s, {m} actuators: largest |mean difference| = {worst:.2} standard errors");
+}
+
+const SAMPLING: &str = "[sampling]\nwalk = \"hit-and-run\"\nsamples_per_frame = 2001\nchains_per_frame = 3\nthin = 3\nburn_in = 500\nseed = 42\n";
+
+#[test]
+fn diagnostics_identical_for_1_and_2_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let lc = config(&format!("schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstride = 5\n{SAMPLING}"), tmp.path());
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| run(&lc, ProgressMode::None).unwrap());
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| run(&lc, ProgressMode::None).unwrap());
+    assert_eq!(diagnostics_csv(&one), diagnostics_csv(&two));
+}
+
+#[test]
+fn frames_split_in_two_runs_equal_one_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n";
+    let whole = run(
+        &config(
+            &format!("{base}[frames]\nend_s = 0.9\n{SAMPLING}"),
+            tmp.path(),
+        ),
+        ProgressMode::None,
+    )
+    .unwrap();
+    let a = run(
+        &config(
+            &format!("{base}[frames]\nend_s = 0.75\n{SAMPLING}"),
+            tmp.path(),
+        ),
+        ProgressMode::None,
+    )
+    .unwrap();
+    let b = run(
+        &config(
+            &format!("{base}[frames]\nstart_s = 0.76\nend_s = 0.9\n{SAMPLING}"),
+            tmp.path(),
+        ),
+        ProgressMode::None,
+    )
+    .unwrap();
+    let csv = diagnostics_csv(&whole);
+    let (ca, cb) = (diagnostics_csv(&a), diagnostics_csv(&b));
+    let merged = format!("{ca}{}", cb.split_once('\n').unwrap().1);
+    assert!(a.frames.len() >= 2 && b.frames.len() >= 2);
+    assert_eq!(csv, merged);
+}
