@@ -16,7 +16,7 @@
 //! clamped into `[lo, hi]` so round-off never leaves the box. Only *free*
 //! muscles (`‖N_i‖ > 1e-12`, see [`crate::Basis::is_free`]) bound the chords;
 //! fixed ones are constants of the frame. Drift of `A x = b` is removed by
-//! [`Kernel::refresh`] (`x = a_p + N z`), called by the chain driver.
+//! a periodic refresh `x = a_p + N z`, called by the chain driver.
 
 mod coordinate;
 mod hit_and_run;
