@@ -8,3 +8,4 @@ mod configs;
 mod fixtures;
 mod sampling;
 mod solve_fixtures;
+mod stream;
