@@ -25,6 +25,27 @@ pub struct Config {
     #[serde(default)]
     pub solver: SolverConfig,
     pub sampling: Option<SamplingConfig>,
+    pub joint_load: Option<JointLoadConfig>,
+}
+
+/// Joint-load solutions (J_Fj, J_Fmatch) and contact forces.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLoadConfig {
+    /// Joints whose load J_Fj minimises (names of the input's reaction maps).
+    pub joints: Vec<String>,
+    /// Joints whose contact force is reported (default: `joints`).
+    pub report: Option<Vec<String>>,
+    /// Measured joint force (CSV `time,force` or .sto) for J_Fmatch.
+    pub measured: Option<PathBuf>,
+    #[serde(default = "newton")]
+    pub measured_unit: crate::inputs::measured::ForceUnit,
+    /// The joint the measured force belongs to.
+    pub match_joint: Option<String>,
+}
+
+fn newton() -> crate::inputs::measured::ForceUnit {
+    crate::inputs::measured::ForceUnit::Newton
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -358,6 +379,11 @@ impl LoadedConfig {
                 "actuators.reserve_control_bounds",
                 "must contain 0".into(),
             ));
+        }
+        if let Some(j) = &c.joint_load {
+            if j.measured.is_some() != j.match_joint.is_some() {
+                return Err(key("joint_load.match_joint", "set both 'measured' and 'match_joint', or neither".into()));
+            }
         }
         if let Some(s) = &c.sampling {
             if s.samples_per_frame == 0 {

@@ -2,6 +2,7 @@
 //! (5 × 43 and 13 × 92, random A, box [0, 1]). Best of 5 repeats of 1e6 steps.
 //! Run: `cargo bench -p musclespace-samplers --bench steps` (burn-in 20 000 steps;
 //! set `BURN=500000` to let the tuned random walk reach its target acceptance).
+//! Under `cargo test --all-targets` it runs one short pass as a smoke test.
 
 use musclespace_samplers::*;
 use rand::{RngExt, SeedableRng};
@@ -37,6 +38,9 @@ fn problem(n: usize, m: usize) -> FrameProblem {
 }
 
 fn main() {
+    // `cargo bench` passes --bench; under `cargo test` run a quick smoke pass.
+    let full = std::env::args().any(|a| a == "--bench");
+    let (steps, reps) = if full { (1_000_000u64, 5) } else { (10_000u64, 1) };
     let walks = [
         (
             "coordinate hit-and-run",
@@ -69,7 +73,6 @@ fn main() {
             basis.dim
         );
         for (name, walk) in walks {
-            let steps = 1_000_000u64;
             let burn: u64 = std::env::var("BURN")
                 .ok()
                 .and_then(|s| s.parse().ok())
@@ -77,7 +80,7 @@ fn main() {
             let cfg = ChainConfig::new(walk, 1000, steps / 1000, burn);
             let mut best = f64::INFINITY;
             let mut acc = 0.0;
-            for rep in 0..5 {
+            for rep in 0..reps {
                 let mut rng = stream(0, 0, rep);
                 let t = Instant::now();
                 let r = run_chain(&p, &basis, &x0, &cfg, &mut rng, 0, 0, &mut Null).unwrap();

@@ -1,3 +1,4 @@
 //! The CLI's subcommands as library functions, so tests drive them directly.
+pub mod joint_load;
 pub mod run;
 pub mod solve;

@@ -14,6 +14,8 @@ pub struct SolveOutcome {
     pub inputs: Inputs,
     pub spec: ProblemSpec,
     pub solutions: Vec<FrameSolution>,
+    /// J_Fj / J_Fmatch when the config has a [joint_load] table.
+    pub joint_load: Option<crate::commands::joint_load::JointLoadOutcome>,
 }
 
 impl SolveOutcome {
@@ -40,11 +42,11 @@ pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> 
     let p = Progress::new(progress, "solve", spec.frames.len() as u64);
     let solutions = solve_all(&spec, &inputs, &opts, &|| p.tick());
     p.finish();
-    Ok(SolveOutcome {
-        inputs,
-        spec,
-        solutions,
-    })
+    let mut out = SolveOutcome { inputs, spec, solutions, joint_load: None };
+    if let Some(jl) = &lc.config.joint_load {
+        out.joint_load = Some(crate::commands::joint_load::compute(&out, lc, jl, &opts)?);
+    }
+    Ok(out)
 }
 
 pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
@@ -152,7 +154,11 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
         "counts": {"frames": out.solutions.len(), "optimal": count("optimal"), "infeasible": count("infeasible"), "numerical_trouble": count("numerical_trouble")},
         "frames": frames,
     });
-    write_json(&dir.join("solve_summary.json"), &summary)
+    write_json(&dir.join("solve_summary.json"), &summary)?;
+    if let Some(jo) = &out.joint_load {
+        crate::commands::joint_load::write(out, jo, dir)?;
+    }
+    Ok(())
 }
 
 fn finite(v: f64) -> Option<f64> {

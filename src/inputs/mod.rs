@@ -3,6 +3,7 @@
 //! generalized forces on one time grid, the muscles and the reserves.
 
 pub mod bundle;
+pub mod measured;
 pub mod npy;
 pub mod opensim;
 pub mod osim;

@@ -23,7 +23,7 @@ pub enum Compression {
 }
 
 /// How to write; `Default` is the measured choice in `docs/mcap.md`:
-/// f32, zstd level 1, 4 MiB chunks.
+/// f32, zstd level 1, 1 MiB chunks.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WriterOptions {
     pub compression: Compression,
@@ -38,7 +38,7 @@ impl Default for WriterOptions {
     fn default() -> Self {
         Self {
             compression: Compression::Zstd(1),
-            chunk_size_bytes: 4 << 20,
+            chunk_size_bytes: 1 << 20,
             precision: Precision::F32,
         }
     }
@@ -139,7 +139,7 @@ impl SampleWriter {
             .compression_threads(0)
             .chunk_size(Some(opts.chunk_size_bytes));
         let mut mcap = mcap_opts
-            .create(BufWriter::with_capacity(1 << 20, file))
+            .create(BufWriter::with_capacity(256 << 10, file))
             .with_context(ctx)?;
 
         let meta_map = format::encode_run_metadata(meta).with_context(ctx)?;

@@ -6,6 +6,7 @@ mod cli;
 mod closed_form;
 mod configs;
 mod fixtures;
+mod reduce;
 mod sampling;
 mod solve_fixtures;
 mod stream;

@@ -294,6 +294,38 @@ fn stream_cut_files_recover_a_prefix_or_fail_clearly() {
 }
 
 #[test]
+fn stream_flipped_bytes_give_errors_not_wrong_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("full.mcap");
+    let p = plan(&FRAMES, 2, 4, 16);
+    write_file(&path, &p, &small_chunks(Precision::F64), &FRAMES);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut rng = SplitMix(99);
+    for k in 0..24 {
+        let mut bad = bytes.clone();
+        let at = (rng.next_u64() % bytes.len() as u64) as usize;
+        bad[at] ^= 1 << (k % 8);
+        let bad_path = dir.path().join(format!("bad-{at}.mcap"));
+        std::fs::write(&bad_path, &bad).unwrap();
+        // Open may fail; if it opens, each frame is right or an error.
+        let Ok(r) = SampleReader::open(&bad_path) else { continue };
+        for f in r.frames() {
+            if let Ok(got) = r.frame_batches(f) {
+                // A flipped log_time can move a batch between frames, so
+                // check each batch against what was written for its key.
+                for b in got {
+                    let want = p.batches.iter().find(|w| {
+                        (w.frame_idx, w.chain_idx, w.first_step)
+                            == (b.frame_idx, b.chain_idx, b.first_step)
+                    });
+                    assert_eq!(Some(&b), want, "wrong data after flipping byte {at}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn stream_killed_writer_leaves_a_readable_partial_file() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("samples.mcap");

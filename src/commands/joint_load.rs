@@ -1,0 +1,165 @@
+//! Joint-load part of `musclespace solve`: J_Fj per listed joint, J_Fmatch
+//! against a measured force, contact forces of every solution, peak changes.
+
+use crate::commands::solve::SolveOutcome;
+use crate::config::{JointLoadConfig, LoadedConfig};
+use crate::inputs::measured::Measured;
+use crate::joint_load::{j_f, j_fmatch, joint_map, LoadStatus, G_BW};
+use crate::output::{write_atomic, write_frame_table};
+use crate::solve::{FrameStatus, SolveOptions};
+use anyhow::{bail, Result};
+use rayon::prelude::*;
+use std::path::Path;
+
+/// One solution over all frames: activations and a status per frame.
+pub struct Solution {
+    pub label: String,
+    pub x: Vec<Vec<f64>>,
+    pub status: Vec<LoadStatus>,
+}
+
+pub struct JointLoadOutcome {
+    pub report_joints: Vec<String>,
+    pub body_weight_n: f64,
+    /// J_act first, then J_F<joint> per joint, then J_Fmatch if requested.
+    pub solutions: Vec<Solution>,
+    pub targets_n: Option<Vec<Option<f64>>>,
+}
+
+pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts: &SolveOptions) -> Result<JointLoadOutcome> {
+    let (inputs, spec) = (&out.inputs, &out.spec);
+    let Some(maps) = &inputs.joints else {
+        bail!("[joint_load] needs joint-reaction maps (reaction_f0/reaction_G in the bundle); {} has none", inputs.source);
+    };
+    let Some(mass) = inputs.body_mass_kg else {
+        bail!("[joint_load] needs the body mass: set inputs.body_mass_kg");
+    };
+    let report_joints = jl.report.clone().unwrap_or_else(|| jl.joints.clone());
+    for (key, list) in [("joint_load.joints", &jl.joints), ("joint_load.report", &report_joints)] {
+        for (i, j) in list.iter().enumerate() {
+            if !maps.names.contains(j) {
+                bail!("config key '{key}[{i}]': unknown joint '{j}' (the inputs have {})", maps.names.join(", "));
+            }
+        }
+    }
+    let n = spec.frames.len();
+    let act = Solution {
+        label: "j_act".into(),
+        x: out.solutions.iter().map(|s| s.activation.clone()).collect(),
+        status: out
+            .solutions
+            .iter()
+            .map(|s| if s.status == FrameStatus::Optimal { LoadStatus::Optimal } else { LoadStatus::NoReference })
+            .collect(),
+    };
+    let mut solutions = vec![];
+    for joint in &jl.joints {
+        let per: Vec<(Vec<f64>, LoadStatus)> = (0..n)
+            .into_par_iter()
+            .map(|k| {
+                let s = &out.solutions[k];
+                if s.status != FrameStatus::Optimal {
+                    return (s.activation.clone(), LoadStatus::NoReference);
+                }
+                let map = joint_map(inputs, spec, k, joint).expect("joint checked");
+                j_f(spec, &spec.frame(inputs, k), &map, &s.activation, opts)
+            })
+            .collect();
+        let (x, status) = per.into_iter().unzip();
+        solutions.push(Solution { label: format!("j_f_{joint}"), x, status });
+    }
+    let mut targets_n = None;
+    if let (Some(file), Some(joint)) = (&jl.measured, &jl.match_joint) {
+        if !maps.names.contains(joint) {
+            bail!("config key 'joint_load.match_joint': unknown joint '{joint}'");
+        }
+        let meas = Measured::read(&lc.resolve(file), jl.measured_unit, Some(mass * G_BW))?;
+        let targets: Vec<Option<f64>> = spec.frames.iter().map(|&f| meas.at(inputs.times_s[f])).collect();
+        let per: Vec<(Vec<f64>, LoadStatus)> = (0..n)
+            .into_par_iter()
+            .map(|k| match targets[k] {
+                Some(t) if t > 0.0 => {
+                    let map = joint_map(inputs, spec, k, joint).expect("joint checked");
+                    j_fmatch(spec, &spec.frame(inputs, k), &map, t, opts)
+                }
+                _ => (vec![f64::NAN; spec.n_actuators()], LoadStatus::Failed("no measured force at this frame".into())),
+            })
+            .collect();
+        let (x, status) = per.into_iter().unzip();
+        solutions.push(Solution { label: "j_fmatch".into(), x, status });
+        targets_n = Some(targets);
+    }
+    solutions.insert(0, act);
+    Ok(JointLoadOutcome { report_joints, body_weight_n: mass * G_BW, solutions, targets_n })
+}
+
+/// ‖F_j‖ (N) of solution `s` at frame k; NaN where the solution is missing.
+pub fn magnitude(out: &SolveOutcome, s: &Solution, k: usize, joint: &str) -> f64 {
+    let map = joint_map(&out.inputs, &out.spec, k, joint).expect("joint checked");
+    if s.x[k].iter().any(|v| !v.is_finite()) {
+        return f64::NAN;
+    }
+    map.magnitude(&s.x[k])
+}
+
+/// Peak ‖F_j‖ over frames for each solution and report joint, with the change
+/// vs J_act in % (Eq 4.7): rows (solution, joint, peak_n, peak_bw, change_pct).
+pub fn peaks(out: &SolveOutcome, jo: &JointLoadOutcome) -> Vec<(String, String, f64, f64, f64)> {
+    let n = out.spec.frames.len();
+    let peak = |s: &Solution, j: &str| (0..n).map(|k| magnitude(out, s, k, j)).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
+    let mut rows = Vec::new();
+    for j in &jo.report_joints {
+        let base = peak(&jo.solutions[0], j);
+        for s in &jo.solutions {
+            let p = peak(s, j);
+            rows.push((s.label.clone(), j.clone(), p, p / jo.body_weight_n, (p - base) / base * 100.0));
+        }
+    }
+    rows
+}
+
+pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()> {
+    let spec = &out.spec;
+    let m = spec.n_muscles();
+    let times: Vec<f64> = out.solutions.iter().map(|s| s.time_s).collect();
+    for s in jo.solutions.iter().skip(1) {
+        let rows: Vec<Vec<f64>> = s.x.iter().map(|x| x[..m].to_vec()).collect();
+        write_frame_table(&dir.join(format!("{}.csv", s.label)), &times, &spec.muscle_names, &rows)?;
+    }
+    let mut csv = String::from("time,solution,joint,fx,fy,fz,magnitude_n,magnitude_bw,status\n");
+    for k in 0..spec.frames.len() {
+        for s in &jo.solutions {
+            for j in &jo.report_joints {
+                let map = joint_map(&out.inputs, spec, k, j).expect("joint checked");
+                let f = if s.x[k].iter().all(|v| v.is_finite()) { map.force(&s.x[k]) } else { [f64::NAN; 3] };
+                let mag = crate::joint_load::norm3(f);
+                csv.push_str(&format!(
+                    "{:?},{},{j},{:?},{:?},{:?},{mag:?},{:?},{}\n",
+                    times[k],
+                    s.label,
+                    f[0],
+                    f[1],
+                    f[2],
+                    mag / jo.body_weight_n,
+                    status_label(&s.status[k])
+                ));
+            }
+        }
+    }
+    write_atomic(&dir.join("contact_forces.csv"), csv.as_bytes())?;
+    let mut pk = String::from("solution,joint,peak_n,peak_bw,change_vs_j_act_pct\n");
+    for (s, j, p, bw, ch) in peaks(out, jo) {
+        pk.push_str(&format!("{s},{j},{p:?},{bw:?},{ch:?}\n"));
+    }
+    write_atomic(&dir.join("peak_contact_forces.csv"), pk.as_bytes())
+}
+
+pub fn status_label(s: &LoadStatus) -> String {
+    match s {
+        LoadStatus::Optimal => "optimal".into(),
+        LoadStatus::SkippedZeroLoad => "skipped_zero_load".into(),
+        LoadStatus::NoReference => "no_reference".into(),
+        LoadStatus::TargetOutOfReach { achieved_n } => format!("target_out_of_reach(achieved {achieved_n:.1} N)"),
+        LoadStatus::Failed(e) => format!("failed({})", e.replace(',', ";")),
+    }
+}

@@ -1,0 +1,139 @@
+//! The sampled joint-force band (thesis Fig 5.3): per frame the histogram of
+//! ‖F_j‖ over the draws, coloured by draws per bin, with the measured force,
+//! J_act and J_met lines; y in body weights.
+
+use super::{colour_bar, render_png, time_edges, time_range, viridis};
+use crate::reduce::Tables;
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+use std::path::Path;
+
+const W: u32 = 900;
+const H: u32 = 480;
+const BAR_W: u32 = 90;
+
+fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("plot: {e:?}")
+}
+
+/// Splits a trajectory at non-finite values into drawable runs.
+fn runs(times: &[f64], v: &[f64]) -> Vec<Vec<(f64, f64)>> {
+    let mut out = vec![Vec::new()];
+    for (&t, &y) in times.iter().zip(v) {
+        if y.is_finite() {
+            out.last_mut().expect("non-empty").push((t, y));
+        } else if !out.last().expect("non-empty").is_empty() {
+            out.push(Vec::new());
+        }
+    }
+    out.retain(|r| !r.is_empty());
+    out
+}
+
+/// Band plot for `joint` (frames without it are left blank).
+pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
+    let times = t.times();
+    let bw: Vec<f64> = t.frames.iter().map(|f| f.body_weight_n).collect();
+    let to_bw = |v: Vec<f64>| -> Vec<f64> { v.iter().zip(&bw).map(|(x, b)| x / b).collect() };
+    let is_met = t.met_joint() == Some(joint);
+    let measured = if is_met {
+        to_bw(t.measured_n())
+    } else {
+        vec![f64::NAN; times.len()]
+    };
+    let j_act = to_bw(t.j_act_n(joint));
+    let j_met = if is_met {
+        to_bw(t.j_met_n())
+    } else {
+        vec![f64::NAN; times.len()]
+    };
+    let mut y_top: f64 = 0.0;
+    let mut c_max: u64 = 0;
+    for f in &t.frames {
+        if let Some(j) = f.joints.iter().find(|j| j.name == joint) {
+            if j.max_n.is_finite() {
+                y_top = y_top.max(j.max_n / f.body_weight_n);
+            }
+            c_max = c_max.max(j.hist.counts().iter().copied().max().unwrap_or(0));
+        }
+    }
+    for v in measured.iter().chain(&j_act).chain(&j_met) {
+        if v.is_finite() {
+            y_top = y_top.max(*v);
+        }
+    }
+    let y_top = if y_top > 0.0 { y_top * 1.1 } else { 1.0 };
+    render_png(path, (W, H), |root| {
+        let (left, right) = root.split_horizontally(W - BAR_W);
+        let (x0, x1) = time_range(&times);
+        let mut c = ChartBuilder::on(&left)
+            .caption(
+                format!("Joint contact force |F_{joint}| of the draws"),
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x0..x1, 0.0..y_top)
+            .map_err(err)?;
+        c.configure_mesh()
+            .disable_mesh()
+            .x_desc("time (s)")
+            .y_desc("force (BW)")
+            .label_style(("sans-serif", 12))
+            .axis_desc_style(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+        let edges = time_edges(&times);
+        let scale = c_max.max(1) as f64;
+        c.draw_series(t.frames.iter().zip(&edges).flat_map(|(f, &(a, b))| {
+            let cells: Vec<_> = f
+                .joints
+                .iter()
+                .filter(|j| j.name == joint)
+                .flat_map(|j| {
+                    let h = &j.hist;
+                    let bwn = f.body_weight_n;
+                    h.counts()
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, &c)| c > 0)
+                        .map(move |(k, &c)| {
+                            Rectangle::new(
+                                [(a, h.edge(k) / bwn), (b, h.edge(k + 1) / bwn)],
+                                viridis(c as f64 / scale).filled(),
+                            )
+                        })
+                })
+                .collect();
+            cells
+        }))
+        .map_err(err)?;
+        let lines: [(&str, &[f64], RGBColor); 3] = [
+            ("measured", &measured, BLACK),
+            ("J_act", &j_act, RGBColor(220, 30, 30)),
+            ("J_met", &j_met, RGBColor(240, 140, 0)),
+        ];
+        for (name, v, col) in lines {
+            let rs = runs(&times, v);
+            for (k, r) in rs.into_iter().enumerate() {
+                let s = c
+                    .draw_series(LineSeries::new(r, col.stroke_width(2)))
+                    .map_err(err)?;
+                if k == 0 {
+                    s.label(name).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
+                    });
+                }
+            }
+        }
+        c.configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(err)?;
+        colour_bar(&right, c_max as f64, "draws per bin", 40, 50)
+    })
+}

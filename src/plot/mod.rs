@@ -1,0 +1,199 @@
+//! PNG plots of the reduced tables in the manner of the thesis figures:
+//! range-ratio heatmap (Fig 3.1 style), distance histogram over the gait
+//! cycle (Fig 3.2), and the sampled joint-force band with the measured force
+//! and J_act / J_met (Fig 5.3). The x axis is frame time in s (gait events are
+//! not known here).
+//!
+//! Pure Rust: plotters' bitmap backend and `ab_glyph` text with the bundled
+//! Ubuntu Light font from `epaint_default_fonts` (no fontconfig/freetype).
+//! Files are written to a temporary name and renamed.
+
+mod band;
+mod heatmap;
+
+pub use band::joint_force_band;
+pub use heatmap::{distance_heatmap, range_ratio_heatmap};
+
+use crate::reduce::write::{joint_file_name, ManifestEntry, RatioRef};
+use crate::reduce::Tables;
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// Registers the bundled font as "sans-serif" (once per process).
+pub(crate) fn ensure_font() -> Result<()> {
+    static DONE: OnceLock<bool> = OnceLock::new();
+    let ok = *DONE.get_or_init(|| {
+        plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            epaint_default_fonts::UBUNTU_LIGHT,
+        )
+        .is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(anyhow!("bundled font could not be parsed"))
+    }
+}
+
+/// Viridis (matplotlib), `v` clamped to [0, 1]; 9 stops, linear in between.
+pub(crate) fn viridis(v: f64) -> RGBColor {
+    const STOPS: [(u8, u8, u8); 9] = [
+        (68, 1, 84),
+        (71, 44, 122),
+        (59, 81, 139),
+        (44, 113, 142),
+        (33, 144, 141),
+        (39, 173, 129),
+        (92, 200, 99),
+        (170, 220, 50),
+        (253, 231, 37),
+    ];
+    let v = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+    let x = v * (STOPS.len() - 1) as f64;
+    let k = (x.floor() as usize).min(STOPS.len() - 2);
+    let f = x - k as f64;
+    let lerp = |a: u8, b: u8| (a as f64 + f * (b as f64 - a as f64)).round() as u8;
+    let (a, b) = (STOPS[k], STOPS[k + 1]);
+    RGBColor(lerp(a.0, b.0), lerp(a.1, b.1), lerp(a.2, b.2))
+}
+
+/// Cell edges along time: midpoints between neighbouring frame times, the
+/// ends half a gap out (±5 ms for a single frame).
+pub(crate) fn time_edges(times: &[f64]) -> Vec<(f64, f64)> {
+    let n = times.len();
+    (0..n)
+        .map(|k| {
+            let left_gap = if k > 0 {
+                times[k] - times[k - 1]
+            } else if n > 1 {
+                times[1] - times[0]
+            } else {
+                0.01
+            };
+            let right_gap = if k + 1 < n {
+                times[k + 1] - times[k]
+            } else {
+                left_gap
+            };
+            (times[k] - left_gap / 2.0, times[k] + right_gap / 2.0)
+        })
+        .collect()
+}
+
+/// x range covering all cells.
+pub(crate) fn time_range(times: &[f64]) -> (f64, f64) {
+    let e = time_edges(times);
+    match (e.first(), e.last()) {
+        (Some(a), Some(b)) => (a.0, b.1),
+        _ => (0.0, 1.0),
+    }
+}
+
+/// Draws a vertical colour bar for `0..=vmax` labelled `desc` in `area`.
+pub(crate) fn colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    vmax: f64,
+    desc: &str,
+    top: u32,
+    bottom: u32,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let vmax = if vmax > 0.0 { vmax } else { 1.0 };
+    let mut c = ChartBuilder::on(area)
+        .margin_top(top)
+        .margin_bottom(bottom)
+        .margin_right(8)
+        .y_label_area_size(44)
+        .build_cartesian_2d(0.0..1.0, 0.0..vmax)
+        .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+    c.configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_labels(6)
+        .y_desc(desc)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+    let n = 64;
+    c.draw_series((0..n).map(|k| {
+        let (a, b) = (k as f64 / n as f64, (k + 1) as f64 / n as f64);
+        Rectangle::new(
+            [(0.0, a * vmax), (1.0, b * vmax)],
+            viridis((a + b) / 2.0).filled(),
+        )
+    }))
+    .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+    Ok(())
+}
+
+/// Renders with `draw` into `path` via a temporary sibling and a rename.
+pub(crate) fn render_png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    ensure_font()?;
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("plot")
+        .to_string();
+    let tmp = path.with_file_name(format!("{stem}.partial.png"));
+    {
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
+        draw(&root)?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e:?}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, path)
+        .map_err(|e| anyhow!("renaming {} to {}: {e}", tmp.display(), path.display()))
+}
+
+/// Writes every plot for `t` into `dir`; returns their manifest lines (pass
+/// them to [`crate::reduce::write::write_dir`]).
+pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
+    std::fs::create_dir_all(dir).map_err(|e| anyhow!("creating {}: {e}", dir.display()))?;
+    let mut out = Vec::new();
+    let mut entry = |file: String, description: String, units: &str| {
+        out.push(ManifestEntry {
+            file,
+            description,
+            units: units.into(),
+        })
+    };
+    range_ratio_heatmap(t, RatioRef::Lp, &dir.join("range_ratio_lp.png"))?;
+    entry(
+        "range_ratio_lp.png".into(),
+        "heatmap of r_i vs the LP range (Eq 3.4): time x muscle".into(),
+        "time s; colour = ratio 0..1",
+    );
+    range_ratio_heatmap(t, RatioRef::Box, &dir.join("range_ratio_box.png"))?;
+    entry(
+        "range_ratio_box.png".into(),
+        "heatmap of r_i vs the allowed box (Eq 5.7): time x muscle".into(),
+        "time s; colour = ratio 0..1",
+    );
+    distance_heatmap(t, &dir.join("distance_hist.png"))?;
+    entry(
+        "distance_hist.png".into(),
+        "histogram of ||a_k - a_act||_2 (Eq 3.5) per frame: time x distance".into(),
+        "time s; distance in activation units; colour = draws per bin",
+    );
+    for j in t.joint_names() {
+        let file = joint_file_name(&j).replace(".csv", ".png");
+        joint_force_band(t, &j, &dir.join(&file))?;
+        entry(
+            file,
+            format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with measured, J_act and J_met forces"),
+            "time s; force in body weights",
+        );
+    }
+    Ok(out)
+}

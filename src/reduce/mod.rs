@@ -1,0 +1,34 @@
+//! Sample reducers (OpenSim-Analysis style): [`SampleSink`]s that turn the
+//! draws of a frame into the statistics of science.md §5, merge exactly
+//! across chains, shards and processes, and finish into [`Tables`].
+//!
+//! - [`FrameContext`] + [`ReduceConfig`]: everything fixed before sampling
+//!   (LP range, box, J_act, joint maps, histogram edges, checkpoints).
+//! - [`FrameReducer`]: one per (frame, chain); range (Eq 3.4, 5.7), distance
+//!   histogram (Eq 3.5), joint force per joint, Met_close / J_met,
+//!   sample-size checkpoints. [`Reduction`] holds one per frame.
+//! - [`fit_metrics`]: RMSE and R² (Eq 5.5–5.6) of any trajectory.
+//! - [`write`]: CSV/JSON text and `write_dir` (the only IO here).
+//!
+//! **Invariant:** merging is exact and order-free: counts are integers,
+//! ranges are min/max, sums are fixed-point ([`FixedSum`]), J_met ties break
+//! by `(chain_idx, step)`, and every histogram edge comes from the context
+//! and config only. So `finish()` of merged shards `==` that of one reducer.
+//!
+//! [`SampleSink`]: musclespace_samplers::SampleSink
+
+mod context;
+mod fit;
+mod frame;
+mod hist;
+mod summary;
+pub mod write;
+
+pub use context::{DistanceBins, ForceBins, FrameContext, JointMap, ReduceConfig, ReduceError};
+pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
+pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};
+pub use hist::{FixedSum, Histogram};
+pub use summary::{
+    CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict, Reduction,
+    Tables,
+};

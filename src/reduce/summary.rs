@@ -1,0 +1,347 @@
+//! Finished tables ([`FrameSummary`] per frame, [`Tables`] per run) and the
+//! per-run container of reducers, [`Reduction`].
+
+use super::context::{FrameContext, ReduceConfig, ReduceError};
+use super::fit::{fit_metrics, FitMetrics};
+use super::frame::FrameReducer;
+use super::hist::Histogram;
+use musclespace_samplers::SampleSink;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// Joint-force statistics of one joint at one frame (N).
+#[derive(Clone, Debug, PartialEq)]
+pub struct JointSummary {
+    pub name: String,
+    /// Draws.
+    pub n: u64,
+    pub min_n: f64,
+    pub max_n: f64,
+    /// From the fixed-point sums (resolution 2^-24 N).
+    pub mean_n: f64,
+    pub sd_n: f64,
+    /// At [`super::QUANTILES`], from the histogram: within one bin width.
+    pub quantiles_n: [f64; 5],
+    /// Histogram of ‖F_j‖ in N (edges: `ForceBins` × body weight).
+    pub hist: Histogram,
+    /// ‖F_j(a_act)‖, N.
+    pub j_act_n: f64,
+}
+
+/// The draw closest to the measured force.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JMet {
+    pub chain_idx: usize,
+    pub step: u64,
+    /// Its ‖F_j‖, N.
+    pub force_n: f64,
+    /// The full draw (`n_cols` values).
+    pub sample: Vec<f64>,
+}
+
+/// Met_close and J_met of one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetSummary {
+    pub joint: String,
+    pub measured_n: f64,
+    /// Fraction of `measured_n`.
+    pub tolerance: f64,
+    /// Draws with `|‖F_j‖ − F_meas| ≤ tolerance · F_meas`; 0 = empty frame.
+    pub count: u64,
+    /// r_i of Met_close vs the box (Eq 5.7); NaN if empty.
+    pub ratio_box: Vec<f64>,
+    /// r_i of Met_close vs the LP range (Eq 3.4); NaN if empty.
+    pub ratio_lp: Vec<f64>,
+    /// `None` only without draws.
+    pub j_met: Option<JMet>,
+}
+
+/// r_i (Eq 3.4) of one sample-size prefix.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointSummary {
+    /// Checkpoint N (draws per frame).
+    pub n: u64,
+    /// Draws per chain in the prefix, `ceil(N / C)`.
+    pub per_chain: u64,
+    /// Draws actually in the prefix.
+    pub n_draws: u64,
+    /// Every one of the `C` chains reached `per_chain` draws.
+    pub complete: bool,
+    pub ratio_lp: Vec<f64>,
+}
+
+/// Everything reported for one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameSummary {
+    pub frame_idx: usize,
+    pub time_s: f64,
+    pub body_weight_n: f64,
+    pub n_draws: u64,
+    /// Sampled per-muscle min / max activation (NaN without draws).
+    pub sampled_min: Vec<f64>,
+    pub sampled_max: Vec<f64>,
+    /// r_i vs the LP range (Eq 3.4) and vs the box (Eq 5.7).
+    pub ratio_lp: Vec<f64>,
+    pub ratio_box: Vec<f64>,
+    /// Histogram of d_k = ‖a_k − a_act‖₂ (Eq 3.5).
+    pub distance: Histogram,
+    pub joints: Vec<JointSummary>,
+    /// `None` without a measured force or without joints.
+    pub met: Option<MetSummary>,
+    pub convergence: Vec<CheckpointSummary>,
+}
+
+/// Whether a muscle's r_i still moved between the last two checkpoints.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MuscleVerdict {
+    pub muscle: String,
+    /// max over frames (with both checkpoints complete) of |Δr_i|; NaN if none.
+    pub max_change: f64,
+    /// Frame index where it occurs.
+    pub frame_idx: Option<usize>,
+    /// `max_change > threshold`.
+    pub still_changing: bool,
+}
+
+/// The finished tables of a run (or shard), frames sorted by index.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tables {
+    pub muscle_names: Vec<String>,
+    pub reserve_names: Vec<String>,
+    pub frames: Vec<FrameSummary>,
+    pub checkpoints: Vec<u64>,
+    pub convergence_threshold: f64,
+    /// Empty with fewer than two checkpoints.
+    pub verdicts: Vec<MuscleVerdict>,
+}
+
+impl Tables {
+    /// Times of the frames, s.
+    pub fn times(&self) -> Vec<f64> {
+        self.frames.iter().map(|f| f.time_s).collect()
+    }
+
+    /// Measured force per frame, N (NaN where absent).
+    pub fn measured_n(&self) -> Vec<f64> {
+        self.frames
+            .iter()
+            .map(|f| f.met.as_ref().map_or(f64::NAN, |m| m.measured_n))
+            .collect()
+    }
+
+    /// Name of the joint Met_close uses (from the first frame with one).
+    pub fn met_joint(&self) -> Option<&str> {
+        self.frames
+            .iter()
+            .find_map(|f| f.met.as_ref().map(|m| m.joint.as_str()))
+    }
+
+    /// Names of all joints, in first-seen order.
+    pub fn joint_names(&self) -> Vec<String> {
+        let mut v: Vec<String> = Vec::new();
+        for j in self.frames.iter().flat_map(|f| &f.joints) {
+            if !v.contains(&j.name) {
+                v.push(j.name.clone());
+            }
+        }
+        v
+    }
+
+    /// ‖F_j(a_act)‖ per frame of joint `joint`, N (NaN where absent).
+    pub fn j_act_n(&self, joint: &str) -> Vec<f64> {
+        self.frames
+            .iter()
+            .map(|f| {
+                f.joints
+                    .iter()
+                    .find(|j| j.name == joint)
+                    .map_or(f64::NAN, |j| j.j_act_n)
+            })
+            .collect()
+    }
+
+    /// J_met's ‖F_j‖ per frame, N (NaN where absent).
+    pub fn j_met_n(&self) -> Vec<f64> {
+        self.frames
+            .iter()
+            .map(|f| {
+                f.met
+                    .as_ref()
+                    .and_then(|m| m.j_met.as_ref())
+                    .map_or(f64::NAN, |j| j.force_n)
+            })
+            .collect()
+    }
+
+    /// RMSE (BW) and R² vs the measured force (Eq 5.5–5.6) of J_act, J_met
+    /// and each `supplied` (name, per-frame force in N) trajectory, over the
+    /// frames where both are present. Each value is converted to BW with its
+    /// frame's body weight.
+    pub fn fit_metrics(&self, supplied: &[(String, Vec<f64>)]) -> Vec<(String, FitMetrics)> {
+        let bw: Vec<f64> = self.frames.iter().map(|f| f.body_weight_n).collect();
+        let to_bw = |v: &[f64]| -> Vec<f64> { v.iter().zip(&bw).map(|(x, b)| x / b).collect() };
+        let meas = to_bw(&self.measured_n());
+        let mut out = Vec::new();
+        if let Some(j) = self.met_joint() {
+            out.push(("J_act".to_string(), to_bw(&self.j_act_n(j))));
+            out.push(("J_met".to_string(), to_bw(&self.j_met_n())));
+        }
+        for (name, v) in supplied {
+            assert_eq!(v.len(), self.frames.len(), "trajectory '{name}' length");
+            out.push((name.clone(), to_bw(v)));
+        }
+        out.into_iter()
+            .map(|(n, p)| (n, fit_metrics(&p, &meas)))
+            .collect()
+    }
+}
+
+/// The reducers of a run or shard, one [`FrameReducer`] per frame. Also a
+/// [`SampleSink`] itself (dispatching on `frame_idx`), for single-threaded
+/// use and tests.
+#[derive(Clone, Debug)]
+pub struct Reduction {
+    cfg: Arc<ReduceConfig>,
+    frames: BTreeMap<usize, FrameReducer>,
+}
+
+impl Reduction {
+    /// Empty reducers for `contexts` (distinct frame indices, equal muscle
+    /// names).
+    pub fn new(
+        cfg: ReduceConfig,
+        contexts: impl IntoIterator<Item = FrameContext>,
+    ) -> Result<Self, ReduceError> {
+        cfg.validate()?;
+        let cfg = Arc::new(cfg);
+        let mut frames = BTreeMap::new();
+        let mut names: Option<Vec<String>> = None;
+        for ctx in contexts {
+            ctx.validate(&cfg)?;
+            let err = |what: String| ReduceError::Context {
+                frame_idx: ctx.frame_idx,
+                what,
+            };
+            match &names {
+                None => names = Some(ctx.muscle_names.clone()),
+                Some(n) if *n != ctx.muscle_names => {
+                    return Err(err("muscle names differ from the first frame's".into()))
+                }
+                _ => {}
+            }
+            if frames.contains_key(&ctx.frame_idx) {
+                return Err(err("duplicate frame index".into()));
+            }
+            let idx = ctx.frame_idx;
+            frames.insert(
+                idx,
+                FrameReducer::new_unchecked(Arc::new(ctx), cfg.clone()),
+            );
+        }
+        Ok(Reduction { cfg, frames })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &Arc<ReduceConfig> {
+        &self.cfg
+    }
+
+    /// A fresh, empty reducer for `frame_idx` (one per chain, to be
+    /// [`Reduction::add`]ed back); `None` for an unknown frame.
+    pub fn sink(&self, frame_idx: usize) -> Option<FrameReducer> {
+        self.frames
+            .get(&frame_idx)
+            .map(|r| FrameReducer::new_unchecked(r.context().clone(), self.cfg.clone()))
+    }
+
+    /// Merges a frame reducer in (adds its frame if new).
+    #[track_caller]
+    pub fn add(&mut self, r: &FrameReducer) {
+        let idx = r.context().frame_idx;
+        match self.frames.get_mut(&idx) {
+            Some(mine) => mine.merge(r),
+            None => {
+                self.frames.insert(idx, r.clone());
+            }
+        }
+    }
+
+    /// Merges another shard's reducers (frames split, chains split, or both).
+    #[track_caller]
+    pub fn merge(&mut self, other: &Reduction) {
+        assert!(*self.cfg == *other.cfg, "merging reductions with different configs");
+        for r in other.frames.values() {
+            self.add(r);
+        }
+    }
+
+    /// The finished tables.
+    pub fn finish(&self) -> Tables {
+        let frames: Vec<FrameSummary> = self.frames.values().map(|r| r.finish()).collect();
+        let first = self.frames.values().next().map(|r| r.context().clone());
+        let muscle_names = first
+            .as_ref()
+            .map_or_else(Vec::new, |c| c.muscle_names.clone());
+        let reserve_names = first.map_or_else(Vec::new, |c| c.reserve_names.clone());
+        let verdicts = verdicts(&muscle_names, &frames, self.cfg.convergence_threshold);
+        Tables {
+            muscle_names,
+            reserve_names,
+            frames,
+            checkpoints: self.cfg.checkpoints.clone(),
+            convergence_threshold: self.cfg.convergence_threshold,
+            verdicts,
+        }
+    }
+}
+
+fn verdicts(names: &[String], frames: &[FrameSummary], threshold: f64) -> Vec<MuscleVerdict> {
+    let mut out = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        let mut best: Option<(f64, usize)> = None;
+        for f in frames {
+            let k = f.convergence.len();
+            if k < 2 {
+                continue;
+            }
+            let (a, b) = (&f.convergence[k - 2], &f.convergence[k - 1]);
+            if !(a.complete && b.complete) {
+                continue;
+            }
+            let d = (b.ratio_lp[i] - a.ratio_lp[i]).abs();
+            if best.is_none_or(|(bd, _)| d > bd) {
+                best = Some((d, f.frame_idx));
+            }
+        }
+        if frames.iter().all(|f| f.convergence.len() < 2) {
+            return Vec::new();
+        }
+        out.push(MuscleVerdict {
+            muscle: name.clone(),
+            max_change: best.map_or(f64::NAN, |b| b.0),
+            frame_idx: best.map(|b| b.1),
+            still_changing: best.is_some_and(|b| b.0 > threshold),
+        });
+    }
+    out
+}
+
+impl SampleSink for Reduction {
+    type Error = std::convert::Infallible;
+
+    /// Panics for a frame without a context.
+    #[track_caller]
+    fn batch(
+        &mut self,
+        frame_idx: usize,
+        chain_idx: usize,
+        first_step: u64,
+        samples: &[f64],
+    ) -> Result<bool, Self::Error> {
+        let r = self
+            .frames
+            .get_mut(&frame_idx)
+            .unwrap_or_else(|| panic!("no reducer context for frame {frame_idx}"));
+        r.batch(frame_idx, chain_idx, first_step, samples)
+    }
+}

@@ -1,0 +1,1 @@
+"""OpenSim -> musclespace bundle exporter (see README.md)."""
