@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The test command (README, and .ci/run calls it): Rust tests, benches in test
+# mode, and the Python tests of the exporter and the MCAP reader snippet.
+set -euo pipefail
+cd "$(dirname "$0")"
+# The samplers crate must stay free of IO crates.
+if cargo tree -p musclespace-samplers -e normal -i mcap >/dev/null 2>&1; then
+  echo "samplers depends on mcap: forbidden (it must do no IO)"; exit 1
+fi
+python3 -m pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+cargo test --workspace --all-targets
+python3 -m pytest tests/tools -q -p no:cacheprovider
