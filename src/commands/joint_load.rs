@@ -151,7 +151,36 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
     for (s, j, p, bw, ch) in peaks(out, jo) {
         pk.push_str(&format!("{s},{j},{p:?},{bw:?},{ch:?}\n"));
     }
-    write_atomic(&dir.join("peak_contact_forces.csv"), pk.as_bytes())
+    write_atomic(&dir.join("peak_contact_forces.csv"), pk.as_bytes())?;
+    write_atomic(&dir.join("peak_contact_forces.md"), peaks_markdown(out, jo).as_bytes())
+}
+
+/// Table 4.3 layout: rows = solutions, columns = joints; peak ‖F_j‖ in BW
+/// and its change vs J_act (Eq 4.7).
+pub fn peaks_markdown(out: &SolveOutcome, jo: &JointLoadOutcome) -> String {
+    let rows = peaks(out, jo);
+    let mut s = String::from("| solution |");
+    for j in &jo.report_joints {
+        s.push_str(&format!(" {j} peak [BW] | {j} change |"));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---:|---:|".repeat(jo.report_joints.len()));
+    s.push('\n');
+    for sol in &jo.solutions {
+        s.push_str(&format!("| {} |", sol.label));
+        for j in &jo.report_joints {
+            let r = rows.iter().find(|r| r.0 == sol.label && &r.1 == j).expect("every pair");
+            let bold = sol.label == format!("j_f_{j}");
+            let ch = if sol.label == "j_act" { "–".to_string() } else { format!("{:+.1} %", r.4) };
+            if bold {
+                s.push_str(&format!(" **{:.2}** | **{ch}** |", r.3));
+            } else {
+                s.push_str(&format!(" {:.2} | {ch} |", r.3));
+            }
+        }
+        s.push('\n');
+    }
+    s
 }
 
 pub fn status_label(s: &LoadStatus) -> String {
