@@ -32,7 +32,12 @@ const CONFIGS: [(&str, Precision, Compression, u64); 6] = [
     ("f32_none", Precision::F32, Compression::None, 1 << 20),
     ("f32_lz4", Precision::F32, Compression::Lz4, 1 << 20),
     ("f32_zstd3", Precision::F32, Compression::Zstd(3), 1 << 20),
-    ("f32_zstd1_4mib", Precision::F32, Compression::Zstd(1), 4 << 20),
+    (
+        "f32_zstd1_4mib",
+        Precision::F32,
+        Compression::Zstd(1),
+        4 << 20,
+    ),
     ("f64_zstd1", Precision::F64, Compression::Zstd(1), 1 << 20),
 ];
 

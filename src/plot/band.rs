@@ -11,6 +11,8 @@ use std::path::Path;
 const W: u32 = 900;
 const H: u32 = 480;
 const BAR_W: u32 = 90;
+/// Draws above the histogram's last edge: one grey cell up to the maximum.
+const OVERFLOW: RGBColor = RGBColor(160, 160, 160);
 
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plot: {e:?}")
@@ -30,7 +32,8 @@ fn runs(times: &[f64], v: &[f64]) -> Vec<Vec<(f64, f64)>> {
     out
 }
 
-/// Band plot for `joint` (frames without it are left blank).
+/// Band plot for `joint` (frames without it are left blank). Draws above
+/// the histogram range are one grey cell from its last edge to the maximum.
 pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
     let times = t.times();
     let bw: Vec<f64> = t.frames.iter().map(|f| f.body_weight_n).collect();
@@ -104,6 +107,12 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
                                 viridis(c as f64 / scale).filled(),
                             )
                         })
+                        .chain((h.overflow() > 0).then(|| {
+                            Rectangle::new(
+                                [(a, h.max() / bwn), (b, j.max_n / bwn)],
+                                OVERFLOW.filled(),
+                            )
+                        }))
                 })
                 .collect();
             cells

@@ -52,7 +52,11 @@ pub(crate) fn viridis(v: f64) -> RGBColor {
         (170, 220, 50),
         (253, 231, 37),
     ];
-    let v = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let x = v * (STOPS.len() - 1) as f64;
     let k = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - k as f64;
@@ -116,6 +120,13 @@ where
         .disable_mesh()
         .disable_x_axis()
         .y_labels(6)
+        .y_label_formatter(&|v: &f64| {
+            if vmax >= 10.0 {
+                format!("{v:.0}")
+            } else {
+                format!("{v:.1}")
+            }
+        })
         .y_desc(desc)
         .label_style(("sans-serif", 12))
         .draw()
@@ -132,28 +143,29 @@ where
     Ok(())
 }
 
-/// Renders with `draw` into `path` via a temporary sibling and a rename.
+/// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
+/// (best deflate compression, adaptive filter; atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
     ensure_font()?;
-    let stem = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("plot")
-        .to_string();
-    let tmp = path.with_file_name(format!("{stem}.partial.png"));
+    let (w, h) = size;
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
         draw(&root)?;
-        root.present()
-            .map_err(|e| anyhow!("writing {}: {e:?}", tmp.display()))?;
+        root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
-    std::fs::rename(&tmp, path)
-        .map_err(|e| anyhow!("renaming {} to {}: {e}", tmp.display(), path.display()))
+    let mut png = Vec::new();
+    PngEncoder::new_with_quality(&mut png, CompressionType::Best, FilterType::Adaptive)
+        .write_image(&rgb, w, h, image::ColorType::Rgb8)
+        .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
+    crate::output::write_atomic(path, &png)
 }
 
 /// Writes every plot for `t` into `dir`; returns their manifest lines (pass

@@ -127,19 +127,72 @@ impl FrameContext {
     }
 
     /// Joint force `f0 + G · (a ∘ Fmax)` of joint `j` for muscle activations
-    /// `a` (length `n_muscles`), N.
+    /// `a` (length `n_muscles`), N. Same arithmetic as the reducers use.
     pub fn joint_force(&self, j: usize, a: &[f64]) -> [f64; 3] {
-        let jm = &self.joints[j];
-        let m = self.n_muscles;
-        let mut f = jm.f0;
-        for (r, fr) in f.iter_mut().enumerate() {
-            let g = &jm.g[r * m..(r + 1) * m];
-            for i in 0..m {
-                *fr += g[i] * (a[i] * self.max_force_n[i]);
-            }
-        }
-        f
+        joint_force_kernel(&self.joints[j].f0, &self.scaled_g(j), a)
     }
+
+    /// `G ∘ Fmax` (each row scaled by the muscles' Fmax), `3 × n_muscles`.
+    pub(crate) fn scaled_g(&self, j: usize) -> Vec<f64> {
+        let m = self.n_muscles;
+        self.joints[j]
+            .g
+            .iter()
+            .enumerate()
+            .map(|(k, g)| g * self.max_force_n[k % m])
+            .collect()
+    }
+}
+
+/// `Σ x_i y_i` in 4 interleaved partial sums (fixed order, so every caller
+/// rounds identically), combined as `(s0 + s1) + (s2 + s3)`.
+#[inline]
+pub(crate) fn dot4(x: &[f64], y: &[f64]) -> f64 {
+    assert_eq!(x.len(), y.len());
+    let mut s = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for l in 0..4 {
+            s[l] += a[l] * b[l];
+        }
+    }
+    for (l, (a, b)) in xr.iter().zip(yr).enumerate() {
+        s[l] += a * b;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// `Σ (x_i − y_i)²`, same lane order as [`dot4`].
+#[inline]
+pub(crate) fn sq_dist4(x: &[f64], y: &[f64]) -> f64 {
+    assert_eq!(x.len(), y.len());
+    let mut s = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for l in 0..4 {
+            let d = a[l] - b[l];
+            s[l] += d * d;
+        }
+    }
+    for (l, (a, b)) in xr.iter().zip(yr).enumerate() {
+        let d = a - b;
+        s[l] += d * d;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// `f0 + GS · a` with `gs = G ∘ Fmax` (`3 × m` row-major).
+#[inline]
+pub(crate) fn joint_force_kernel(f0: &[f64; 3], gs: &[f64], a: &[f64]) -> [f64; 3] {
+    let m = a.len();
+    assert_eq!(gs.len(), 3 * m);
+    [
+        f0[0] + dot4(&gs[..m], a),
+        f0[1] + dot4(&gs[m..2 * m], a),
+        f0[2] + dot4(&gs[2 * m..], a),
+    ]
 }
 
 /// Fixed edges `0, max/n_bins, …, max` of the distance histogram (Eq 3.5);
@@ -248,11 +301,15 @@ impl ReduceConfig {
         }
         let fb = self.force_bins;
         if !(fb.max_bw.is_finite() && fb.max_bw > 0.0 && fb.n_bins > 0) {
-            return bad(format!("force_bins {fb:?} must have max_bw > 0 and n_bins > 0"));
+            return bad(format!(
+                "force_bins {fb:?} must have max_bw > 0 and n_bins > 0"
+            ));
         }
         if let Some(db) = self.distance_bins {
             if !(db.max.is_finite() && db.max > 0.0 && db.n_bins > 0) {
-                return bad(format!("distance_bins {db:?} must have max > 0 and n_bins > 0"));
+                return bad(format!(
+                    "distance_bins {db:?} must have max > 0 and n_bins > 0"
+                ));
             }
         }
         Ok(())

@@ -10,7 +10,7 @@
 //! is the min/max over its segments, the full range over all segments. A draw
 //! costs one segment update.
 
-use super::context::{FrameContext, ReduceConfig, ReduceError};
+use super::context::{joint_force_kernel, sq_dist4, FrameContext, ReduceConfig, ReduceError};
 use super::hist::{FixedSum, Histogram};
 use super::summary::{CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary};
 use musclespace_samplers::SampleSink;
@@ -24,21 +24,23 @@ pub const ZERO_WIDTH: f64 = 1e-9;
 pub const QUANTILES: [f64; 5] = [0.05, 0.25, 0.50, 0.75, 0.95];
 
 #[derive(Clone, Debug)]
-struct JointAcc {
-    min_n: f64,
-    max_n: f64,
-    sums: FixedSum,
-    hist: Histogram,
+pub(super) struct JointAcc {
+    /// `G ∘ Fmax`, `3 × n_muscles`.
+    pub(super) gs: Vec<f64>,
+    pub(super) min_n: f64,
+    pub(super) max_n: f64,
+    pub(super) sums: FixedSum,
+    pub(super) hist: Histogram,
 }
 
 /// Best J_met candidate; ordered by `(err, chain_idx, step)`.
 #[derive(Clone, Debug)]
-struct Best {
-    err_n: f64,
-    chain_idx: usize,
-    step: u64,
-    force_n: f64,
-    sample: Vec<f64>,
+pub(super) struct Best {
+    pub(super) err_n: f64,
+    pub(super) chain_idx: usize,
+    pub(super) step: u64,
+    pub(super) force_n: f64,
+    pub(super) sample: Vec<f64>,
 }
 
 impl Best {
@@ -52,14 +54,14 @@ impl Best {
 }
 
 #[derive(Clone, Debug)]
-struct MetAcc {
-    joint_idx: usize,
-    measured_n: f64,
-    tol_n: f64,
-    count: u64,
-    min: Vec<f64>,
-    max: Vec<f64>,
-    best: Option<Best>,
+pub(super) struct MetAcc {
+    pub(super) joint_idx: usize,
+    pub(super) measured_n: f64,
+    pub(super) tol_n: f64,
+    pub(super) count: u64,
+    pub(super) min: Vec<f64>,
+    pub(super) max: Vec<f64>,
+    pub(super) best: Option<Best>,
 }
 
 /// All reducers of one frame. Build with [`FrameReducer::new`], feed with
@@ -67,15 +69,15 @@ struct MetAcc {
 /// [`FrameReducer::finish`].
 #[derive(Clone, Debug)]
 pub struct FrameReducer {
-    ctx: Arc<FrameContext>,
-    cfg: Arc<ReduceConfig>,
-    prefix: Vec<u64>,
-    seg_count: Vec<u64>,
-    seg_min: Vec<f64>,
-    seg_max: Vec<f64>,
-    dist: Histogram,
-    joints: Vec<JointAcc>,
-    met: Option<MetAcc>,
+    pub(super) ctx: Arc<FrameContext>,
+    pub(super) cfg: Arc<ReduceConfig>,
+    pub(super) prefix: Vec<u64>,
+    pub(super) seg_count: Vec<u64>,
+    pub(super) seg_min: Vec<f64>,
+    pub(super) seg_max: Vec<f64>,
+    pub(super) dist: Histogram,
+    pub(super) joints: Vec<JointAcc>,
+    pub(super) met: Option<MetAcc>,
 }
 
 impl FrameReducer {
@@ -97,7 +99,9 @@ impl FrameReducer {
         let joints = ctx
             .joints
             .iter()
-            .map(|_| JointAcc {
+            .enumerate()
+            .map(|(j, _)| JointAcc {
+                gs: ctx.scaled_g(j),
                 min_n: f64::INFINITY,
                 max_n: f64::NEG_INFINITY,
                 sums: FixedSum::default(),
@@ -149,16 +153,13 @@ impl FrameReducer {
             &mut self.seg_min[seg * m..(seg + 1) * m],
             &mut self.seg_max[seg * m..(seg + 1) * m],
         );
-        let mut d2 = 0.0;
-        for i in 0..m {
-            lo[i] = lo[i].min(a[i]);
-            hi[i] = hi[i].max(a[i]);
-            let e = a[i] - ctx.j_act[i];
-            d2 += e * e;
+        for ((l, h), &x) in lo.iter_mut().zip(hi.iter_mut()).zip(a) {
+            *l = l.min(x);
+            *h = h.max(x);
         }
-        self.dist.add(d2.sqrt());
+        self.dist.add(sq_dist4(a, &ctx.j_act).sqrt());
         for (j, acc) in self.joints.iter_mut().enumerate() {
-            let f = ctx.joint_force(j, a);
+            let f = joint_force_kernel(&ctx.joints[j].f0, &acc.gs, a);
             let norm = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
             acc.min_n = acc.min_n.min(norm);
             acc.max_n = acc.max_n.max(norm);
@@ -168,9 +169,9 @@ impl FrameReducer {
                 let err_n = (norm - met.measured_n).abs();
                 if err_n <= met.tol_n {
                     met.count += 1;
-                    for i in 0..m {
-                        met.min[i] = met.min[i].min(a[i]);
-                        met.max[i] = met.max[i].max(a[i]);
+                    for ((lo, hi), &x) in met.min.iter_mut().zip(&mut met.max).zip(a) {
+                        *lo = lo.min(x);
+                        *hi = hi.max(x);
                     }
                 }
                 let cand_better = match &met.best {
@@ -319,8 +320,16 @@ impl FrameReducer {
             time_s: ctx.time_s,
             body_weight_n: ctx.body_weight_n,
             n_draws,
-            sampled_min: if n_draws > 0 { smin } else { vec![f64::NAN; ctx.n_muscles] },
-            sampled_max: if n_draws > 0 { smax } else { vec![f64::NAN; ctx.n_muscles] },
+            sampled_min: if n_draws > 0 {
+                smin
+            } else {
+                vec![f64::NAN; ctx.n_muscles]
+            },
+            sampled_max: if n_draws > 0 {
+                smax
+            } else {
+                vec![f64::NAN; ctx.n_muscles]
+            },
             ratio_lp,
             ratio_box,
             distance: self.dist.clone(),

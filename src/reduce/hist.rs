@@ -7,15 +7,18 @@
 /// negative).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Histogram {
-    max: f64,
-    counts: Vec<u64>,
-    overflow: u64,
+    pub(super) max: f64,
+    pub(super) counts: Vec<u64>,
+    pub(super) overflow: u64,
 }
 
 impl Histogram {
     /// Empty histogram on `[0, max)` with `n_bins` bins.
     pub fn new(max: f64, n_bins: usize) -> Self {
-        assert!(max > 0.0 && max.is_finite() && n_bins > 0, "bad histogram edges");
+        assert!(
+            max > 0.0 && max.is_finite() && n_bins > 0,
+            "bad histogram edges"
+        );
         Histogram {
             max,
             counts: vec![0; n_bins],
@@ -107,9 +110,9 @@ impl Histogram {
 /// values neither overflows.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct FixedSum {
-    n: u64,
-    sum: i128,
-    sum_sq: i128,
+    pub(super) n: u64,
+    pub(super) sum: i128,
+    pub(super) sum_sq: i128,
 }
 
 const SUM_SCALE: f64 = (1u64 << 24) as f64;

@@ -8,7 +8,9 @@
 //!   histogram (Eq 3.5), joint force per joint, Met_close / J_met,
 //!   sample-size checkpoints. [`Reduction`] holds one per frame.
 //! - [`fit_metrics`]: RMSE and R² (Eq 5.5–5.6) of any trajectory.
-//! - [`write`]: CSV/JSON text and `write_dir` (the only IO here).
+//! - [`mod@write`]: CSV/JSON text and `write_dir` (the only IO here).
+//! - [`Reduction::state_json`] / [`Reduction::from_state_json`]: exact
+//!   accumulator state, to merge reducers of other processes.
 //!
 //! **Invariant:** merging is exact and order-free: counts are integers,
 //! ranges are min/max, sums are fixed-point ([`FixedSum`]), J_met ties break
@@ -21,6 +23,7 @@ mod context;
 mod fit;
 mod frame;
 mod hist;
+mod state;
 mod summary;
 pub mod write;
 
@@ -28,6 +31,7 @@ pub use context::{DistanceBins, ForceBins, FrameContext, JointMap, ReduceConfig,
 pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
 pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};
 pub use hist::{FixedSum, Histogram};
+pub use state::STATE_SCHEMA_VERSION;
 pub use summary::{
     CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict, Reduction,
     Tables,

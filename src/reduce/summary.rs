@@ -233,12 +233,14 @@ impl Reduction {
                 return Err(err("duplicate frame index".into()));
             }
             let idx = ctx.frame_idx;
-            frames.insert(
-                idx,
-                FrameReducer::new_unchecked(Arc::new(ctx), cfg.clone()),
-            );
+            frames.insert(idx, FrameReducer::new_unchecked(Arc::new(ctx), cfg.clone()));
         }
         Ok(Reduction { cfg, frames })
+    }
+
+    /// The frame reducers, by frame index.
+    pub fn frames(&self) -> impl Iterator<Item = &FrameReducer> {
+        self.frames.values()
     }
 
     /// The config.
@@ -269,7 +271,10 @@ impl Reduction {
     /// Merges another shard's reducers (frames split, chains split, or both).
     #[track_caller]
     pub fn merge(&mut self, other: &Reduction) {
-        assert!(*self.cfg == *other.cfg, "merging reductions with different configs");
+        assert!(
+            *self.cfg == *other.cfg,
+            "merging reductions with different configs"
+        );
         for r in other.frames.values() {
             self.add(r);
         }

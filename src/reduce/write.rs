@@ -109,7 +109,9 @@ pub fn distance_hist_csv(t: &Tables) -> String {
 
 /// Per frame statistics of ‖F_j‖ for `joint`, in N and BW.
 pub fn joint_force_csv(t: &Tables, joint: &str) -> String {
-    let stats = ["min", "max", "mean", "sd", "q05", "q25", "q50", "q75", "q95", "j_act"];
+    let stats = [
+        "min", "max", "mean", "sd", "q05", "q25", "q50", "q75", "q95", "j_act",
+    ];
     let mut s = String::from("time,frame,n,overflow");
     for unit in ["n", "bw"] {
         for st in stats {
@@ -125,7 +127,14 @@ pub fn joint_force_csv(t: &Tables, joint: &str) -> String {
         v.extend_from_slice(&j.quantiles_n);
         v.push(j.j_act_n);
         let bw: Vec<f64> = v.iter().map(|x| x / f.body_weight_n).collect();
-        let _ = write!(s, "{:?},{},{},{}", f.time_s, f.frame_idx, j.n, j.hist.overflow());
+        let _ = write!(
+            s,
+            "{:?},{},{},{}",
+            f.time_s,
+            f.frame_idx,
+            j.n,
+            j.hist.overflow()
+        );
         for x in v.iter().chain(&bw) {
             let _ = write!(s, ",{x:?}");
         }
@@ -171,7 +180,11 @@ pub fn j_met_csv(t: &Tables) -> String {
     }
     s.push('\n');
     for f in &t.frames {
-        let Some((m, j)) = f.met.as_ref().and_then(|m| m.j_met.as_ref().map(|j| (m, j))) else {
+        let Some((m, j)) = f
+            .met
+            .as_ref()
+            .and_then(|m| m.j_met.as_ref().map(|j| (m, j)))
+        else {
             continue;
         };
         let _ = write!(
@@ -364,6 +377,9 @@ pub fn write_dir(
         entries.push(f.entry.clone());
     }
     entries.extend_from_slice(also);
-    crate::output::write_atomic(&dir.join("manifest.json"), manifest_json(&entries).as_bytes())?;
+    crate::output::write_atomic(
+        &dir.join("manifest.json"),
+        manifest_json(&entries).as_bytes(),
+    )?;
     Ok(entries)
 }

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context};
-use mcap::records::{op, ChunkIndex, Record};
+use mcap::records::{op, ChunkHeader, ChunkIndex, Record};
 use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
 use super::format::{decode_run_metadata, decode_samples};
@@ -23,6 +23,29 @@ use super::{
 
 /// Opcode + u64 length that precede every record body.
 const RECORD_PREFIX: u64 = 9;
+/// Largest uncompressed chunk accepted. mcap reserves a chunk's claimed
+/// size up front, so a corrupt size must be refused before decoding; the
+/// writer caps a batch at [`super::writer::MAX_BATCH_BYTES`], well below.
+const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
+
+/// Checks a chunk header's sizes, then iterates its records (decompressing
+/// and CRC-checking on the way).
+fn chunk_records<'a>(
+    header: ChunkHeader,
+    data: &'a [u8],
+) -> anyhow::Result<mcap::read::ChunkReader<'a>> {
+    ensure!(
+        header.uncompressed_size <= MAX_CHUNK_UNCOMPRESSED,
+        "chunk claims {} uncompressed bytes (limit {MAX_CHUNK_UNCOMPRESSED})",
+        header.uncompressed_size
+    );
+    ensure!(
+        header.compressed_size == data.len() as u64
+            && (!header.compression.is_empty() || header.uncompressed_size == data.len() as u64),
+        "chunk sizes disagree with its data"
+    );
+    Ok(mcap::read::ChunkReader::new(header, data)?)
+}
 
 /// An open sample file. See [`SampleReader::open`] for which files open.
 pub struct SampleReader {
@@ -205,7 +228,7 @@ impl SampleReader {
         let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, &body)? else {
             bail!("chunk index points at a record that is not a chunk");
         };
-        for record in mcap::read::ChunkReader::new(header, &data)? {
+        for record in chunk_records(header, &data)? {
             if let Record::Message { header, data } = record? {
                 if header.channel_id == channel && log_time.is_none_or(|t| header.log_time == t) {
                     f(&data)?;
@@ -457,7 +480,7 @@ fn scan_record(
         Record::Chunk { header, data } => {
             let mut contents = BTreeSet::new();
             let mut new_channels = Vec::new();
-            for record in mcap::read::ChunkReader::new(header.clone(), &data)? {
+            for record in chunk_records(header.clone(), &data)? {
                 match record? {
                     Record::Channel(c) => new_channels.push((c.id, (c.topic, c.message_encoding))),
                     Record::Message { header, .. } => {

@@ -63,6 +63,10 @@ pub struct SampleWriter {
     buf: Vec<u8>,
 }
 
+/// Largest encoded batch (header + payload); readers refuse chunks over
+/// 1 GiB, so split bigger batches (this is ~2.9e5 rows at m = 92, f64).
+pub(crate) const MAX_BATCH_BYTES: usize = 256 << 20;
+
 /// `<path>.partial`: where a writer writes until `finish()`.
 pub fn partial_path(path: &Path) -> PathBuf {
     let mut name = path.as_os_str().to_owned();
@@ -226,7 +230,7 @@ impl SampleWriter {
     ) -> anyhow::Result<()> {
         let n_cols = self.n_cols;
         ensure!(
-            !samples.is_empty() && samples.len() % n_cols == 0,
+            !samples.is_empty() && samples.len().is_multiple_of(n_cols),
             "batch of {} values is not a positive multiple of {n_cols} actuators",
             samples.len()
         );
@@ -239,9 +243,10 @@ impl SampleWriter {
             "chain_idx {chain_idx} exceeds u32"
         );
         let n_rows = samples.len() / n_cols;
+        let bytes = samples.len() * self.precision.width();
         ensure!(
-            n_rows <= u32::MAX as usize,
-            "batch of {n_rows} rows exceeds u32"
+            bytes <= MAX_BATCH_BYTES,
+            "batch of {bytes} bytes exceeds {MAX_BATCH_BYTES}; split it"
         );
         encode_samples(
             &mut self.buf,

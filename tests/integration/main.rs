@@ -6,6 +6,7 @@ mod cli;
 mod closed_form;
 mod configs;
 mod fixtures;
+mod joint_load;
 mod reduce;
 mod sampling;
 mod solve_fixtures;

@@ -5,8 +5,8 @@
 use musclespace::plot;
 use musclespace::reduce::write::{self, RatioRef};
 use musclespace::reduce::{
-    fit_metrics, r_squared, rmse, DistanceBins, FrameContext, FrameReducer, JointMap,
-    ReduceConfig, Reduction, Tables,
+    fit_metrics, r_squared, rmse, DistanceBins, FrameContext, FrameReducer, JointMap, ReduceConfig,
+    Reduction, Tables,
 };
 use musclespace_samplers::{splitmix64, SampleSink};
 use std::sync::Arc;
@@ -159,9 +159,14 @@ fn joint_force_is_f0_plus_g_times_muscle_force() {
     assert!((f.joints[1].min_n - norm3([0.0, -950.0, 20.0])).abs() < 1e-9);
 }
 
+/// (frame, chain, draws).
+type Draws = Vec<(usize, usize, Vec<f64>)>;
+
 /// Everything of a 3-frame, 3-chain run, fed to one reducer.
-fn full_run(seed: u64) -> (Vec<FrameContext>, Vec<(usize, usize, Vec<f64>)>) {
-    let contexts: Vec<_> = (0..3).map(|f| ctx3(f, Some(1500.0 + 100.0 * f as f64))).collect();
+fn full_run(seed: u64) -> (Vec<FrameContext>, Draws) {
+    let contexts: Vec<_> = (0..3)
+        .map(|f| ctx3(f, Some(1500.0 + 100.0 * f as f64)))
+        .collect();
     let mut data = Vec::new();
     for f in 0..3 {
         for c in 0..3 {
@@ -189,7 +194,10 @@ fn merged_shards_equal_one_reducer_exactly() {
         feed(&mut one, *f, *c, d, 64);
     }
     let want = one.finish();
-    assert!(want.frames.iter().all(|f| f.met.as_ref().unwrap().count > 0));
+    assert!(want
+        .frames
+        .iter()
+        .all(|f| f.met.as_ref().unwrap().count > 0));
 
     // Split by frames: {0, 2} and {1}, merged both ways.
     let mut a = Reduction::new(cfg.clone(), [contexts[0].clone(), contexts[2].clone()]).unwrap();
@@ -215,6 +223,10 @@ fn merged_shards_equal_one_reducer_exactly() {
         let shard = if *c == 1 { &mut s1 } else { &mut s0 };
         shard.add(&sink);
     }
+    // Shard 0 goes through another "process": saved state, loaded back.
+    let json = s0.state_json();
+    let s0 = Reduction::from_state_json(cfg.clone(), contexts.clone(), &json).unwrap();
+    assert_eq!(s0.state_json(), json);
     s1.merge(&s0);
     let got = s1.finish();
     assert_eq!(got, want);
@@ -282,7 +294,10 @@ fn met_close_and_j_met_on_a_constructed_trajectory() {
     assert_eq!(m0.count, 3);
     assert!((m0.ratio_box[0] - 0.03).abs() < 1e-12);
     let j0 = m0.j_met.as_ref().unwrap();
-    assert_eq!((j0.chain_idx, j0.step, j0.sample.clone()), (0, 3, vec![0.5]));
+    assert_eq!(
+        (j0.chain_idx, j0.step, j0.sample.clone()),
+        (0, 3, vec![0.5])
+    );
 
     let m1 = t.frames[1].met.as_ref().unwrap();
     assert_eq!(m1.count, 0);
@@ -360,7 +375,10 @@ fn convergence_checkpoints_are_per_chain_prefixes() {
             assert!(c.complete);
             assert!((c.ratio_lp[0] - r).abs() < 1e-15, "{c:?}");
         }
-        assert_eq!(conv.iter().map(|c| c.per_chain).collect::<Vec<_>>(), [2, 3, 5]);
+        assert_eq!(
+            conv.iter().map(|c| c.per_chain).collect::<Vec<_>>(),
+            [2, 3, 5]
+        );
         assert_eq!(t.frames[0].ratio_lp[0], 1.0);
         // 0.2 → 0.8 between the last two checkpoints: still changing.
         assert!(t.verdicts[0].still_changing);
@@ -380,7 +398,10 @@ fn bad_config_and_context_are_errors() {
     let mut ctx = ctx3(4, None);
     ctx.j_act.pop();
     let e = Reduction::new(ReduceConfig::new(1), [ctx]).unwrap_err();
-    assert!(e.to_string().contains("frame 4") && e.to_string().contains("j_act"), "{e}");
+    assert!(
+        e.to_string().contains("frame 4") && e.to_string().contains("j_act"),
+        "{e}"
+    );
     let cfg = ReduceConfig {
         met_joint: Some("ankle".into()),
         ..ReduceConfig::new(1)
@@ -388,15 +409,13 @@ fn bad_config_and_context_are_errors() {
     assert!(Reduction::new(cfg, [ctx3(0, Some(1.0))]).is_err());
 }
 
-/// A gait-like synthetic run: `n_frames` frames, 8 muscles, 2 chains.
-fn gait_tables(seed: u64, n_frames: usize) -> Tables {
-    let m = 8;
+/// A gait-like synthetic run: `n_frames` frames, `m` muscles, 2 chains of
+/// `n` draws.
+fn gait_tables(seed: u64, n_frames: usize, m: usize, n: usize) -> Tables {
     let contexts: Vec<FrameContext> = (0..n_frames)
         .map(|f| {
             let ph = f as f64 / n_frames as f64 * std::f64::consts::TAU;
-            let j_act: Vec<f64> = (0..m)
-                .map(|i| 0.3 + 0.2 * (ph + i as f64).sin())
-                .collect();
+            let j_act: Vec<f64> = (0..m).map(|i| 0.3 + 0.2 * (ph + i as f64).sin()).collect();
             FrameContext {
                 frame_idx: f,
                 time_s: 0.01 * f as f64,
@@ -414,7 +433,7 @@ fn gait_tables(seed: u64, n_frames: usize) -> Tables {
                     name: "knee_r".into(),
                     f0: [0.0, -600.0 * (1.0 + ph.sin()), 0.0],
                     g: (0..3 * m)
-                        .map(|k| if k / m == 1 { -0.6 } else { 0.02 })
+                        .map(|k| if k / m == 1 { -4.8 } else { 0.16 } / m as f64)
                         .collect(),
                 }],
                 body_weight_n: 700.0,
@@ -427,7 +446,7 @@ fn gait_tables(seed: u64, n_frames: usize) -> Tables {
             max: 0.6,
             n_bins: 60,
         }),
-        checkpoints: vec![500, 2000],
+        checkpoints: vec![n as u64 / 2, 2 * n as u64],
         ..ReduceConfig::new(2)
     };
     let mut red = Reduction::new(cfg, contexts.clone()).unwrap();
@@ -435,7 +454,7 @@ fn gait_tables(seed: u64, n_frames: usize) -> Tables {
         for c in 0..2 {
             let s = seed ^ ((ctx.frame_idx as u64) << 20) ^ c;
             // Mean of two uniforms: a bell-shaped spread inside the box.
-            let rows: Vec<f64> = (0..1500 * m)
+            let rows: Vec<f64> = (0..n * m)
                 .map(|k| {
                     let i = k % m;
                     let u = 0.5 * (unif(s, 2 * k as u64) + unif(s, 2 * k as u64 + 1));
@@ -456,7 +475,7 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
     let root = keep.map_or_else(|| tmp.path().to_path_buf(), Into::into);
     let mut bytes = Vec::new();
     for (k, seed) in [1u64, 2].into_iter().enumerate() {
-        let t = gait_tables(seed, 40);
+        let t = gait_tables(seed, 40, 8, 1500);
         let dir = root.join(format!("run{k}"));
         let plots = plot::write_plots(&t, &dir).unwrap();
         let files = write::output_files(&t, &[]);
@@ -485,7 +504,10 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
             "distance_hist.png",
             "joint_force_knee_r.png",
         ] {
-            assert!(listed.iter().any(|e| e["file"] == want), "{want} not listed");
+            assert!(
+                listed.iter().any(|e| e["file"] == want),
+                "{want} not listed"
+            );
         }
         let mut run = Vec::new();
         for p in &plots {
@@ -509,5 +531,12 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
     }
     for (a, b) in bytes[0].iter().zip(&bytes[1]) {
         assert_ne!(a, b, "plots of different data are identical");
+    }
+    // Thesis size (92 muscles, 100 frames) stays small.
+    let t = gait_tables(3, 100, 92, 200);
+    let dir = root.join("large");
+    for p in plot::write_plots(&t, &dir).unwrap() {
+        let n = std::fs::metadata(dir.join(&p.file)).unwrap().len();
+        assert!(n < 150_000, "{}: {n} bytes", p.file);
     }
 }

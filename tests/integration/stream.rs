@@ -52,7 +52,12 @@ fn reference(frame_idx: usize, rng: &mut SplitMix) -> FrameReference {
     FrameReference {
         frame_idx,
         time_s: 0.01 * frame_idx as f64 + 0.1,
-        status: if frame_idx % 2 == 0 { "optimal" } else { "infeasible" }.into(),
+        status: if frame_idx.is_multiple_of(2) {
+            "optimal"
+        } else {
+            "infeasible"
+        }
+        .into(),
         status_json: r#"{"iterations": 12}"#.into(),
         j_act: v(rng),
         range_min: v(rng),
@@ -175,7 +180,10 @@ fn check_round_trip(precision: Precision, compression: Compression) {
     assert_eq!(r.metadata(), &meta(precision, &FRAMES));
     assert_eq!(r.frames(), FRAMES.to_vec());
     for &f in &FRAMES {
-        assert_eq!(r.frame_batches(f).unwrap(), expected_frame(&p, f, precision));
+        assert_eq!(
+            r.frame_batches(f).unwrap(),
+            expected_frame(&p, f, precision)
+        );
     }
     assert!(r.frame_batches(4).unwrap().is_empty());
     let refs = r.references().unwrap();
@@ -286,7 +294,10 @@ fn stream_cut_files_recover_a_prefix_or_fail_clearly() {
             Err(e) => {
                 let msg = format!("{e:#}");
                 assert!(msg.contains(&format!("cut-{cut}.mcap")), "{msg}");
-                assert_eq!(last_n, 0, "cut at {cut} failed after a shorter one opened: {msg}");
+                assert_eq!(
+                    last_n, 0,
+                    "cut at {cut} failed after a shorter one opened: {msg}"
+                );
             }
         }
     }
@@ -308,7 +319,9 @@ fn stream_flipped_bytes_give_errors_not_wrong_data() {
         let bad_path = dir.path().join(format!("bad-{at}.mcap"));
         std::fs::write(&bad_path, &bad).unwrap();
         // Open may fail; if it opens, each frame is right or an error.
-        let Ok(r) = SampleReader::open(&bad_path) else { continue };
+        let Ok(r) = SampleReader::open(&bad_path) else {
+            continue;
+        };
         for f in r.frames() {
             if let Ok(got) = r.frame_batches(f) {
                 // A flipped log_time can move a batch between frames, so
@@ -350,11 +363,19 @@ fn stream_dropped_writer_is_indexed_but_not_complete() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("samples.mcap");
     let p = plan(&FRAMES, 2, 2, 8);
-    drop(write_prefix(&path, &p, &small_chunks(Precision::F64), &FRAMES));
+    drop(write_prefix(
+        &path,
+        &p,
+        &small_chunks(Precision::F64),
+        &FRAMES,
+    ));
     let r = SampleReader::open(&path).unwrap();
     assert!(!r.is_complete());
     assert_eq!(r.recovery_note(), None);
-    assert_eq!(r.frame_batches(5).unwrap(), expected_frame(&p, 5, Precision::F64));
+    assert_eq!(
+        r.frame_batches(5).unwrap(),
+        expected_frame(&p, 5, Precision::F64)
+    );
 }
 
 #[test]
@@ -367,7 +388,10 @@ fn stream_bad_files_and_calls_are_clear_errors() {
     let garbage = dir.path().join("garbage.mcap");
     std::fs::write(&garbage, b"definitely not an mcap file").unwrap();
     let err = format!("{:#}", SampleReader::open(&garbage).err().unwrap());
-    assert!(err.contains("garbage.mcap") && err.contains("MCAP"), "{err}");
+    assert!(
+        err.contains("garbage.mcap") && err.contains("MCAP"),
+        "{err}"
+    );
 
     let foreign = dir.path().join("foreign.mcap");
     let mut w = mcap::Writer::new(std::fs::File::create(&foreign).unwrap()).unwrap();
@@ -428,7 +452,8 @@ fn stream_python_reader_matches() {
         let frames = json["frames"].as_object().unwrap();
         assert_eq!(frames.len(), FRAMES.len());
         for &f in &FRAMES {
-            let rows: Vec<Vec<f64>> = serde_json::from_value(frames[&f.to_string()].clone()).unwrap();
+            let rows: Vec<Vec<f64>> =
+                serde_json::from_value(frames[&f.to_string()].clone()).unwrap();
             let want: Vec<f64> = expected_frame(&p, f, precision)
                 .into_iter()
                 .flat_map(|b| b.samples)
