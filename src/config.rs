@@ -26,6 +26,86 @@ pub struct Config {
     pub solver: SolverConfig,
     pub sampling: Option<SamplingConfig>,
     pub joint_load: Option<JointLoadConfig>,
+    #[serde(default)]
+    pub reduce: ReduceTomlConfig,
+    #[serde(default)]
+    pub output: OutputConfig,
+}
+
+/// Reductions of the samples (online during `run`, or `musclespace reduce`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReduceTomlConfig {
+    /// Joints whose contact force is reduced (default: every joint of the
+    /// inputs' reaction maps that a selected muscle crosses).
+    pub joints: Option<Vec<String>>,
+    /// Measured joint force for Met_close, J_met, RMSE/R².
+    pub measured: Option<PathBuf>,
+    #[serde(default = "newton")]
+    pub measured_unit: crate::inputs::measured::ForceUnit,
+    /// Joint the measured force belongs to (default: the first reduced joint).
+    pub met_joint: Option<String>,
+    #[serde(default = "met_tolerance")]
+    pub met_tolerance: f64,
+    /// Sample sizes N for the convergence table (prefixes of the run).
+    pub checkpoints: Option<Vec<u64>>,
+    #[serde(default = "convergence_threshold")]
+    pub convergence_threshold: f64,
+    /// Joint-force histogram: upper edge (BW) and bins, fixed before sampling.
+    #[serde(default = "force_max_bw")]
+    pub force_max_bw: f64,
+    #[serde(default = "force_bins")]
+    pub force_bins: usize,
+}
+
+impl Default for ReduceTomlConfig {
+    fn default() -> Self {
+        ReduceTomlConfig {
+            joints: None,
+            measured: None,
+            measured_unit: newton(),
+            met_joint: None,
+            met_tolerance: met_tolerance(),
+            checkpoints: None,
+            convergence_threshold: convergence_threshold(),
+            force_max_bw: force_max_bw(),
+            force_bins: force_bins(),
+        }
+    }
+}
+
+fn met_tolerance() -> f64 {
+    0.05
+}
+fn convergence_threshold() -> f64 {
+    0.01
+}
+fn force_max_bw() -> f64 {
+    10.0
+}
+fn force_bins() -> usize {
+    500
+}
+
+/// What `run` stores.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Write `samples.mcap`; false: reductions only (online).
+    #[serde(default = "yes")]
+    pub store_samples: bool,
+    #[serde(default)]
+    pub precision: crate::stream::Precision,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig { store_samples: true, precision: Default::default() }
+    }
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Joint-load solutions (J_Fj, J_Fmatch) and contact forces.
@@ -272,6 +352,8 @@ pub enum ConfigError {
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {
     pub config: Config,
+    /// The config text as read (stored with the samples).
+    pub text: String,
     pub path: PathBuf,
     pub base_dir: PathBuf,
 }
@@ -305,6 +387,7 @@ impl LoadedConfig {
         })?;
         let lc = LoadedConfig {
             config,
+            text: text.to_string(),
             path: path.to_path_buf(),
             base_dir: base_dir.to_path_buf(),
         };

@@ -15,6 +15,8 @@ use musclespace_samplers::{
     chebyshev_centre, resolve_start, run_tasks, Basis, ChainConfig, ChainReport, DiagnosticsSink,
     FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize, Task, Walk,
 };
+use crate::reduce::{FrameReducer, Reduction};
+use crate::stream::SampleWriter;
 use std::path::Path;
 
 /// What happened to one frame's sampling.
@@ -110,32 +112,46 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
     })
 }
 
-/// Per-chain sink of a run: diagnostics now; stream writers and reducers hook in here.
+/// Per-chain sink of a run: diagnostics, the online reducers, and (when
+/// samples are stored) the chain's batches until the group is written in
+/// (frame, chain) order. Memory is bounded by one frame group.
 pub struct RunSink {
     pub diag: DiagnosticsSink,
+    pub reducer: Option<FrameReducer>,
+    pub batches: Option<Vec<(u64, Vec<f64>)>>,
 }
 
 impl SampleSink for RunSink {
     type Error = std::convert::Infallible;
-    fn batch(
-        &mut self,
-        f: usize,
-        c: usize,
-        first_step: u64,
-        samples: &[f64],
-    ) -> Result<bool, Self::Error> {
-        self.diag.batch(f, c, first_step, samples)
+    fn batch(&mut self, f: usize, c: usize, first_step: u64, samples: &[f64]) -> Result<bool, Self::Error> {
+        self.diag.batch(f, c, first_step, samples)?;
+        if let Some(r) = &mut self.reducer {
+            r.batch(f, c, first_step, samples)?;
+        }
+        if let Some(b) = &mut self.batches {
+            b.push((first_step, samples.to_vec()));
+        }
+        Ok(true)
     }
 }
 
+/// Where a run's samples go besides the diagnostics.
+pub struct RunTargets<'a> {
+    pub reduction: Option<&'a mut Reduction>,
+    pub writer: Option<&'a mut SampleWriter>,
+}
+
+/// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
-    let Some(s) = lc.config.sampling.clone() else {
-        bail!(
-            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
-            lc.path.display()
-        );
-    };
     let solved = solve::solve(lc, ProgressMode::None)?;
+    sample(lc, solved, progress, RunTargets { reduction: None, writer: None })
+}
+
+/// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
+pub fn sample(lc: &LoadedConfig, solved: SolveOutcome, progress: ProgressMode, mut targets: RunTargets) -> Result<RunOutcome> {
+    let Some(s) = lc.config.sampling.clone() else {
+        bail!("{}: `run` needs a [sampling] table (see `musclespace config template`)", lc.path.display());
+    };
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let group = (2 * rayon::current_num_threads()).max(1);
@@ -173,11 +189,25 @@ pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
                 })
                 .collect();
             let cfg = ChainConfig::new(walk_of(&s), n, s.thin, s.burn_in);
-            outputs.extend(run_tasks(&tasks, &cfg, s.seed, |_, _| RunSink {
+            let reduction = targets.reduction.as_deref();
+            let store = targets.writer.is_some();
+            outputs.extend(run_tasks(&tasks, &cfg, s.seed, |f, _| RunSink {
                 diag: DiagnosticsSink::new(m),
+                reducer: reduction.and_then(|r| r.sink(f)),
+                batches: store.then(Vec::new),
             }));
         }
         outputs.sort_by_key(|o| (o.frame_idx, o.chain_idx));
+        for o in &outputs {
+            if let (Some(red), Some(r)) = (targets.reduction.as_deref_mut(), &o.sink.reducer) {
+                red.add(r);
+            }
+            if let (Some(w), Some(b)) = (targets.writer.as_deref_mut(), &o.sink.batches) {
+                for (first, rows) in b {
+                    w.write_batch(o.frame_idx, o.chain_idx, *first, rows)?;
+                }
+            }
+        }
         for (pk, k) in prepared.iter().zip(&ks) {
             let f = solved.spec.frames[*k];
             frames.push(match pk {

@@ -19,6 +19,7 @@
 
 mod format;
 mod reader;
+mod scan;
 mod writer;
 
 use std::collections::BTreeMap;

@@ -1,0 +1,130 @@
+//! Reductions of a run's samples: the per-frame contexts built from the
+//! solve (online, during `run`) and the finished tables and plots.
+
+use crate::commands::solve::SolveOutcome;
+use crate::config::{LoadedConfig, ReduceTomlConfig};
+use crate::inputs::measured::Measured;
+use crate::joint_load::G_BW;
+use crate::reduce::{ForceBins, FrameContext, JointMap, ReduceConfig, Reduction, Tables};
+use anyhow::{bail, Result};
+use std::path::Path;
+
+/// The reduce settings for `n_chains` chains per frame.
+pub fn reduce_config(rc: &ReduceTomlConfig, met_joint: Option<String>, n_chains: usize) -> ReduceConfig {
+    let mut c = ReduceConfig::new(n_chains);
+    if let Some(cp) = &rc.checkpoints {
+        c.checkpoints = cp.clone();
+    }
+    c.met_tolerance = rc.met_tolerance;
+    c.convergence_threshold = rc.convergence_threshold;
+    c.force_bins = ForceBins { max_bw: rc.force_max_bw, n_bins: rc.force_bins };
+    c.met_joint = met_joint;
+    c
+}
+
+/// Joints to reduce: configured, or every joint a selected muscle crosses.
+pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec<String>> {
+    let Some(maps) = &out.inputs.joints else {
+        if rc.joints.as_ref().is_some_and(|j| !j.is_empty()) {
+            bail!("config key 'reduce.joints': the inputs have no joint-reaction maps");
+        }
+        return Ok(Vec::new());
+    };
+    if let Some(list) = &rc.joints {
+        for (i, j) in list.iter().enumerate() {
+            if !maps.names.contains(j) {
+                bail!("config key 'reduce.joints[{i}]': unknown joint '{j}' (the inputs have {})", maps.names.join(", "));
+            }
+        }
+        return Ok(list.clone());
+    }
+    let (nj, m_all) = (maps.names.len(), out.inputs.n_muscles());
+    Ok((0..nj)
+        .filter(|&j| {
+            out.spec.frames.iter().any(|&f| {
+                out.spec.muscle_idx.iter().any(|&mi| (0..3).any(|r| maps.g[((f * nj + j) * 6 + r) * m_all + mi] != 0.0))
+            })
+        })
+        .map(|j| maps.names[j].clone())
+        .collect())
+}
+
+/// Per-frame contexts of the frames in `sampled` (indices into the spec's frames).
+pub fn contexts(
+    out: &SolveOutcome,
+    lc: &LoadedConfig,
+    sampled: &[usize],
+) -> Result<(Vec<FrameContext>, Option<String>)> {
+    let rc = &lc.config.reduce;
+    let (inputs, spec) = (&out.inputs, &out.spec);
+    let joints = joints_to_reduce(out, rc)?;
+    let bw = inputs.body_mass_kg.map(|m| m * G_BW);
+    let measured = match &rc.measured {
+        Some(p) => Some(Measured::read(&lc.resolve(p), rc.measured_unit, bw)?),
+        None => None,
+    };
+    let met_joint = match (&rc.met_joint, &measured) {
+        (Some(j), _) if !joints.contains(j) => bail!("config key 'reduce.met_joint': '{j}' is not among the reduced joints"),
+        (Some(j), _) => Some(j.clone()),
+        (None, Some(_)) => Some(joints.first().cloned().ok_or_else(|| anyhow::anyhow!("reduce.measured needs joint-reaction maps"))?),
+        (None, None) => None,
+    };
+    let Some(bw) = bw.or((joints.is_empty()).then_some(1.0)) else {
+        bail!("joint forces in BW need the body mass: set inputs.body_mass_kg");
+    };
+    let m = spec.n_muscles();
+    let ctx = sampled
+        .iter()
+        .map(|&k| {
+            let s = &out.solutions[k];
+            let f = spec.frames[k];
+            let maps: Vec<JointMap> = joints
+                .iter()
+                .map(|name| {
+                    let jm = inputs.joints.as_ref().expect("joints imply maps");
+                    let (nj, m_all) = (jm.names.len(), inputs.n_muscles());
+                    let j = jm.names.iter().position(|n| n == name).expect("checked");
+                    let base = (f * nj + j) * 6;
+                    let mut g = vec![0.0; 3 * m];
+                    for r in 0..3 {
+                        for (c, &mi) in spec.muscle_idx.iter().enumerate() {
+                            g[r * m + c] = jm.g[(base + r) * m_all + mi];
+                        }
+                    }
+                    JointMap { name: name.clone(), f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]], g }
+                })
+                .collect();
+            FrameContext {
+                frame_idx: f,
+                time_s: s.time_s,
+                n_muscles: m,
+                n_cols: spec.n_actuators(),
+                muscle_names: spec.muscle_names.clone(),
+                reserve_names: spec.reserves.iter().map(|r| r.name.clone()).collect(),
+                j_act: s.activation[..m].to_vec(),
+                range_min: s.range_min.clone(),
+                range_max: s.range_max.clone(),
+                box_lo: s.lo[..m].to_vec(),
+                box_hi: s.hi[..m].to_vec(),
+                max_force_n: spec.max_force_n[..m].to_vec(),
+                joints: maps,
+                body_weight_n: bw,
+                measured_force_n: measured.as_ref().and_then(|ms| ms.at(s.time_s)),
+            }
+        })
+        .collect();
+    Ok((ctx, met_joint))
+}
+
+pub fn new_reduction(out: &SolveOutcome, lc: &LoadedConfig, sampled: &[usize], n_chains: usize) -> Result<Reduction> {
+    let (ctx, met_joint) = contexts(out, lc, sampled)?;
+    Ok(Reduction::new(reduce_config(&lc.config.reduce, met_joint, n_chains), ctx)?)
+}
+
+/// Writes the tables, plots and manifest of a finished reduction into `dir`.
+pub fn write_tables(t: &Tables, dir: &Path) -> Result<()> {
+    let files = crate::reduce::write::output_files(t, &[]);
+    let plots = crate::plot::write_plots(t, dir)?;
+    crate::reduce::write::write_dir(dir, &files, &plots)?;
+    Ok(())
+}
