@@ -80,6 +80,7 @@ fn meta(m: usize, precision: Precision) -> RunMetadata {
         frame_times_s: vec![0.0],
         units: Default::default(),
         precision,
+        extra: Default::default(),
     }
 }
 

@@ -47,6 +47,22 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Reduces stored samples (one or more shards of one run) to tables and plots.
+    Reduce {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Measured joint force (CSV `time,force` or .sto) for Met_close, J_met, RMSE/R².
+        #[arg(long)]
+        measured: Option<PathBuf>,
+        /// Joint of the measured force (default: the run's first reduced joint).
+        #[arg(long)]
+        joint: Option<String>,
+        /// Unit of the measured force.
+        #[arg(long, default_value = "N", value_parser = ["N", "BW"])]
+        measured_unit: String,
+    },
     /// `run` on the built-in example (gait10dof18musc walking).
     Example {
         #[arg(long, default_value = "out/example")]
@@ -132,6 +148,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| default_out(&config));
             solve_and_write(&lc, &out, cli.progress)
         }
+        Command::Reduce { files, out, measured, joint, measured_unit } => {
+            use musclespace::commands::reduce::{reduce_files, write_tables, MeasuredArg};
+            use musclespace::inputs::measured::ForceUnit;
+            let m = measured.map(|path| MeasuredArg {
+                path,
+                unit: if measured_unit == "BW" { ForceUnit::BodyWeight } else { ForceUnit::Newton },
+                joint,
+            });
+            let (tables, notes) = reduce_files(&files, m.as_ref())?;
+            for n in notes {
+                eprintln!("warning: {n}");
+            }
+            write_tables(&tables, &out)?;
+            println!("reduced {} frames from {} file(s); tables, plots and manifest.json in {}", tables.frames.len(), files.len(), out.display());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Example { out } => run_and_write(
             &example_config()?,
             &out,
@@ -179,10 +211,9 @@ fn run_and_write(
         Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()?
-            .install(|| musclespace::commands::run::run(lc, progress))?,
-        _ => musclespace::commands::run::run(lc, progress)?,
+            .install(|| musclespace::commands::run::run_to_dir(lc, out, progress))?,
+        _ => musclespace::commands::run::run_to_dir(lc, out, progress)?,
     };
-    musclespace::commands::run::write(&outcome, lc, out)?;
     for line in musclespace::commands::run::frame_lines(&outcome) {
         println!("{line}");
     }

@@ -35,3 +35,6 @@ pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
 pub use walk::{StepSize, Walk};
+
+/// This crate's version (recorded in sample files).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -128,3 +128,97 @@ pub fn write_tables(t: &Tables, dir: &Path) -> Result<()> {
     crate::reduce::write::write_dir(dir, &files, &plots)?;
     Ok(())
 }
+
+/// A measured force given on the command line of `reduce`.
+pub struct MeasuredArg {
+    pub path: std::path::PathBuf,
+    pub unit: crate::inputs::measured::ForceUnit,
+    pub joint: Option<String>,
+}
+
+/// Offline reduction of one or more sample files (shards of one campaign
+/// merge exactly). Returns the tables and notes for the user (partial files).
+pub fn reduce_files(paths: &[std::path::PathBuf], measured: Option<&MeasuredArg>) -> Result<(Tables, Vec<String>)> {
+    use crate::stream::SampleReader;
+    let mut notes = Vec::new();
+    let mut readers = Vec::new();
+    for p in paths {
+        let r = SampleReader::open(p)?;
+        if !r.is_complete() {
+            notes.push(format!(
+                "{} is incomplete (a killed run): reducing its complete chunks only{}",
+                r.path().display(),
+                r.recovery_note().map(|n| format!(" ({n})")).unwrap_or_default()
+            ));
+        }
+        readers.push(r);
+    }
+    let Some(first) = readers.first() else { bail!("no sample file given") };
+    let extra = |r: &SampleReader, key: &str| -> Result<String> {
+        r.metadata().extra.get(key).cloned().ok_or_else(|| {
+            anyhow::anyhow!("{}: no '{key}' record; it was not written by `musclespace run`", r.path().display())
+        })
+    };
+    let mut cfg: ReduceConfig = serde_json::from_str(&extra(first, "reduce_config")?)?;
+    let mut contexts: std::collections::BTreeMap<usize, FrameContext> = Default::default();
+    for r in &readers {
+        if r.metadata().inputs_hash != first.metadata().inputs_hash {
+            bail!(
+                "{} and {} sampled different problems (inputs hash {} vs {})",
+                first.path().display(),
+                r.path().display(),
+                first.metadata().inputs_hash,
+                r.metadata().inputs_hash
+            );
+        }
+        let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
+        if c != cfg {
+            bail!("{}: reduce settings differ from {}", r.path().display(), first.path().display());
+        }
+        let ctx: Vec<FrameContext> = serde_json::from_str(&extra(r, "reduce_contexts")?)?;
+        for c in ctx {
+            contexts.entry(c.frame_idx).or_insert(c);
+        }
+    }
+    if let Some(m) = measured {
+        let bw = contexts.values().next().map(|c| c.body_weight_n);
+        let meas = Measured::read(&m.path, m.unit, bw)?;
+        for c in contexts.values_mut() {
+            c.measured_force_n = meas.at(c.time_s);
+        }
+        let joints: Vec<String> = contexts.values().next().map(|c| c.joints.iter().map(|j| j.name.clone()).collect()).unwrap_or_default();
+        cfg.met_joint = match &m.joint {
+            Some(j) if !joints.contains(j) => bail!("--joint {j}: the samples' joints are {}", joints.join(", ")),
+            Some(j) => Some(j.clone()),
+            None => cfg.met_joint.clone().or_else(|| joints.first().cloned()),
+        };
+        if cfg.met_joint.is_none() {
+            bail!("--measured needs joint-reaction maps in the run");
+        }
+    }
+    let mut reduction = Reduction::new(cfg, contexts.into_values())?;
+    for r in &readers {
+        for f in r.frames() {
+            let batches = r.frame_batches(f)?;
+            let mut chain = None;
+            let mut sink = None;
+            for b in batches {
+                if chain != Some(b.chain_idx) {
+                    if let Some(s) = sink.take() {
+                        reduction.add(&s);
+                    }
+                    chain = Some(b.chain_idx);
+                    sink = reduction.sink(f);
+                }
+                if let Some(s) = sink.as_mut() {
+                    use musclespace_samplers::SampleSink;
+                    let _ = s.batch(f, b.chain_idx, b.first_step, &b.samples);
+                }
+            }
+            if let Some(s) = sink.take() {
+                reduction.add(&s);
+            }
+        }
+    }
+    Ok((reduction.finish(), notes))
+}

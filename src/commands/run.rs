@@ -16,7 +16,7 @@ use musclespace_samplers::{
     FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize, Task, Walk,
 };
 use crate::reduce::{FrameReducer, Reduction};
-use crate::stream::SampleWriter;
+use crate::stream::{FrameReference, Precision, RunMetadata, SampleWriter, WriterOptions};
 use std::path::Path;
 
 /// What happened to one frame's sampling.
@@ -119,6 +119,7 @@ pub struct RunSink {
     pub diag: DiagnosticsSink,
     pub reducer: Option<FrameReducer>,
     pub batches: Option<Vec<(u64, Vec<f64>)>>,
+    pub round_f32: bool,
 }
 
 impl SampleSink for RunSink {
@@ -126,7 +127,12 @@ impl SampleSink for RunSink {
     fn batch(&mut self, f: usize, c: usize, first_step: u64, samples: &[f64]) -> Result<bool, Self::Error> {
         self.diag.batch(f, c, first_step, samples)?;
         if let Some(r) = &mut self.reducer {
-            r.batch(f, c, first_step, samples)?;
+            if self.round_f32 {
+                let rounded: Vec<f64> = samples.iter().map(|&v| v as f32 as f64).collect();
+                r.batch(f, c, first_step, &rounded)?;
+            } else {
+                r.batch(f, c, first_step, samples)?;
+            }
         }
         if let Some(b) = &mut self.batches {
             b.push((first_step, samples.to_vec()));
@@ -139,12 +145,15 @@ impl SampleSink for RunSink {
 pub struct RunTargets<'a> {
     pub reduction: Option<&'a mut Reduction>,
     pub writer: Option<&'a mut SampleWriter>,
+    /// Reducers see the samples at the stored precision, so that reducing
+    /// the file later gives identical results.
+    pub precision: Precision,
 }
 
 /// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
     let solved = solve::solve(lc, ProgressMode::None)?;
-    sample(lc, solved, progress, RunTargets { reduction: None, writer: None })
+    sample(lc, solved, progress, RunTargets { reduction: None, writer: None, precision: Precision::F64 })
 }
 
 /// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
@@ -195,6 +204,7 @@ pub fn sample(lc: &LoadedConfig, solved: SolveOutcome, progress: ProgressMode, m
                 diag: DiagnosticsSink::new(m),
                 reducer: reduction.and_then(|r| r.sink(f)),
                 batches: store.then(Vec::new),
+                round_f32: targets.precision == Precision::F32,
             }));
         }
         outputs.sort_by_key(|o| (o.frame_idx, o.chain_idx));
@@ -305,4 +315,104 @@ pub fn write(out: &RunOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
         &dir.join("diagnostics.csv"),
         diagnostics_csv(out).as_bytes(),
     )
+}
+
+/// FNV-1a over the problem every chain sees (names, times, A, b, bounds):
+/// two files with the same hash sampled the same polytopes.
+pub fn inputs_hash(solved: &SolveOutcome) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for n in solved.spec.actuator_names().iter().chain(&solved.spec.coord_names) {
+        eat(n.as_bytes());
+        eat(&[0]);
+    }
+    for (k, sol) in solved.solutions.iter().enumerate() {
+        let fd = solved.spec.frame(&solved.inputs, k);
+        for v in std::iter::once(&sol.time_s).chain(&fd.a).chain(&fd.b).chain(&sol.lo).chain(&sol.hi) {
+            eat(&v.to_le_bytes());
+        }
+    }
+    format!("fnv1a64:{h:016x}")
+}
+
+/// `run` with everything a run directory holds: solve outputs, diagnostics,
+/// `samples.mcap` (unless `output.store_samples = false`) and the online
+/// reductions in `reduced/` (tables, plots, manifest).
+pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
+    let Some(s) = lc.config.sampling.clone() else {
+        bail!("{}: `run` needs a [sampling] table (see `musclespace config template`)", lc.path.display());
+    };
+    let solved = solve::solve(lc, ProgressMode::None)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let sampled: Vec<usize> =
+        (0..solved.solutions.len()).filter(|&k| solved.solutions[k].status == FrameStatus::Optimal).collect();
+    let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, lc, &sampled)?;
+    let rcfg = crate::commands::reduce::reduce_config(&lc.config.reduce, met_joint, s.chains_per_frame as usize);
+    let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
+    let precision = lc.config.output.precision;
+    let mut writer = if lc.config.output.store_samples {
+        let spec = &solved.spec;
+        let meta = RunMetadata {
+            schema_version: crate::stream::SCHEMA_VERSION,
+            config_toml: lc.text.clone(),
+            seed: s.seed,
+            crate_versions: [
+                ("musclespace".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ("musclespace-samplers".to_string(), musclespace_samplers::VERSION.to_string()),
+            ]
+            .into(),
+            inputs_hash: inputs_hash(&solved),
+            actuator_names: spec.actuator_names(),
+            n_muscles: spec.n_muscles(),
+            coordinate_names: spec.coord_names.clone(),
+            frame_indices: spec.frames.clone(),
+            frame_times_s: solved.solutions.iter().map(|x| x.time_s).collect(),
+            units: [
+                ("activation".to_string(), "1 (force / max isometric force; reserves: control)".to_string()),
+                ("time".to_string(), "s".to_string()),
+            ]
+            .into(),
+            precision,
+            extra: [
+                ("reduce_contexts".to_string(), serde_json::to_string(&contexts)?),
+                ("reduce_config".to_string(), serde_json::to_string(&rcfg)?),
+            ]
+            .into(),
+        };
+        let opts = WriterOptions { precision, ..Default::default() };
+        let mut w = SampleWriter::create(&dir.join("samples.mcap"), &meta, &opts)?;
+        for (k, sol) in solved.solutions.iter().enumerate() {
+            w.write_reference(&FrameReference {
+                frame_idx: spec.frames[k],
+                time_s: sol.time_s,
+                status: solve::status_name(&sol.status).to_string(),
+                status_json: serde_json::to_string(&sol.status)?,
+                j_act: sol.activation.clone(),
+                range_min: sol.range_min.clone(),
+                range_max: sol.range_max.clone(),
+                lo: sol.lo.clone(),
+                hi: sol.hi.clone(),
+            })?;
+        }
+        Some(w)
+    } else {
+        None
+    };
+    let out = sample(
+        lc,
+        solved,
+        progress,
+        RunTargets { reduction: Some(&mut reduction), writer: writer.as_mut(), precision },
+    )?;
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    write(&out, lc, dir)?;
+    crate::commands::reduce::write_tables(&reduction.finish(), &dir.join("reduced"))?;
+    Ok(out)
 }

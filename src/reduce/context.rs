@@ -7,7 +7,7 @@
 
 /// Affine joint-contact map of one joint at one frame (science.md §3):
 /// `F_j = f0 + G · (a ∘ Fmax)`, a 3-vector in N.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct JointMap {
     /// Joint name (used in file names and headers).
     pub name: String,
@@ -18,7 +18,7 @@ pub struct JointMap {
 }
 
 /// Per-frame inputs of the reducers.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrameContext {
     /// Frame index (as passed to [`musclespace_samplers::SampleSink::batch`]).
     pub frame_idx: usize,
@@ -197,7 +197,7 @@ pub(crate) fn joint_force_kernel(f0: &[f64; 3], gs: &[f64], a: &[f64]) -> [f64; 
 
 /// Fixed edges `0, max/n_bins, …, max` of the distance histogram (Eq 3.5);
 /// values `≥ max` go to an overflow bin.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DistanceBins {
     /// Upper edge of the last regular bin (activation units).
     pub max: f64,
@@ -226,7 +226,7 @@ impl DistanceBins {
 
 /// Fixed edges of the joint-force histogram in BW: `0 .. max_bw`, `n_bins`
 /// bins; values `≥ max_bw` go to an overflow bin.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ForceBins {
     /// Upper edge, BW.
     pub max_bw: f64,
@@ -246,7 +246,7 @@ impl Default for ForceBins {
 
 /// Run-wide reducer settings. Shards that are to be merged must use equal
 /// configs (and equal contexts per frame).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReduceConfig {
     /// Distance histogram edges; `None`: [`DistanceBins::default_for`] per frame.
     pub distance_bins: Option<DistanceBins>,

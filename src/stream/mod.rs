@@ -72,6 +72,10 @@ pub struct RunMetadata {
     /// Storage precision of the sample payloads; must equal
     /// [`WriterOptions::precision`].
     pub precision: Precision,
+    /// Extension records by name (JSON text), e.g. `"reduce_contexts"`: the
+    /// per-frame reducer contexts, so `musclespace reduce` needs only this file.
+    #[serde(default)]
+    pub extra: BTreeMap<String, String>,
 }
 
 /// Storage precision of sample values.

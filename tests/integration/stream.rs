@@ -41,6 +41,7 @@ fn meta(precision: Precision, frames: &[usize]) -> RunMetadata {
         frame_times_s: frames.iter().map(|&f| 0.01 * f as f64 + 0.1).collect(),
         units: BTreeMap::from([("activation".into(), "1".into())]),
         precision,
+        extra: Default::default(),
     }
 }
 
