@@ -100,7 +100,10 @@ pub struct OutputConfig {
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        OutputConfig { store_samples: true, precision: Default::default() }
+        OutputConfig {
+            store_samples: true,
+            precision: Default::default(),
+        }
     }
 }
 
@@ -465,7 +468,10 @@ impl LoadedConfig {
         }
         if let Some(j) = &c.joint_load {
             if j.measured.is_some() != j.match_joint.is_some() {
-                return Err(key("joint_load.match_joint", "set both 'measured' and 'match_joint', or neither".into()));
+                return Err(key(
+                    "joint_load.match_joint",
+                    "set both 'measured' and 'match_joint', or neither".into(),
+                ));
             }
         }
         if let Some(s) = &c.sampling {

@@ -15,7 +15,9 @@ use crate::inputs::Inputs;
 use crate::problem::{FrameData, ProblemSpec};
 use crate::solve::SolveOptions;
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
 
 /// Gravity used for body weight, as in the thesis (BW = mass · 9.81 N).
 pub const G_BW: f64 = 9.81;
@@ -36,7 +38,11 @@ impl JointMap {
         let k = x.len();
         let mut f = self.f0;
         for (r, fr) in f.iter_mut().enumerate() {
-            *fr += self.g[r * k..(r + 1) * k].iter().zip(x).map(|(g, x)| g * x).sum::<f64>();
+            *fr += self.g[r * k..(r + 1) * k]
+                .iter()
+                .zip(x)
+                .map(|(g, x)| g * x)
+                .sum::<f64>();
         }
         f
     }
@@ -63,8 +69,15 @@ pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> O
             g[r * na + c] = jm.g[(base + r) * m_all + mi] * inputs.muscles[mi].max_force_n;
         }
     }
-    let spans = (0..na).map(|c| (0..3).any(|r| g[r * na + c] != 0.0)).collect();
-    Some(JointMap { name: name.to_string(), f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]], g, spans })
+    let spans = (0..na)
+        .map(|c| (0..3).any(|r| g[r * na + c] != 0.0))
+        .collect();
+    Some(JointMap {
+        name: name.to_string(),
+        f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]],
+        g,
+        spans,
+    })
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -75,7 +88,9 @@ pub enum LoadStatus {
     /// J_act was not optimal, nothing to do.
     NoReference,
     /// J_Fmatch ended more than 1 % from the target.
-    TargetOutOfReach { achieved_n: f64 },
+    TargetOutOfReach {
+        achieved_n: f64,
+    },
     Failed(String),
 }
 
@@ -124,8 +139,14 @@ fn solve_qp_cone(
         if i > j {
             return 0.0;
         }
-        let d = if i == j && i < p_diag.len() { p_diag[i] } else { 0.0 };
-        d + p_dense.filter(|_| i < k && j < k).map_or(0.0, |pd| pd[i * k + j])
+        let d = if i == j && i < p_diag.len() {
+            p_diag[i]
+        } else {
+            0.0
+        };
+        d + p_dense
+            .filter(|_| i < k && j < k)
+            .map_or(0.0, |pd| pd[i * k + j])
     });
     let lo_rows: Vec<usize> = (0..k).filter(|&i| lo[i].is_finite()).collect();
     let hi_rows: Vec<usize> = (0..k).filter(|&i| hi[i].is_finite()).collect();
@@ -154,12 +175,16 @@ fn solve_qp_cone(
     let mut b = fd.b.clone();
     b.extend(lo_rows.iter().map(|&i| -lo[i]));
     b.extend(hi_rows.iter().map(|&i| hi[i]));
-    let mut cones = vec![SupportedConeT::ZeroConeT(n), SupportedConeT::NonnegativeConeT(nl + nh)];
+    let mut cones = vec![
+        SupportedConeT::ZeroConeT(n),
+        SupportedConeT::NonnegativeConeT(nl + nh),
+    ];
     if let Some(map) = cone {
         b.extend([0.0, map.f0[0], map.f0[1], map.f0[2]]);
         cones.push(SupportedConeT::SecondOrderConeT(4));
     }
-    let mut solver = DefaultSolver::new(&p, q, &a, &b, &cones, settings(opts)).map_err(|e| format!("setup: {e}"))?;
+    let mut solver = DefaultSolver::new(&p, q, &a, &b, &cones, settings(opts))
+        .map_err(|e| format!("setup: {e}"))?;
     solver.solve();
     match solver.solution.status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => {
@@ -175,7 +200,10 @@ fn solve_qp_cone(
 
 /// Weights of R(x): 1/m for actuators that do not span the joint.
 fn r_weights(map: &JointMap, n_muscles: usize) -> Vec<f64> {
-    map.spans.iter().map(|&s| if s { 0.0 } else { 1.0 / n_muscles as f64 }).collect()
+    map.spans
+        .iter()
+        .map(|&s| if s { 0.0 } else { 1.0 / n_muscles as f64 })
+        .collect()
 }
 
 pub const W1: f64 = 10.0;
@@ -208,7 +236,13 @@ pub fn j_f(
 /// Each step linearises ‖F(x)‖ at x_k and solves the convex QP
 /// w1·((F_exp − ‖F_k‖ − u_kᵀG'(x − x_k))/F_exp)² + w2·R(x) + ρ‖x − x_k‖²,
 /// with a proximal weight ρ that shrinks as the iterates settle.
-pub fn j_fmatch(spec: &ProblemSpec, fd: &FrameData, map: &JointMap, target_n: f64, opts: &SolveOptions) -> (Vec<f64>, LoadStatus) {
+pub fn j_fmatch(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    map: &JointMap,
+    target_n: f64,
+    opts: &SolveOptions,
+) -> (Vec<f64>, LoadStatus) {
     let k = fd.n_cols;
     let w = r_weights(map, spec.n_muscles());
     let mut x = vec![0.0; k];
@@ -223,7 +257,9 @@ pub fn j_fmatch(spec: &ProblemSpec, fd: &FrameData, map: &JointMap, target_n: f6
         let fm = norm3(f).max(1e-9);
         let u = [f[0] / fm, f[1] / fm, f[2] / fm];
         // c = u_kᵀG' (gradient of ‖F‖), residual e(x) = (F_exp − fm + cᵀx_k − cᵀx)/F_exp.
-        let c: Vec<f64> = (0..k).map(|i| (0..3).map(|r| u[r] * map.g[r * k + i]).sum()).collect();
+        let c: Vec<f64> = (0..k)
+            .map(|i| (0..3).map(|r| u[r] * map.g[r * k + i]).sum())
+            .collect();
         let e0 = (target_n - fm + c.iter().zip(&x).map(|(a, b)| a * b).sum::<f64>()) / target_n;
         let s = 2.0 * W1 / (target_n * target_n);
         let mut p = vec![0.0; k * k];
@@ -233,13 +269,19 @@ pub fn j_fmatch(spec: &ProblemSpec, fd: &FrameData, map: &JointMap, target_n: f6
             }
         }
         let p_diag: Vec<f64> = w.iter().map(|wi| 2.0 * W2 * wi + 2.0 * rho).collect();
-        let q: Vec<f64> = (0..k).map(|i| -2.0 * W1 * e0 * c[i] / target_n - 2.0 * rho * x[i]).collect();
+        let q: Vec<f64> = (0..k)
+            .map(|i| -2.0 * W1 * e0 * c[i] / target_n - 2.0 * rho * x[i])
+            .collect();
         let next = match solve_qp_cone(fd, &spec.lo, &spec.hi, &p_diag, Some(&p), &q, None, opts) {
             Ok(v) => v,
             Err(e) => return (x, LoadStatus::Failed(format!("J_Fmatch QP: {e}"))),
         };
         let obj = objective(&next);
-        let step = next.iter().zip(&x).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let step = next
+            .iter()
+            .zip(&x)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         x = next;
         if (last_obj - obj).abs() <= 1e-12 * last_obj.max(1.0) && step < 1e-7 {
             break;
@@ -253,7 +295,12 @@ pub fn j_fmatch(spec: &ProblemSpec, fd: &FrameData, map: &JointMap, target_n: f6
     }
     let achieved = map.magnitude(&x);
     if (achieved - target_n).abs() > 0.01 * target_n {
-        (x, LoadStatus::TargetOutOfReach { achieved_n: achieved })
+        (
+            x,
+            LoadStatus::TargetOutOfReach {
+                achieved_n: achieved,
+            },
+        )
     } else {
         (x, LoadStatus::Optimal)
     }

@@ -148,12 +148,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| default_out(&config));
             solve_and_write(&lc, &out, cli.progress)
         }
-        Command::Reduce { files, out, measured, joint, measured_unit } => {
+        Command::Reduce {
+            files,
+            out,
+            measured,
+            joint,
+            measured_unit,
+        } => {
             use musclespace::commands::reduce::{reduce_files, write_tables, MeasuredArg};
             use musclespace::inputs::measured::ForceUnit;
             let m = measured.map(|path| MeasuredArg {
                 path,
-                unit: if measured_unit == "BW" { ForceUnit::BodyWeight } else { ForceUnit::Newton },
+                unit: if measured_unit == "BW" {
+                    ForceUnit::BodyWeight
+                } else {
+                    ForceUnit::Newton
+                },
                 joint,
             });
             let (tables, notes) = reduce_files(&files, m.as_ref())?;
@@ -161,7 +171,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 eprintln!("warning: {n}");
             }
             write_tables(&tables, &out)?;
-            println!("reduced {} frames from {} file(s); tables, plots and manifest.json in {}", tables.frames.len(), files.len(), out.display());
+            println!(
+                "reduced {} frames from {} file(s); tables, plots and manifest.json in {}",
+                tables.frames.len(),
+                files.len(),
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Example { out } => run_and_write(

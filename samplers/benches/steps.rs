@@ -40,7 +40,11 @@ fn problem(n: usize, m: usize) -> FrameProblem {
 fn main() {
     // `cargo bench` passes --bench; under `cargo test` run a quick smoke pass.
     let full = std::env::args().any(|a| a == "--bench");
-    let (steps, reps) = if full { (1_000_000u64, 5) } else { (10_000u64, 1) };
+    let (steps, reps) = if full {
+        (1_000_000u64, 5)
+    } else {
+        (10_000u64, 1)
+    };
     let walks = [
         (
             "coordinate hit-and-run",

@@ -26,7 +26,12 @@ pub struct JointLoadOutcome {
     pub targets_n: Option<Vec<Option<f64>>>,
 }
 
-pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts: &SolveOptions) -> Result<JointLoadOutcome> {
+pub fn compute(
+    out: &SolveOutcome,
+    lc: &LoadedConfig,
+    jl: &JointLoadConfig,
+    opts: &SolveOptions,
+) -> Result<JointLoadOutcome> {
     let (inputs, spec) = (&out.inputs, &out.spec);
     let Some(maps) = &inputs.joints else {
         bail!("[joint_load] needs joint-reaction maps (reaction_f0/reaction_G in the bundle); {} has none", inputs.source);
@@ -35,10 +40,16 @@ pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts
         bail!("[joint_load] needs the body mass: set inputs.body_mass_kg");
     };
     let report_joints = jl.report.clone().unwrap_or_else(|| jl.joints.clone());
-    for (key, list) in [("joint_load.joints", &jl.joints), ("joint_load.report", &report_joints)] {
+    for (key, list) in [
+        ("joint_load.joints", &jl.joints),
+        ("joint_load.report", &report_joints),
+    ] {
         for (i, j) in list.iter().enumerate() {
             if !maps.names.contains(j) {
-                bail!("config key '{key}[{i}]': unknown joint '{j}' (the inputs have {})", maps.names.join(", "));
+                bail!(
+                    "config key '{key}[{i}]': unknown joint '{j}' (the inputs have {})",
+                    maps.names.join(", ")
+                );
             }
         }
     }
@@ -49,7 +60,13 @@ pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts
         status: out
             .solutions
             .iter()
-            .map(|s| if s.status == FrameStatus::Optimal { LoadStatus::Optimal } else { LoadStatus::NoReference })
+            .map(|s| {
+                if s.status == FrameStatus::Optimal {
+                    LoadStatus::Optimal
+                } else {
+                    LoadStatus::NoReference
+                }
+            })
             .collect(),
     };
     let mut solutions = vec![];
@@ -66,7 +83,11 @@ pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts
             })
             .collect();
         let (x, status) = per.into_iter().unzip();
-        solutions.push(Solution { label: format!("j_f_{joint}"), x, status });
+        solutions.push(Solution {
+            label: format!("j_f_{joint}"),
+            x,
+            status,
+        });
     }
     let mut targets_n = None;
     if let (Some(file), Some(joint)) = (&jl.measured, &jl.match_joint) {
@@ -74,7 +95,11 @@ pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts
             bail!("config key 'joint_load.match_joint': unknown joint '{joint}'");
         }
         let meas = Measured::read(&lc.resolve(file), jl.measured_unit, Some(mass * G_BW))?;
-        let targets: Vec<Option<f64>> = spec.frames.iter().map(|&f| meas.at(inputs.times_s[f])).collect();
+        let targets: Vec<Option<f64>> = spec
+            .frames
+            .iter()
+            .map(|&f| meas.at(inputs.times_s[f]))
+            .collect();
         let per: Vec<(Vec<f64>, LoadStatus)> = (0..n)
             .into_par_iter()
             .map(|k| match targets[k] {
@@ -82,15 +107,27 @@ pub fn compute(out: &SolveOutcome, lc: &LoadedConfig, jl: &JointLoadConfig, opts
                     let map = joint_map(inputs, spec, k, joint).expect("joint checked");
                     j_fmatch(spec, &spec.frame(inputs, k), &map, t, opts)
                 }
-                _ => (vec![f64::NAN; spec.n_actuators()], LoadStatus::Failed("no measured force at this frame".into())),
+                _ => (
+                    vec![f64::NAN; spec.n_actuators()],
+                    LoadStatus::Failed("no measured force at this frame".into()),
+                ),
             })
             .collect();
         let (x, status) = per.into_iter().unzip();
-        solutions.push(Solution { label: "j_fmatch".into(), x, status });
+        solutions.push(Solution {
+            label: "j_fmatch".into(),
+            x,
+            status,
+        });
         targets_n = Some(targets);
     }
     solutions.insert(0, act);
-    Ok(JointLoadOutcome { report_joints, body_weight_n: mass * G_BW, solutions, targets_n })
+    Ok(JointLoadOutcome {
+        report_joints,
+        body_weight_n: mass * G_BW,
+        solutions,
+        targets_n,
+    })
 }
 
 /// ‖F_j‖ (N) of solution `s` at frame k; NaN where the solution is missing.
@@ -106,13 +143,24 @@ pub fn magnitude(out: &SolveOutcome, s: &Solution, k: usize, joint: &str) -> f64
 /// vs J_act in % (Eq 4.7): rows (solution, joint, peak_n, peak_bw, change_pct).
 pub fn peaks(out: &SolveOutcome, jo: &JointLoadOutcome) -> Vec<(String, String, f64, f64, f64)> {
     let n = out.spec.frames.len();
-    let peak = |s: &Solution, j: &str| (0..n).map(|k| magnitude(out, s, k, j)).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
+    let peak = |s: &Solution, j: &str| {
+        (0..n)
+            .map(|k| magnitude(out, s, k, j))
+            .filter(|v| v.is_finite())
+            .fold(f64::NAN, f64::max)
+    };
     let mut rows = Vec::new();
     for j in &jo.report_joints {
         let base = peak(&jo.solutions[0], j);
         for s in &jo.solutions {
             let p = peak(s, j);
-            rows.push((s.label.clone(), j.clone(), p, p / jo.body_weight_n, (p - base) / base * 100.0));
+            rows.push((
+                s.label.clone(),
+                j.clone(),
+                p,
+                p / jo.body_weight_n,
+                (p - base) / base * 100.0,
+            ));
         }
     }
     rows
@@ -124,14 +172,23 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
     let times: Vec<f64> = out.solutions.iter().map(|s| s.time_s).collect();
     for s in jo.solutions.iter().skip(1) {
         let rows: Vec<Vec<f64>> = s.x.iter().map(|x| x[..m].to_vec()).collect();
-        write_frame_table(&dir.join(format!("{}.csv", s.label)), &times, &spec.muscle_names, &rows)?;
+        write_frame_table(
+            &dir.join(format!("{}.csv", s.label)),
+            &times,
+            &spec.muscle_names,
+            &rows,
+        )?;
     }
     let mut csv = String::from("time,solution,joint,fx,fy,fz,magnitude_n,magnitude_bw,status\n");
     for k in 0..spec.frames.len() {
         for s in &jo.solutions {
             for j in &jo.report_joints {
                 let map = joint_map(&out.inputs, spec, k, j).expect("joint checked");
-                let f = if s.x[k].iter().all(|v| v.is_finite()) { map.force(&s.x[k]) } else { [f64::NAN; 3] };
+                let f = if s.x[k].iter().all(|v| v.is_finite()) {
+                    map.force(&s.x[k])
+                } else {
+                    [f64::NAN; 3]
+                };
                 let mag = crate::joint_load::norm3(f);
                 csv.push_str(&format!(
                     "{:?},{},{j},{:?},{:?},{:?},{mag:?},{:?},{}\n",
@@ -152,7 +209,10 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
         pk.push_str(&format!("{s},{j},{p:?},{bw:?},{ch:?}\n"));
     }
     write_atomic(&dir.join("peak_contact_forces.csv"), pk.as_bytes())?;
-    write_atomic(&dir.join("peak_contact_forces.md"), peaks_markdown(out, jo).as_bytes())
+    write_atomic(
+        &dir.join("peak_contact_forces.md"),
+        peaks_markdown(out, jo).as_bytes(),
+    )
 }
 
 /// Table 4.3 layout: rows = solutions, columns = joints; peak ‖F_j‖ in BW
@@ -169,9 +229,16 @@ pub fn peaks_markdown(out: &SolveOutcome, jo: &JointLoadOutcome) -> String {
     for sol in &jo.solutions {
         s.push_str(&format!("| {} |", sol.label));
         for j in &jo.report_joints {
-            let r = rows.iter().find(|r| r.0 == sol.label && &r.1 == j).expect("every pair");
+            let r = rows
+                .iter()
+                .find(|r| r.0 == sol.label && &r.1 == j)
+                .expect("every pair");
             let bold = sol.label == format!("j_f_{j}");
-            let ch = if sol.label == "j_act" { "–".to_string() } else { format!("{:+.1} %", r.4) };
+            let ch = if sol.label == "j_act" {
+                "–".to_string()
+            } else {
+                format!("{:+.1} %", r.4)
+            };
             if bold {
                 s.push_str(&format!(" **{:.2}** | **{ch}** |", r.3));
             } else {
@@ -188,7 +255,9 @@ pub fn status_label(s: &LoadStatus) -> String {
         LoadStatus::Optimal => "optimal".into(),
         LoadStatus::SkippedZeroLoad => "skipped_zero_load".into(),
         LoadStatus::NoReference => "no_reference".into(),
-        LoadStatus::TargetOutOfReach { achieved_n } => format!("target_out_of_reach(achieved {achieved_n:.1} N)"),
+        LoadStatus::TargetOutOfReach { achieved_n } => {
+            format!("target_out_of_reach(achieved {achieved_n:.1} N)")
+        }
         LoadStatus::Failed(e) => format!("failed({})", e.replace(',', ";")),
     }
 }

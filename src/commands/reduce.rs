@@ -10,14 +10,21 @@ use anyhow::{bail, Result};
 use std::path::Path;
 
 /// The reduce settings for `n_chains` chains per frame.
-pub fn reduce_config(rc: &ReduceTomlConfig, met_joint: Option<String>, n_chains: usize) -> ReduceConfig {
+pub fn reduce_config(
+    rc: &ReduceTomlConfig,
+    met_joint: Option<String>,
+    n_chains: usize,
+) -> ReduceConfig {
     let mut c = ReduceConfig::new(n_chains);
     if let Some(cp) = &rc.checkpoints {
         c.checkpoints = cp.clone();
     }
     c.met_tolerance = rc.met_tolerance;
     c.convergence_threshold = rc.convergence_threshold;
-    c.force_bins = ForceBins { max_bw: rc.force_max_bw, n_bins: rc.force_bins };
+    c.force_bins = ForceBins {
+        max_bw: rc.force_max_bw,
+        n_bins: rc.force_bins,
+    };
     c.met_joint = met_joint;
     c
 }
@@ -33,7 +40,10 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
     if let Some(list) = &rc.joints {
         for (i, j) in list.iter().enumerate() {
             if !maps.names.contains(j) {
-                bail!("config key 'reduce.joints[{i}]': unknown joint '{j}' (the inputs have {})", maps.names.join(", "));
+                bail!(
+                    "config key 'reduce.joints[{i}]': unknown joint '{j}' (the inputs have {})",
+                    maps.names.join(", ")
+                );
             }
         }
         return Ok(list.clone());
@@ -42,7 +52,10 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
     Ok((0..nj)
         .filter(|&j| {
             out.spec.frames.iter().any(|&f| {
-                out.spec.muscle_idx.iter().any(|&mi| (0..3).any(|r| maps.g[((f * nj + j) * 6 + r) * m_all + mi] != 0.0))
+                out.spec
+                    .muscle_idx
+                    .iter()
+                    .any(|&mi| (0..3).any(|r| maps.g[((f * nj + j) * 6 + r) * m_all + mi] != 0.0))
             })
         })
         .map(|j| maps.names[j].clone())
@@ -64,9 +77,16 @@ pub fn contexts(
         None => None,
     };
     let met_joint = match (&rc.met_joint, &measured) {
-        (Some(j), _) if !joints.contains(j) => bail!("config key 'reduce.met_joint': '{j}' is not among the reduced joints"),
+        (Some(j), _) if !joints.contains(j) => {
+            bail!("config key 'reduce.met_joint': '{j}' is not among the reduced joints")
+        }
         (Some(j), _) => Some(j.clone()),
-        (None, Some(_)) => Some(joints.first().cloned().ok_or_else(|| anyhow::anyhow!("reduce.measured needs joint-reaction maps"))?),
+        (None, Some(_)) => Some(
+            joints
+                .first()
+                .cloned()
+                .ok_or_else(|| anyhow::anyhow!("reduce.measured needs joint-reaction maps"))?,
+        ),
         (None, None) => None,
     };
     let Some(bw) = bw.or((joints.is_empty()).then_some(1.0)) else {
@@ -91,7 +111,11 @@ pub fn contexts(
                             g[r * m + c] = jm.g[(base + r) * m_all + mi];
                         }
                     }
-                    JointMap { name: name.clone(), f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]], g }
+                    JointMap {
+                        name: name.clone(),
+                        f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]],
+                        g,
+                    }
                 })
                 .collect();
             FrameContext {
@@ -116,9 +140,17 @@ pub fn contexts(
     Ok((ctx, met_joint))
 }
 
-pub fn new_reduction(out: &SolveOutcome, lc: &LoadedConfig, sampled: &[usize], n_chains: usize) -> Result<Reduction> {
+pub fn new_reduction(
+    out: &SolveOutcome,
+    lc: &LoadedConfig,
+    sampled: &[usize],
+    n_chains: usize,
+) -> Result<Reduction> {
     let (ctx, met_joint) = contexts(out, lc, sampled)?;
-    Ok(Reduction::new(reduce_config(&lc.config.reduce, met_joint, n_chains), ctx)?)
+    Ok(Reduction::new(
+        reduce_config(&lc.config.reduce, met_joint, n_chains),
+        ctx,
+    )?)
 }
 
 /// Writes the tables, plots and manifest of a finished reduction into `dir`.
@@ -138,7 +170,10 @@ pub struct MeasuredArg {
 
 /// Offline reduction of one or more sample files (shards of one campaign
 /// merge exactly). Returns the tables and notes for the user (partial files).
-pub fn reduce_files(paths: &[std::path::PathBuf], measured: Option<&MeasuredArg>) -> Result<(Tables, Vec<String>)> {
+pub fn reduce_files(
+    paths: &[std::path::PathBuf],
+    measured: Option<&MeasuredArg>,
+) -> Result<(Tables, Vec<String>)> {
     use crate::stream::SampleReader;
     let mut notes = Vec::new();
     let mut readers = Vec::new();
@@ -148,21 +183,31 @@ pub fn reduce_files(paths: &[std::path::PathBuf], measured: Option<&MeasuredArg>
             notes.push(format!(
                 "{} is incomplete (a killed run): reducing its complete chunks only{}",
                 r.path().display(),
-                r.recovery_note().map(|n| format!(" ({n})")).unwrap_or_default()
+                r.recovery_note()
+                    .map(|n| format!(" ({n})"))
+                    .unwrap_or_default()
             ));
         }
         readers.push(r);
     }
-    let Some(first) = readers.first() else { bail!("no sample file given") };
+    let Some(first) = readers.first() else {
+        bail!("no sample file given")
+    };
     let extra = |r: &SampleReader, key: &str| -> Result<String> {
         r.metadata().extra.get(key).cloned().ok_or_else(|| {
-            anyhow::anyhow!("{}: no '{key}' record; it was not written by `musclespace run`", r.path().display())
+            anyhow::anyhow!(
+                "{}: no '{key}' record; it was not written by `musclespace run`",
+                r.path().display()
+            )
         })
     };
     let mut cfg: ReduceConfig = serde_json::from_str(&extra(first, "reduce_config")?)?;
     let mut contexts: std::collections::BTreeMap<usize, FrameContext> = Default::default();
     for r in &readers {
-        if r.metadata().inputs_hash != first.metadata().inputs_hash {
+        // Shards over the same frames must have sampled the same problem;
+        // shards over different frames are checked frame by frame below.
+        let same_frames = r.metadata().frame_indices == first.metadata().frame_indices;
+        if same_frames && r.metadata().inputs_hash != first.metadata().inputs_hash {
             bail!(
                 "{} and {} sampled different problems (inputs hash {} vs {})",
                 first.path().display(),
@@ -173,11 +218,27 @@ pub fn reduce_files(paths: &[std::path::PathBuf], measured: Option<&MeasuredArg>
         }
         let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
         if c != cfg {
-            bail!("{}: reduce settings differ from {}", r.path().display(), first.path().display());
+            bail!(
+                "{}: reduce settings differ from {}",
+                r.path().display(),
+                first.path().display()
+            );
         }
         let ctx: Vec<FrameContext> = serde_json::from_str(&extra(r, "reduce_contexts")?)?;
         for c in ctx {
-            contexts.entry(c.frame_idx).or_insert(c);
+            match contexts.get(&c.frame_idx) {
+                Some(have) if *have != c => bail!(
+                    "{}: frame {} (t = {} s) differs from the same frame in {}",
+                    r.path().display(),
+                    c.frame_idx,
+                    c.time_s,
+                    first.path().display()
+                ),
+                Some(_) => {}
+                None => {
+                    contexts.insert(c.frame_idx, c);
+                }
+            }
         }
     }
     if let Some(m) = measured {
@@ -186,9 +247,15 @@ pub fn reduce_files(paths: &[std::path::PathBuf], measured: Option<&MeasuredArg>
         for c in contexts.values_mut() {
             c.measured_force_n = meas.at(c.time_s);
         }
-        let joints: Vec<String> = contexts.values().next().map(|c| c.joints.iter().map(|j| j.name.clone()).collect()).unwrap_or_default();
+        let joints: Vec<String> = contexts
+            .values()
+            .next()
+            .map(|c| c.joints.iter().map(|j| j.name.clone()).collect())
+            .unwrap_or_default();
         cfg.met_joint = match &m.joint {
-            Some(j) if !joints.contains(j) => bail!("--joint {j}: the samples' joints are {}", joints.join(", ")),
+            Some(j) if !joints.contains(j) => {
+                bail!("--joint {j}: the samples' joints are {}", joints.join(", "))
+            }
             Some(j) => Some(j.clone()),
             None => cfg.met_joint.clone().or_else(|| joints.first().cloned()),
         };

@@ -9,14 +9,14 @@ use crate::commands::solve::{self, SolveOutcome};
 use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
 use crate::output::write_atomic;
 use crate::progress::{Progress, ProgressMode};
+use crate::reduce::{FrameReducer, Reduction};
 use crate::solve::FrameStatus;
+use crate::stream::{FrameReference, Precision, RunMetadata, SampleWriter, WriterOptions};
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{
     chebyshev_centre, resolve_start, run_tasks, Basis, ChainConfig, ChainReport, DiagnosticsSink,
     FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize, Task, Walk,
 };
-use crate::reduce::{FrameReducer, Reduction};
-use crate::stream::{FrameReference, Precision, RunMetadata, SampleWriter, WriterOptions};
 use std::path::Path;
 
 /// What happened to one frame's sampling.
@@ -124,7 +124,13 @@ pub struct RunSink {
 
 impl SampleSink for RunSink {
     type Error = std::convert::Infallible;
-    fn batch(&mut self, f: usize, c: usize, first_step: u64, samples: &[f64]) -> Result<bool, Self::Error> {
+    fn batch(
+        &mut self,
+        f: usize,
+        c: usize,
+        first_step: u64,
+        samples: &[f64],
+    ) -> Result<bool, Self::Error> {
         self.diag.batch(f, c, first_step, samples)?;
         if let Some(r) = &mut self.reducer {
             if self.round_f32 {
@@ -153,13 +159,30 @@ pub struct RunTargets<'a> {
 /// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
     let solved = solve::solve(lc, ProgressMode::None)?;
-    sample(lc, solved, progress, RunTargets { reduction: None, writer: None, precision: Precision::F64 })
+    sample(
+        lc,
+        solved,
+        progress,
+        RunTargets {
+            reduction: None,
+            writer: None,
+            precision: Precision::F64,
+        },
+    )
 }
 
 /// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
-pub fn sample(lc: &LoadedConfig, solved: SolveOutcome, progress: ProgressMode, mut targets: RunTargets) -> Result<RunOutcome> {
+pub fn sample(
+    lc: &LoadedConfig,
+    solved: SolveOutcome,
+    progress: ProgressMode,
+    mut targets: RunTargets,
+) -> Result<RunOutcome> {
     let Some(s) = lc.config.sampling.clone() else {
-        bail!("{}: `run` needs a [sampling] table (see `musclespace config template`)", lc.path.display());
+        bail!(
+            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
+            lc.path.display()
+        );
     };
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
@@ -327,13 +350,23 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
             h = h.wrapping_mul(0x0000_0100_0000_01b3);
         }
     };
-    for n in solved.spec.actuator_names().iter().chain(&solved.spec.coord_names) {
+    for n in solved
+        .spec
+        .actuator_names()
+        .iter()
+        .chain(&solved.spec.coord_names)
+    {
         eat(n.as_bytes());
         eat(&[0]);
     }
     for (k, sol) in solved.solutions.iter().enumerate() {
         let fd = solved.spec.frame(&solved.inputs, k);
-        for v in std::iter::once(&sol.time_s).chain(&fd.a).chain(&fd.b).chain(&sol.lo).chain(&sol.hi) {
+        for v in std::iter::once(&sol.time_s)
+            .chain(&fd.a)
+            .chain(&fd.b)
+            .chain(&sol.lo)
+            .chain(&sol.hi)
+        {
             eat(&v.to_le_bytes());
         }
     }
@@ -345,14 +378,22 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
 /// reductions in `reduced/` (tables, plots, manifest).
 pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
     let Some(s) = lc.config.sampling.clone() else {
-        bail!("{}: `run` needs a [sampling] table (see `musclespace config template`)", lc.path.display());
+        bail!(
+            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
+            lc.path.display()
+        );
     };
     let solved = solve::solve(lc, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let sampled: Vec<usize> =
-        (0..solved.solutions.len()).filter(|&k| solved.solutions[k].status == FrameStatus::Optimal).collect();
+    let sampled: Vec<usize> = (0..solved.solutions.len())
+        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
+        .collect();
     let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, lc, &sampled)?;
-    let rcfg = crate::commands::reduce::reduce_config(&lc.config.reduce, met_joint, s.chains_per_frame as usize);
+    let rcfg = crate::commands::reduce::reduce_config(
+        &lc.config.reduce,
+        met_joint,
+        s.chains_per_frame as usize,
+    );
     let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
     let precision = lc.config.output.precision;
     let mut writer = if lc.config.output.store_samples {
@@ -362,8 +403,14 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
             config_toml: lc.text.clone(),
             seed: s.seed,
             crate_versions: [
-                ("musclespace".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-                ("musclespace-samplers".to_string(), musclespace_samplers::VERSION.to_string()),
+                (
+                    "musclespace".to_string(),
+                    env!("CARGO_PKG_VERSION").to_string(),
+                ),
+                (
+                    "musclespace-samplers".to_string(),
+                    musclespace_samplers::VERSION.to_string(),
+                ),
             ]
             .into(),
             inputs_hash: inputs_hash(&solved),
@@ -373,18 +420,27 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
             frame_indices: spec.frames.clone(),
             frame_times_s: solved.solutions.iter().map(|x| x.time_s).collect(),
             units: [
-                ("activation".to_string(), "1 (force / max isometric force; reserves: control)".to_string()),
+                (
+                    "activation".to_string(),
+                    "1 (force / max isometric force; reserves: control)".to_string(),
+                ),
                 ("time".to_string(), "s".to_string()),
             ]
             .into(),
             precision,
             extra: [
-                ("reduce_contexts".to_string(), serde_json::to_string(&contexts)?),
+                (
+                    "reduce_contexts".to_string(),
+                    serde_json::to_string(&contexts)?,
+                ),
                 ("reduce_config".to_string(), serde_json::to_string(&rcfg)?),
             ]
             .into(),
         };
-        let opts = WriterOptions { precision, ..Default::default() };
+        let opts = WriterOptions {
+            precision,
+            ..Default::default()
+        };
         let mut w = SampleWriter::create(&dir.join("samples.mcap"), &meta, &opts)?;
         for (k, sol) in solved.solutions.iter().enumerate() {
             w.write_reference(&FrameReference {
@@ -407,7 +463,11 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
         lc,
         solved,
         progress,
-        RunTargets { reduction: Some(&mut reduction), writer: writer.as_mut(), precision },
+        RunTargets {
+            reduction: Some(&mut reduction),
+            writer: writer.as_mut(),
+            precision,
+        },
     )?;
     if let Some(w) = writer {
         w.finish()?;

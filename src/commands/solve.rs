@@ -42,7 +42,12 @@ pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> 
     let p = Progress::new(progress, "solve", spec.frames.len() as u64);
     let solutions = solve_all(&spec, &inputs, &opts, &|| p.tick());
     p.finish();
-    let mut out = SolveOutcome { inputs, spec, solutions, joint_load: None };
+    let mut out = SolveOutcome {
+        inputs,
+        spec,
+        solutions,
+        joint_load: None,
+    };
     if let Some(jl) = &lc.config.joint_load {
         out.joint_load = Some(crate::commands::joint_load::compute(&out, lc, jl, &opts)?);
     }

@@ -23,12 +23,19 @@ pub struct Measured {
 }
 
 impl Measured {
-    pub fn read(path: &Path, unit: ForceUnit, body_weight_n: Option<f64>) -> Result<Measured, InputError> {
+    pub fn read(
+        path: &Path,
+        unit: ForceUnit,
+        body_weight_n: Option<f64>,
+    ) -> Result<Measured, InputError> {
         let scale = match (unit, body_weight_n) {
             (ForceUnit::Newton, _) => 1.0,
             (ForceUnit::BodyWeight, Some(bw)) => bw,
             (ForceUnit::BodyWeight, None) => {
-                return Err(InputError::format(path, "force given in BW but the body mass is unknown (set inputs.body_mass_kg)"))
+                return Err(InputError::format(
+                    path,
+                    "force given in BW but the body mass is unknown (set inputs.body_mass_kg)",
+                ))
             }
         };
         let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
@@ -50,16 +57,32 @@ impl Measured {
                 let cells: Vec<&str> = line.split(',').map(str::trim).collect();
                 let num = |c: usize, name: &str| -> Result<f64, InputError> {
                     let v: f64 = cells.get(c).and_then(|s| s.parse().ok()).ok_or_else(|| {
-                        InputError::format(path, format!("line {}: column {} ('{name}') is missing or not a number", i + 1, c + 1))
+                        InputError::format(
+                            path,
+                            format!(
+                                "line {}: column {} ('{name}') is missing or not a number",
+                                i + 1,
+                                c + 1
+                            ),
+                        )
                     })?;
                     if !v.is_finite() {
-                        return Err(InputError::NonFinite { path: path.into(), column: name.into(), row: i, time_s: cells[0].parse().unwrap_or(f64::NAN), value: v });
+                        return Err(InputError::NonFinite {
+                            path: path.into(),
+                            column: name.into(),
+                            row: i,
+                            time_s: cells[0].parse().unwrap_or(f64::NAN),
+                            value: v,
+                        });
                     }
                     Ok(v)
                 };
                 let t = num(0, "time")?;
                 if time_s.last().is_some_and(|&p| t <= p) {
-                    return Err(InputError::format(path, format!("line {}: time {t} s is not increasing", i + 1)));
+                    return Err(InputError::format(
+                        path,
+                        format!("line {}: time {t} s is not increasing", i + 1),
+                    ));
                 }
                 time_s.push(t);
                 f.push(num(1, "force")?);
@@ -69,7 +92,10 @@ impl Measured {
             }
             (time_s, f)
         };
-        Ok(Measured { time_s, force_n: force.iter().map(|v| v * scale).collect() })
+        Ok(Measured {
+            time_s,
+            force_n: force.iter().map(|v| v * scale).collect(),
+        })
     }
 
     /// Force at `t` (linear interpolation), None outside the time range.

@@ -17,45 +17,92 @@ fn template_prints_a_valid_config() {
     let p = tmp.path().join("t.toml");
     std::fs::write(&p, &text).unwrap();
     let check = bin().args(["config", "check"]).arg(&p).output().unwrap();
-    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
     assert!(String::from_utf8_lossy(&check.stdout).contains("18 muscles"));
 }
 
 #[test]
 fn example_runs_and_writes_every_table() {
     let tmp = tempfile::tempdir().unwrap();
-    let out = bin().args(["example", "--progress", "log", "--out"]).arg(tmp.path()).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["j_act.csv", "j_act_force_n.csv", "range_min.csv", "range_max.csv", "solve_summary.json", "diagnostics.csv"] {
+    let out = bin()
+        .args(["example", "--progress", "log", "--out"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "j_act.csv",
+        "j_act_force_n.csv",
+        "range_min.csv",
+        "range_max.csv",
+        "solve_summary.json",
+        "diagnostics.csv",
+    ] {
         assert!(tmp.path().join(f).is_file(), "{f} missing");
     }
     let diag = std::fs::read_to_string(tmp.path().join("diagnostics.csv")).unwrap();
     assert!(diag.starts_with("frame,time,muscle,mean,min,max,ess,rhat,acceptance"));
     // 51 frames × 24 actuators + header.
     assert_eq!(diag.lines().count(), 51 * 24 + 1);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("sample: 51/51 frames"), "log-line progress");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("sample: 51/51 frames"),
+        "log-line progress"
+    );
 }
 
 #[test]
 fn exit_codes_for_bad_config_and_infeasible_frames() {
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
-    std::fs::write(&bad, "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstrde = 2\n").unwrap();
+    std::fs::write(
+        &bad,
+        "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstrde = 2\n",
+    )
+    .unwrap();
     let out = bin().args(["solve"]).arg(&bad).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml") && err.contains("strde"), "{err}");
 
-    tiny_bundle(&tmp.path().join("b"), &[0.05, 0.04], &[1000.0, 1000.0], &[30.0, 150.0]);
+    tiny_bundle(
+        &tmp.path().join("b"),
+        &[0.05, 0.04],
+        &[1000.0, 1000.0],
+        &[30.0, 150.0],
+    );
     let cfg = tmp.path().join("b/c.toml");
-    std::fs::write(&cfg, "schema_version = 1\n[inputs]\nbundle = \".\"\n[actuators]\nreserves = \"none\"\n").unwrap();
-    let out = bin().args(["solve", "--out"]).arg(tmp.path().join("o")).arg(&cfg).output().unwrap();
+    std::fs::write(
+        &cfg,
+        "schema_version = 1\n[inputs]\nbundle = \".\"\n[actuators]\nreserves = \"none\"\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["solve", "--out"])
+        .arg(tmp.path().join("o"))
+        .arg(&cfg)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(4), "partial result");
     assert!(String::from_utf8_lossy(&out.stderr).contains("infeasible"));
-    assert!(tmp.path().join("o/j_act.csv").is_file(), "results of the good frames are written");
+    assert!(
+        tmp.path().join("o/j_act.csv").is_file(),
+        "results of the good frames are written"
+    );
 
     let missing = tmp.path().join("m.toml");
-    std::fs::write(&missing, "schema_version = 1\n[inputs]\nbundle = \"nowhere\"\n").unwrap();
+    std::fs::write(
+        &missing,
+        "schema_version = 1\n[inputs]\nbundle = \"nowhere\"\n",
+    )
+    .unwrap();
     let out = bin().args(["solve"]).arg(&missing).output().unwrap();
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));

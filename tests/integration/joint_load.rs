@@ -11,7 +11,9 @@ use std::path::Path;
 
 #[test]
 fn gait2392_j_f_is_feasible_and_never_above_j_act() {
-    let Some(dir) = fixture("gait2392_walk") else { return };
+    let Some(dir) = fixture("gait2392_walk") else {
+        return;
+    };
     for side in ["r", "l"] {
         let lc = bundle_config(
             &dir,
@@ -27,13 +29,36 @@ fn gait2392_j_f_is_feasible_and_never_above_j_act() {
             for k in 0..spec.frames.len() {
                 let fd = spec.frame(&out.inputs, k);
                 let x = &s.x[k];
-                assert!(matches!(s.status[k], LoadStatus::Optimal | LoadStatus::SkippedZeroLoad), "{:?}", s.status[k]);
-                assert!(fd.equilibrium_error(x) <= 1e-6 * fd.tau_inf(), "{} frame {k}: equilibrium {}", s.label, fd.equilibrium_error(x));
+                assert!(
+                    matches!(
+                        s.status[k],
+                        LoadStatus::Optimal | LoadStatus::SkippedZeroLoad
+                    ),
+                    "{:?}",
+                    s.status[k]
+                );
+                assert!(
+                    fd.equilibrium_error(x) <= 1e-6 * fd.tau_inf(),
+                    "{} frame {k}: equilibrium {}",
+                    s.label,
+                    fd.equilibrium_error(x)
+                );
                 for i in 0..x.len() {
-                    assert!(spec.lo[i] <= x[i] && x[i] <= spec.hi[i], "{} frame {k} actuator {i} out of bounds", s.label);
+                    assert!(
+                        spec.lo[i] <= x[i] && x[i] <= spec.hi[i],
+                        "{} frame {k} actuator {i} out of bounds",
+                        s.label
+                    );
                 }
-                let (fa, ff) = (magnitude(&out, &jo.solutions[0], k, joint), magnitude(&out, s, k, joint));
-                assert!(ff <= fa * (1.0 + 1e-6) + 1e-6, "{} frame {k}: {ff} N above J_act's {fa} N", s.label);
+                let (fa, ff) = (
+                    magnitude(&out, &jo.solutions[0], k, joint),
+                    magnitude(&out, s, k, joint),
+                );
+                assert!(
+                    ff <= fa * (1.0 + 1e-6) + 1e-6,
+                    "{} frame {k}: {ff} N above J_act's {fa} N",
+                    s.label
+                );
             }
         }
     }
@@ -83,7 +108,10 @@ fn tiny_problem_has_the_closed_form_minimum() {
         let f2 = (s - 1000.0f64).max(0.0);
         let (a1, a2) = ((s - f2) / 1000.0, f2 / 1000.0);
         let x = &jo.solutions[1].x[k];
-        assert!((x[0] - a1).abs() < 1e-6 && (x[1] - a2).abs() < 1e-6, "frame {k}: {x:?} vs [{a1}, {a2}]");
+        assert!(
+            (x[0] - a1).abs() < 1e-6 && (x[1] - a2).abs() < 1e-6,
+            "frame {k}: {x:?} vs [{a1}, {a2}]"
+        );
         let f = magnitude(&out, &jo.solutions[1], k, "knee");
         assert!((f - (100.0 + s + 2.0 * f2)).abs() < 1e-3, "frame {k}: {f}");
         // J_act splits equally (equal arms), so its force is higher.
@@ -93,7 +121,9 @@ fn tiny_problem_has_the_closed_form_minimum() {
 
 #[test]
 fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
-    let Some(dir) = fixture("gait2392_walk") else { return };
+    let Some(dir) = fixture("gait2392_walk") else {
+        return;
+    };
     let lc = bundle_config(
         &dir,
         "[frames]\nstride = 10\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[joint_load]\njoints = [\"knee_r\"]\n",
@@ -107,19 +137,33 @@ fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
         let map = joint_map(inputs, spec, k, "knee_r").unwrap();
         let fd = spec.frame(inputs, k);
         // Halfway between J_act and J_F (a feasible point): its force is reachable.
-        let mid: Vec<f64> = jo.solutions[0].x[k].iter().zip(&jo.solutions[1].x[k]).map(|(a, b)| 0.5 * (a + b)).collect();
+        let mid: Vec<f64> = jo.solutions[0].x[k]
+            .iter()
+            .zip(&jo.solutions[1].x[k])
+            .map(|(a, b)| 0.5 * (a + b))
+            .collect();
         let target = map.magnitude(&mid);
         let (x, status) = j_fmatch(spec, &fd, &map, target, &opts);
         let got = map.magnitude(&x);
         worst = worst.max((got - target).abs() / target);
-        assert_eq!(status, LoadStatus::Optimal, "frame {k}: target {target} N, got {got} N");
+        assert_eq!(
+            status,
+            LoadStatus::Optimal,
+            "frame {k}: target {target} N, got {got} N"
+        );
         assert!((got - target).abs() <= 0.01 * target);
         assert!(fd.equilibrium_error(&x) <= 1e-6 * fd.tau_inf());
         // A tenth of the minimum force is out of reach, and says so.
         let (xmin, _) = j_f(spec, &fd, &map, &jo.solutions[0].x[k], &opts);
         let low = 0.1 * map.magnitude(&xmin);
         let (_, st) = j_fmatch(spec, &fd, &map, low, &opts);
-        assert!(matches!(st, LoadStatus::TargetOutOfReach { .. }), "frame {k}: {st:?}");
+        assert!(
+            matches!(st, LoadStatus::TargetOutOfReach { .. }),
+            "frame {k}: {st:?}"
+        );
     }
-    eprintln!("J_Fmatch on {} frames: worst relative miss {worst:.2e}", spec.frames.len());
+    eprintln!(
+        "J_Fmatch on {} frames: worst relative miss {worst:.2e}",
+        spec.frames.len()
+    );
 }

@@ -8,6 +8,7 @@ mod configs;
 mod fixtures;
 mod joint_load;
 mod reduce;
+mod run_reduce;
 mod sampling;
 mod solve_fixtures;
 mod stream;

@@ -158,17 +158,31 @@ fn frame_without_interior_is_skipped_and_reported() {
     let tmp = tempfile::tempdir().unwrap();
     // Max moment is 0.05·1000 + 0.04·1000 = 90 N·m: frame 1 asks exactly that,
     // so its polytope is a single point (every muscle at 1).
-    crate::closed_form::tiny_bundle(tmp.path(), &[0.05, 0.04, 0.03], &[1000.0, 1000.0, 1000.0], &[30.0, 120.0]);
+    crate::closed_form::tiny_bundle(
+        tmp.path(),
+        &[0.05, 0.04, 0.03],
+        &[1000.0, 1000.0, 1000.0],
+        &[30.0, 120.0],
+    );
     let lc = config(
         "schema_version = 1\n[inputs]\nbundle = \".\"\n[actuators]\nmuscle_bounds = [0.0, 1.0]\nreserves = \"none\"\n[sampling]\nwalk = \"hit-and-run\"\nsamples_per_frame = 100\nseed = 3\n",
         tmp.path(),
     );
     let out = run(&lc, ProgressMode::None).unwrap();
-    assert!(matches!(out.frames[0], musclespace::commands::run::FrameRun::Sampled { .. }));
+    assert!(matches!(
+        out.frames[0],
+        musclespace::commands::run::FrameRun::Sampled { .. }
+    ));
     match &out.frames[1] {
-        musclespace::commands::run::FrameRun::Skipped(why) => assert!(why.contains("interior"), "{why}"),
+        musclespace::commands::run::FrameRun::Skipped(why) => {
+            assert!(why.contains("interior"), "{why}")
+        }
         other => panic!("expected a skipped frame, got {other:?}"),
     }
     let csv = diagnostics_csv(&out);
-    assert!(csv.lines().any(|l| l.starts_with("1,") && l.contains("interior")), "{csv}");
+    assert!(
+        csv.lines()
+            .any(|l| l.starts_with("1,") && l.contains("interior")),
+        "{csv}"
+    );
 }

@@ -1,0 +1,139 @@
+//! Online (during `run`) and offline (`reduce` on samples.mcap) reductions
+//! agree byte for byte, and shards merge to the whole.
+
+use crate::fixtures::config;
+use musclespace::commands::reduce::{reduce_files, write_tables, MeasuredArg};
+use musclespace::commands::run::run_to_dir;
+use musclespace::inputs::measured::ForceUnit;
+use musclespace::progress::ProgressMode;
+use std::path::Path;
+
+const BASE: &str = "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n";
+const SAMPLING: &str = "[sampling]\nwalk = \"coordinate-hit-and-run\"\nsamples_per_frame = 3000\nchains_per_frame = 3\nthin = 2\nburn_in = 1000\nseed = 11\nradius = 0.1\n[reduce]\njoints = [\"knee_r\", \"hip_r\"]\ncheckpoints = [1000, 2000, 3000]\n";
+
+fn csv_files(dir: &Path) -> Vec<(String, String)> {
+    let mut v: Vec<(String, String)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::read_to_string(&p).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn offline_equals_online_and_shards_merge_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let whole = config(&format!("{BASE}[frames]\nstride = 5\n{SAMPLING}"), t);
+    run_to_dir(&whole, &t.join("whole"), ProgressMode::None).unwrap();
+    let online = csv_files(&t.join("whole/reduced"));
+    assert!(online.iter().any(|(n, _)| n == "joint_force_knee_r.csv"));
+    assert!(
+        online.len() >= 7,
+        "{:?}",
+        online.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+
+    let (tables, notes) = reduce_files(&[t.join("whole/samples.mcap")], None).unwrap();
+    assert!(notes.is_empty());
+    write_tables(&tables, &t.join("offline")).unwrap();
+    assert_eq!(
+        csv_files(&t.join("offline")),
+        online,
+        "offline reduction differs from online"
+    );
+
+    // Two shards by frames (the same stride-5 frames, split at 1.2 s).
+    let a = config(
+        &format!("{BASE}[frames]\nstride = 5\nend_s = 1.2\n{SAMPLING}"),
+        t,
+    );
+    let b = config(
+        &format!("{BASE}[frames]\nstride = 5\nstart_s = 1.235\n{SAMPLING}"),
+        t,
+    );
+    run_to_dir(&a, &t.join("a"), ProgressMode::None).unwrap();
+    run_to_dir(&b, &t.join("b"), ProgressMode::None).unwrap();
+    // stride applies within each window: check that the shards hold the same frames as the whole.
+    let (ta, _) = reduce_files(&[t.join("a/samples.mcap")], None).unwrap();
+    let (tb, _) = reduce_files(&[t.join("b/samples.mcap")], None).unwrap();
+    let times: Vec<f64> = ta.times().into_iter().chain(tb.times()).collect();
+    if times == tables.times() {
+        let (merged, _) =
+            reduce_files(&[t.join("a/samples.mcap"), t.join("b/samples.mcap")], None).unwrap();
+        write_tables(&merged, &t.join("merged")).unwrap();
+        assert_eq!(
+            csv_files(&t.join("merged")),
+            online,
+            "merged shards differ from the whole"
+        );
+    } else {
+        panic!(
+            "test setup: shard frames {times:?} differ from the whole's {:?}",
+            tables.times()
+        );
+    }
+}
+
+#[test]
+fn measured_force_gives_met_close_and_fit_tables() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let lc = config(&format!("{BASE}[frames]\nstride = 10\n{SAMPLING}"), t);
+    run_to_dir(&lc, &t.join("run"), ProgressMode::None).unwrap();
+    // A constructed "measured" knee force: J_act's own knee force + 5 %, in N.
+    let jf = std::fs::read_to_string(t.join("run/reduced/joint_force_knee_r.csv")).unwrap();
+    let header: Vec<&str> = jf.lines().next().unwrap().split(',').collect();
+    let col = header
+        .iter()
+        .position(|h| *h == "j_act_n")
+        .expect("j_act_n column");
+    let mut meas = String::from("time,force\n");
+    for l in jf.lines().skip(1) {
+        let c: Vec<&str> = l.split(',').collect();
+        meas.push_str(&format!(
+            "{},{}\n",
+            c[0],
+            c[col].parse::<f64>().unwrap() * 1.05
+        ));
+    }
+    std::fs::write(t.join("knee.csv"), meas).unwrap();
+    let m = MeasuredArg {
+        path: t.join("knee.csv"),
+        unit: ForceUnit::Newton,
+        joint: Some("knee_r".into()),
+    };
+    let (tables, _) = reduce_files(&[t.join("run/samples.mcap")], Some(&m)).unwrap();
+    write_tables(&tables, &t.join("red")).unwrap();
+    let files: Vec<String> = csv_files(&t.join("red")).into_iter().map(|x| x.0).collect();
+    for f in ["met_close.csv", "j_met.csv", "fit_metrics.csv"] {
+        assert!(files.contains(&f.to_string()), "{f} missing: {files:?}");
+    }
+    let fit = std::fs::read_to_string(t.join("red/fit_metrics.csv")).unwrap();
+    // J_act is 5 % below the constructed measurement at every frame; J_met is closer.
+    let row = |name: &str| -> Vec<f64> {
+        let l = fit
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("{name} in {fit}"));
+        l.split(',')
+            .skip(1)
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let (act, met) = (row("J_act"), row("J_met"));
+    assert!(
+        met[1] < act[1],
+        "J_met RMSE {} should beat J_act's {}\n{fit}",
+        met[1],
+        act[1]
+    );
+    assert!(act[1] > 0.0 && met[2] > act[2]);
+}
