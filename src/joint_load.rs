@@ -7,7 +7,8 @@
 //!
 //! - J_Fj (Eq 4.4-4.5): min w1·‖F_j(x)‖/‖F_j(x_act)‖ + w2·R(x), R = Σ over
 //!   actuators not spanning j of x_i² / m, a second-order-cone program.
-//!   Reserves count as not spanning, so the load is not moved onto them.
+//!   Reserves count as not spanning, so the load is not moved onto them;
+//!   the spanning actuators get a tiny tie-break weight ([`TIE_BREAK`]).
 //! - J_Fmatch (Eq 5.1): min w1·((F_exp − ‖F_j(x)‖)/F_exp)² + w2·R(x), non-convex;
 //!   solved locally by sequential convex programming from a zero start.
 
@@ -202,9 +203,15 @@ fn solve_qp_cone(
 fn r_weights(map: &JointMap, n_muscles: usize) -> Vec<f64> {
     map.spans
         .iter()
-        .map(|&s| if s { 0.0 } else { 1.0 / n_muscles as f64 })
+        .map(|&s| if s { TIE_BREAK } else { 1.0 } / n_muscles as f64)
         .collect()
 }
+
+/// Weight of Σ a_i²/m over the actuators that DO span the joint. Eq 4.5
+/// leaves them unpenalised, so the optimum of Eq 4.4 is a whole face when
+/// they are redundant; this tiny weight picks its least-activation point
+/// (deterministic, smooth over frames) without changing the trade-off.
+pub const TIE_BREAK: f64 = 1e-2;
 
 pub const W1: f64 = 10.0;
 pub const W2: f64 = 1.0;

@@ -212,7 +212,25 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
     write_atomic(
         &dir.join("peak_contact_forces.md"),
         peaks_markdown(out, jo).as_bytes(),
-    )
+    )?;
+    let panels: Vec<(String, Vec<(String, Vec<f64>)>)> = jo
+        .report_joints
+        .iter()
+        .map(|j| {
+            let series = jo
+                .solutions
+                .iter()
+                .map(|s| {
+                    let v = (0..spec.frames.len())
+                        .map(|k| magnitude(out, s, k, j) / jo.body_weight_n)
+                        .collect();
+                    (s.label.clone(), v)
+                })
+                .collect();
+            (j.clone(), series)
+        })
+        .collect();
+    crate::plot::force_trajectories(&times, &panels, &dir.join("contact_forces.png"))
 }
 
 /// Table 4.3 layout: rows = solutions, columns = joints; peak ‖F_j‖ in BW

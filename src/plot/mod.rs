@@ -10,9 +10,11 @@
 
 mod band;
 mod heatmap;
+mod lines;
 
 pub use band::joint_force_band;
 pub use heatmap::{distance_heatmap, range_ratio_heatmap};
+pub use lines::force_trajectories;
 
 use crate::reduce::write::{joint_file_name, ManifestEntry, RatioRef};
 use crate::reduce::Tables;
