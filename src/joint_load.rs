@@ -14,10 +14,9 @@
 
 use crate::inputs::Inputs;
 use crate::problem::{FrameData, ProblemSpec};
-use crate::solve::SolveOptions;
-use clarabel::algebra::CscMatrix;
+use crate::solve::{csc, settings, SolveOptions};
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
 /// Gravity used for body weight, as in the thesis (BW = mass · 9.81 N).
@@ -95,33 +94,6 @@ pub enum LoadStatus {
     Failed(String),
 }
 
-fn settings(opts: &SolveOptions) -> clarabel::solver::DefaultSettings<f64> {
-    DefaultSettingsBuilder::default()
-        .verbose(false)
-        .max_iter(opts.max_iterations)
-        .tol_gap_abs(opts.tolerance)
-        .tol_gap_rel(opts.tolerance)
-        .tol_feas(opts.tolerance)
-        .max_threads(1)
-        .build()
-        .expect("valid settings")
-}
-
-fn dense_csc(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64) -> CscMatrix<f64> {
-    let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
-    for j in 0..cols {
-        for i in 0..rows {
-            let v = at(i, j);
-            if v != 0.0 {
-                rowval.push(i);
-                nzval.push(v);
-            }
-        }
-        colptr.push(rowval.len());
-    }
-    CscMatrix::new(rows, cols, colptr, rowval, nzval)
-}
-
 /// Solves min ½vᵀPv + qᵀv over v = [x; t] with A x = b, bounds, and
 /// optionally the cone t ≥ ‖f0 + G' x‖ (`cone` = Some(map)).
 fn solve_qp_cone(
@@ -136,7 +108,7 @@ fn solve_qp_cone(
 ) -> Result<Vec<f64>, String> {
     let k = fd.n_cols;
     let nv = k + usize::from(cone.is_some());
-    let p = dense_csc(nv, nv, |i, j| {
+    let p = csc(nv, nv, |i, j| {
         if i > j {
             return 0.0;
         }
@@ -153,7 +125,7 @@ fn solve_qp_cone(
     let hi_rows: Vec<usize> = (0..k).filter(|&i| hi[i].is_finite()).collect();
     let (n, nl, nh) = (fd.n_rows, lo_rows.len(), hi_rows.len());
     let rows = n + nl + nh + if cone.is_some() { 4 } else { 0 };
-    let a = dense_csc(rows, nv, |i, j| {
+    let a = csc(rows, nv, |i, j| {
         if i < n {
             return if j < k { fd.a[i * k + j] } else { 0.0 };
         }

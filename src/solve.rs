@@ -60,7 +60,7 @@ pub struct SolveOptions {
     pub ranges: bool,
 }
 
-fn settings(opts: &SolveOptions) -> DefaultSettings<f64> {
+pub(crate) fn settings(opts: &SolveOptions) -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .max_iter(opts.max_iterations)
@@ -75,7 +75,7 @@ fn settings(opts: &SolveOptions) -> DefaultSettings<f64> {
 }
 
 /// Dense row-major blocks → one CSC matrix.
-fn csc(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64) -> CscMatrix<f64> {
+pub(crate) fn csc(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64) -> CscMatrix<f64> {
     let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
     for j in 0..cols {
         for i in 0..rows {
