@@ -7,6 +7,6 @@ cd "$(dirname "$0")"
 if cargo tree -p musclespace-samplers -e normal -i mcap >/dev/null 2>&1; then
   echo "samplers depends on mcap: forbidden (it must do no IO)"; exit 1
 fi
-python3 -m pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore -r tools/requirements.txt
 cargo test --workspace --all-targets
 python3 -m pytest tests/tools -q -p no:cacheprovider
