@@ -20,7 +20,8 @@ const DRAWS: u64 = 20_000;
 const THIN: u64 = 10;
 
 fn load(label: &str) -> Option<Prepared> {
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/gait2392_walk/bundle");
+    let bundle =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/gait2392_walk/bundle");
     if !bundle.is_dir() {
         return None;
     }
@@ -39,12 +40,20 @@ fn load(label: &str) -> Option<Prepared> {
 
 fn case(label: &str) -> &'static Prepared {
     static CASES: OnceLock<Vec<(String, Prepared)>> = OnceLock::new();
-    let all = CASES.get_or_init(|| ["m43", "m92"].iter().filter_map(|l| load(l).map(|p| (l.to_string(), p))).collect());
+    let all = CASES.get_or_init(|| {
+        ["m43", "m92"]
+            .iter()
+            .filter_map(|l| load(l).map(|p| (l.to_string(), p)))
+            .collect()
+    });
     &all.iter().find(|(l, _)| l == label).expect("listed case").1
 }
 
 fn cases() -> Vec<&'static str> {
-    let v: Vec<&str> = ["m43", "m92"].into_iter().filter(|l| load(l).is_some()).collect();
+    let v: Vec<&str> = ["m43", "m92"]
+        .into_iter()
+        .filter(|l| load(l).is_some())
+        .collect();
     if v.is_empty() {
         eprintln!("note: ../shared/fixtures missing; nothing to benchmark");
     }
@@ -94,28 +103,60 @@ impl SampleSink for Streaming<'_> {
 #[divan::bench(args = cases(), sample_count = 5, sample_size = 1)]
 fn sampling_alone(bencher: divan::Bencher, label: &str) {
     let p = case(label);
-    bencher.counter(divan::counter::ItemsCount::new(DRAWS)).bench(|| {
-        let mut sink = Count(0);
-        run_chain(&p.problem, &p.basis, &p.start, &cfg(), &mut stream(5, 0, 0), 0, 0, &mut sink).unwrap();
-        sink.0
-    });
+    bencher
+        .counter(divan::counter::ItemsCount::new(DRAWS))
+        .bench(|| {
+            let mut sink = Count(0);
+            run_chain(
+                &p.problem,
+                &p.basis,
+                &p.start,
+                &cfg(),
+                &mut stream(5, 0, 0),
+                0,
+                0,
+                &mut sink,
+            )
+            .unwrap();
+            sink.0
+        });
 }
 
 #[divan::bench(args = cases(), sample_count = 5, sample_size = 1)]
 fn writing_alone(bencher: divan::Bencher, label: &str) {
     let p = case(label);
     let mut draws = CollectSink::default();
-    let c = ChainConfig { batch: 256, ..cfg() };
-    run_chain(&p.problem, &p.basis, &p.start, &c, &mut stream(5, 0, 0), 0, 0, &mut draws).unwrap();
+    let c = ChainConfig {
+        batch: 256,
+        ..cfg()
+    };
+    run_chain(
+        &p.problem,
+        &p.basis,
+        &p.start,
+        &c,
+        &mut stream(5, 0, 0),
+        0,
+        0,
+        &mut draws,
+    )
+    .unwrap();
     let m = p.problem.n_cols;
     let dir = tempfile::tempdir().unwrap();
-    bencher.counter(divan::counter::ItemsCount::new(DRAWS)).bench(|| {
-        let mut w = SampleWriter::create(&dir.path().join("w.mcap"), &meta(m), &WriterOptions::default()).unwrap();
-        for (i, rows) in draws.samples.chunks(256 * m).enumerate() {
-            w.write_batch(0, 0, (i * 256) as u64, rows).unwrap();
-        }
-        w.finish().unwrap();
-    });
+    bencher
+        .counter(divan::counter::ItemsCount::new(DRAWS))
+        .bench(|| {
+            let mut w = SampleWriter::create(
+                &dir.path().join("w.mcap"),
+                &meta(m),
+                &WriterOptions::default(),
+            )
+            .unwrap();
+            for (i, rows) in draws.samples.chunks(256 * m).enumerate() {
+                w.write_batch(0, 0, (i * 256) as u64, rows).unwrap();
+            }
+            w.finish().unwrap();
+        });
 }
 
 #[divan::bench(args = cases(), sample_count = 5, sample_size = 1)]
@@ -123,9 +164,26 @@ fn sampling_and_writing(bencher: divan::Bencher, label: &str) {
     let p = case(label);
     let m = p.problem.n_cols;
     let dir = tempfile::tempdir().unwrap();
-    bencher.counter(divan::counter::ItemsCount::new(DRAWS)).bench(|| {
-        let mut w = SampleWriter::create(&dir.path().join("b.mcap"), &meta(m), &WriterOptions::default()).unwrap();
-        run_chain(&p.problem, &p.basis, &p.start, &cfg(), &mut stream(5, 0, 0), 0, 0, &mut Streaming(&mut w)).unwrap();
-        w.finish().unwrap();
-    });
+    bencher
+        .counter(divan::counter::ItemsCount::new(DRAWS))
+        .bench(|| {
+            let mut w = SampleWriter::create(
+                &dir.path().join("b.mcap"),
+                &meta(m),
+                &WriterOptions::default(),
+            )
+            .unwrap();
+            run_chain(
+                &p.problem,
+                &p.basis,
+                &p.start,
+                &cfg(),
+                &mut stream(5, 0, 0),
+                0,
+                0,
+                &mut Streaming(&mut w),
+            )
+            .unwrap();
+            w.finish().unwrap();
+        });
 }

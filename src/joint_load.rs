@@ -15,9 +15,7 @@
 use crate::inputs::Inputs;
 use crate::problem::{FrameData, ProblemSpec};
 use crate::solve::{csc, settings, SolveOptions};
-use clarabel::solver::{
-    DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
 /// Gravity used for body weight, as in the thesis (BW = mass · 9.81 N).
 pub const G_BW: f64 = 9.81;

@@ -3,6 +3,7 @@
 //! input readers, solver glue, outputs); the samplers live in
 //! `musclespace-samplers`.
 
+pub mod campaign;
 pub mod commands;
 pub mod config;
 pub mod error;

@@ -73,6 +73,69 @@ enum Command {
         #[command(subcommand)]
         action: ConfigAction,
     },
+    /// Sharded campaigns: plan, run locally, submit to Slurm, merge, status.
+    Campaign {
+        #[command(subcommand)]
+        action: CampaignAction,
+    },
+    /// One shard of a campaign (what a Slurm array task runs).
+    Shard {
+        #[command(subcommand)]
+        action: ShardAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum CampaignAction {
+    /// Expands a campaign file into a folder of shards (manifest.json) and
+    /// prints the shard count and an estimated core-hours figure.
+    Plan {
+        campaign: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Skip the calibration (no estimate.json).
+        #[arg(long)]
+        no_calibrate: bool,
+    },
+    /// Runs every not-done shard here (all cores), then merges.
+    Run {
+        dir: PathBuf,
+        /// Do not merge at the end.
+        #[arg(long)]
+        no_merge: bool,
+    },
+    /// Submits the not-done shards as a Slurm array plus an afterok merge job.
+    Submit {
+        dir: PathBuf,
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per task (sbatch --time, e.g. 02:00:00).
+        #[arg(long)]
+        time: Option<String>,
+        /// Memory per task (sbatch --mem, e.g. 4G).
+        #[arg(long)]
+        mem: Option<String>,
+        /// At most K tasks at once (--array=...%K).
+        #[arg(long)]
+        max_parallel: Option<usize>,
+        /// CPUs per task (threads of each shard).
+        #[arg(long, default_value_t = 1)]
+        cpus_per_task: usize,
+    },
+    /// Merges the shards' reducer states (every shard must be done).
+    Merge { dir: PathBuf },
+    /// Done / running / failed / missing shards, plus squeue when available.
+    Status { dir: PathBuf },
+}
+
+#[derive(Subcommand)]
+enum ShardAction {
+    /// Runs shard K (skipped when already done).
+    Run {
+        dir: PathBuf,
+        #[arg(long)]
+        index: usize,
+    },
 }
 
 #[derive(Subcommand)]
@@ -179,6 +242,21 @@ fn run(cli: Cli) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
+        Command::Campaign { action } => campaign(action, cli.progress),
+        Command::Shard {
+            action: ShardAction::Run { dir, index },
+        } => {
+            use musclespace::campaign::shard::{run_shard, ShardOutcome};
+            match run_shard(&dir, index, cli.progress)? {
+                ShardOutcome::AlreadyDone => println!("shard {index}: already done"),
+                ShardOutcome::Ran(r) => println!(
+                    "shard {index} ({}: frames {}..{}, chains {}..{}): {} frames sampled, {} skipped, {:.2} s wall, {:.2} s core",
+                    r.run, r.frames[0], r.frames[1], r.chains[0], r.chains[1],
+                    r.frames_sampled, r.frames_skipped, r.wall_s, r.core_s
+                ),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Example { out } => run_and_write(
             &example_config()?,
             &out,
@@ -201,6 +279,139 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let lc = LoadedConfig::load(&config)?;
             let out = out.unwrap_or_else(|| default_out(&config));
             run_and_write(&lc, &out, cli.progress, cli.threads.is_some())
+        }
+    }
+}
+
+fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> {
+    use musclespace::campaign::{merge, plan, run_all, shard, slurm};
+    match action {
+        CampaignAction::Plan {
+            campaign,
+            out,
+            no_calibrate,
+        } => {
+            let p = plan::plan(&campaign, &out, !no_calibrate)?;
+            let m = &p.manifest;
+            println!(
+                "{}: {} runs, {} shards ({} frames x {} chains per shard) in {}",
+                m.name,
+                m.runs.len(),
+                m.shards.len(),
+                m.shard_size.frames,
+                m.shard_size.chains,
+                out.display()
+            );
+            if let Some(e) = &p.estimate {
+                println!(
+                    "estimated {:.4} core-hours ({:.0} core-s; calibration: {} chain steps per walk and input)",
+                    e.core_hours,
+                    e.core_hours * 3600.0,
+                    e.calibration_steps
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        CampaignAction::Run { dir, no_merge } => {
+            let o = run_all(&dir, progress, !no_merge)?;
+            for (k, s) in &o.ran {
+                println!("shard {k}: done in {s:.2} s");
+            }
+            for (k, e) in &o.failed {
+                eprintln!("shard {k}: failed: {e}");
+            }
+            println!(
+                "{} shards run, {} already done, {} failed{}",
+                o.ran.len(),
+                o.already_done,
+                o.failed.len(),
+                if o.merged.is_some() {
+                    format!("; merged into {}", dir.join("results").display())
+                } else {
+                    String::new()
+                }
+            );
+            Ok(if o.failed.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        CampaignAction::Submit {
+            dir,
+            partition,
+            time,
+            mem,
+            max_parallel,
+            cpus_per_task,
+        } => {
+            let o = slurm::SubmitOptions {
+                partition,
+                time,
+                mem,
+                max_parallel,
+                cpus_per_task,
+                exe: None,
+            };
+            let s = slurm::submit(&dir, &o)?;
+            match &s.array_job {
+                Some(a) => println!(
+                    "submitted array job {a} (shards {}) and merge job {} (afterok:{a})",
+                    s.array_spec, s.merge_job
+                ),
+                None => println!("every shard is done; submitted merge job {}", s.merge_job),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        CampaignAction::Merge { dir } => {
+            let o = merge::merge(&dir)?;
+            println!(
+                "merged {} runs into {}; per-shard summary in summary.csv",
+                o.runs.len(),
+                dir.join("results").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        CampaignAction::Status { dir } => {
+            let m = plan::Manifest::load(&dir)?;
+            let st = shard::states(&m, &dir);
+            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+            for (k, s) in st.iter().enumerate() {
+                *counts.entry(s.name()).or_default() += 1;
+                let sh = &m.shards[k];
+                let detail = match s {
+                    shard::ShardState::Done(r) => {
+                        format!(
+                            "{:.2} s wall, {:.2} s core on {}",
+                            r.wall_s, r.core_s, r.host
+                        )
+                    }
+                    shard::ShardState::Running(o) | shard::ShardState::Interrupted(o) => o.clone(),
+                    shard::ShardState::Failed(e) => e.clone(),
+                    shard::ShardState::Missing => String::new(),
+                };
+                println!(
+                    "shard {k:4} {} frames {}..{} chains {}..{}: {} {detail}",
+                    m.runs[sh.run].entry.id,
+                    sh.frames[0],
+                    sh.frames[1],
+                    sh.chains[0],
+                    sh.chains[1],
+                    s.name()
+                );
+            }
+            let c: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+            println!("{} shards: {}", st.len(), c.join(", "));
+            match slurm::squeue(&dir) {
+                None => println!("squeue: not available"),
+                Some(lines) if lines.is_empty() => println!("squeue: no recorded jobs queued"),
+                Some(lines) => {
+                    for l in lines {
+                        println!("squeue: {l}");
+                    }
+                }
+            }
+            Ok(ExitCode::SUCCESS)
         }
     }
 }

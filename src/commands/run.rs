@@ -68,6 +68,32 @@ pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
     total / chains as u64 + u64::from((c as u64) < total % chains as u64)
 }
 
+/// Solves only the frames at `positions` (indices into the config's frame
+/// list): frames are independent, so each solution equals the whole run's.
+/// `[joint_load]` is not computed (samples do not depend on it).
+pub fn solve_positions(
+    lc: &LoadedConfig,
+    positions: std::ops::Range<usize>,
+) -> Result<SolveOutcome> {
+    let (inputs, mut spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
+    let n = spec.frames.len();
+    if positions.start >= positions.end || positions.end > n {
+        bail!(
+            "frame positions {}..{} are outside the run's {n} frames",
+            positions.start,
+            positions.end
+        );
+    }
+    spec.frames = spec.frames[positions].to_vec();
+    let solutions = crate::solve::solve_all(&spec, &inputs, &solve::options(lc), &|| {});
+    Ok(SolveOutcome {
+        inputs,
+        spec,
+        solutions,
+        joint_load: None,
+    })
+}
+
 /// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
 pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Prepared, String> {
     let sol = &solved.solutions[k];
@@ -176,7 +202,26 @@ pub fn sample(
     lc: &LoadedConfig,
     solved: SolveOutcome,
     progress: ProgressMode,
+    targets: RunTargets,
+) -> Result<RunOutcome> {
+    let n_chains = lc
+        .config
+        .sampling
+        .as_ref()
+        .map_or(0, |s| s.chains_per_frame);
+    sample_chains(lc, solved, progress, targets, 0..n_chains)
+}
+
+/// [`sample`] restricted to the chains `chains` of every frame (a campaign
+/// shard). Chain `c` keeps its global RNG stream and its draw count
+/// `chain_samples(samples_per_frame, chains_per_frame, c)`, so the chains of
+/// any split are those of the whole run. Diagnostics cover these chains only.
+pub fn sample_chains(
+    lc: &LoadedConfig,
+    solved: SolveOutcome,
+    progress: ProgressMode,
     mut targets: RunTargets,
+    chains: std::ops::Range<u32>,
 ) -> Result<RunOutcome> {
     let Some(s) = lc.config.sampling.clone() else {
         bail!(
@@ -202,14 +247,16 @@ pub fn sample(
         let counts: Vec<u64> = (0..s.chains_per_frame)
             .map(|c| chain_samples(s.samples_per_frame, s.chains_per_frame, c))
             .collect();
-        let mut distinct = counts.clone();
+        let mut distinct: Vec<u64> = counts[(chains.start.min(s.chains_per_frame) as usize)
+            ..(chains.end.min(s.chains_per_frame) as usize)]
+            .to_vec();
         distinct.dedup();
         for n in distinct {
             let tasks: Vec<Task> = prepared
                 .iter()
                 .filter_map(|p| p.as_ref().ok())
                 .flat_map(|p| {
-                    (0..s.chains_per_frame as usize)
+                    (chains.start as usize..chains.end.min(s.chains_per_frame) as usize)
                         .filter(|&c| counts[c] == n)
                         .map(move |c| Task {
                             frame_idx: frame_of[p.k],
@@ -241,29 +288,42 @@ pub fn sample(
                 }
             }
         }
-        for (pk, k) in prepared.iter().zip(&ks) {
-            let f = solved.spec.frames[*k];
-            frames.push(match pk {
-                Err(why) => FrameRun::Skipped(why.clone()),
-                Ok(pr) => {
-                    let mine: Vec<_> = outputs.iter().filter(|o| o.frame_idx == f).collect();
-                    let mut reports = Vec::new();
-                    for o in &mine {
-                        match &o.report {
-                            Ok(r) => reports.push(r.clone()),
-                            Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
+        // Per-frame diagnostics (R-hat, ESS) in parallel over the group's frames.
+        let group_runs: Vec<Result<FrameRun>> = {
+            use rayon::prelude::*;
+            prepared
+                .par_iter()
+                .zip(&ks)
+                .map(|(pk, k)| {
+                    let f = solved.spec.frames[*k];
+                    Ok(match pk {
+                        Err(why) => FrameRun::Skipped(why.clone()),
+                        Ok(pr) => {
+                            let mine: Vec<_> =
+                                outputs.iter().filter(|o| o.frame_idx == f).collect();
+                            let mut reports = Vec::new();
+                            for o in &mine {
+                                match &o.report {
+                                    Ok(r) => reports.push(r.clone()),
+                                    Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
+                                }
+                            }
+                            let sinks: Vec<&DiagnosticsSink> =
+                                mine.iter().map(|o| &o.sink.diag).collect();
+                            FrameRun::Sampled {
+                                diagnostics: FrameDiagnostics::from_chains(&sinks),
+                                reports,
+                                dim: pr.basis.dim,
+                                rank: pr.basis.rank,
+                                condition: pr.basis.condition,
+                            }
                         }
-                    }
-                    let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
-                    FrameRun::Sampled {
-                        diagnostics: FrameDiagnostics::from_chains(&sinks),
-                        reports,
-                        dim: pr.basis.dim,
-                        rank: pr.basis.rank,
-                        condition: pr.basis.condition,
-                    }
-                }
-            });
+                    })
+                })
+                .collect()
+        };
+        for fr in group_runs {
+            frames.push(fr?);
             p.tick();
         }
     }
@@ -385,6 +445,9 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
     };
     let solved = solve::solve(lc, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    // The deterministic results go to disk before sampling starts, so a
+    // killed run keeps them.
+    solve::write(&solved, lc, dir)?;
     let sampled: Vec<usize> = (0..solved.solutions.len())
         .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
         .collect();
@@ -397,65 +460,13 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
     let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
     let precision = lc.config.output.precision;
     let mut writer = if lc.config.output.store_samples {
-        let spec = &solved.spec;
-        let meta = RunMetadata {
-            schema_version: crate::stream::SCHEMA_VERSION,
-            config_toml: lc.text.clone(),
-            seed: s.seed,
-            crate_versions: [
-                (
-                    "musclespace".to_string(),
-                    env!("CARGO_PKG_VERSION").to_string(),
-                ),
-                (
-                    "musclespace-samplers".to_string(),
-                    musclespace_samplers::VERSION.to_string(),
-                ),
-            ]
-            .into(),
-            inputs_hash: inputs_hash(&solved),
-            actuator_names: spec.actuator_names(),
-            n_muscles: spec.n_muscles(),
-            coordinate_names: spec.coord_names.clone(),
-            frame_indices: spec.frames.clone(),
-            frame_times_s: solved.solutions.iter().map(|x| x.time_s).collect(),
-            units: [
-                (
-                    "activation".to_string(),
-                    "1 (force / max isometric force; reserves: control)".to_string(),
-                ),
-                ("time".to_string(), "s".to_string()),
-            ]
-            .into(),
-            precision,
-            extra: [
-                (
-                    "reduce_contexts".to_string(),
-                    serde_json::to_string(&contexts)?,
-                ),
-                ("reduce_config".to_string(), serde_json::to_string(&rcfg)?),
-            ]
-            .into(),
-        };
-        let opts = WriterOptions {
-            precision,
-            ..Default::default()
-        };
-        let mut w = SampleWriter::create(&dir.join("samples.mcap"), &meta, &opts)?;
-        for (k, sol) in solved.solutions.iter().enumerate() {
-            w.write_reference(&FrameReference {
-                frame_idx: spec.frames[k],
-                time_s: sol.time_s,
-                status: solve::status_name(&sol.status).to_string(),
-                status_json: serde_json::to_string(&sol.status)?,
-                j_act: sol.activation.clone(),
-                range_min: sol.range_min.clone(),
-                range_max: sol.range_max.clone(),
-                lo: sol.lo.clone(),
-                hi: sol.hi.clone(),
-            })?;
-        }
-        Some(w)
+        Some(create_writer(
+            lc,
+            &solved,
+            &contexts,
+            &rcfg,
+            &dir.join("samples.mcap"),
+        )?)
     } else {
         None
     };
@@ -472,7 +483,84 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
     if let Some(w) = writer {
         w.finish()?;
     }
-    write(&out, lc, dir)?;
+    write_atomic(
+        &dir.join("diagnostics.csv"),
+        diagnostics_csv(&out).as_bytes(),
+    )?;
     crate::commands::reduce::write_tables(&reduction.finish(), &dir.join("reduced"))?;
     Ok(out)
+}
+
+/// Creates `path` (a sample file) with the run's metadata and the frame
+/// references of `solved`'s frames.
+pub fn create_writer(
+    lc: &LoadedConfig,
+    solved: &SolveOutcome,
+    contexts: &[crate::reduce::FrameContext],
+    rcfg: &crate::reduce::ReduceConfig,
+    path: &Path,
+) -> Result<SampleWriter> {
+    let Some(s) = lc.config.sampling.clone() else {
+        bail!("{}: no [sampling] table", lc.path.display());
+    };
+    let precision = lc.config.output.precision;
+    let spec = &solved.spec;
+    let meta = RunMetadata {
+        schema_version: crate::stream::SCHEMA_VERSION,
+        config_toml: lc.text.clone(),
+        seed: s.seed,
+        crate_versions: [
+            (
+                "musclespace".to_string(),
+                env!("CARGO_PKG_VERSION").to_string(),
+            ),
+            (
+                "musclespace-samplers".to_string(),
+                musclespace_samplers::VERSION.to_string(),
+            ),
+        ]
+        .into(),
+        inputs_hash: inputs_hash(solved),
+        actuator_names: spec.actuator_names(),
+        n_muscles: spec.n_muscles(),
+        coordinate_names: spec.coord_names.clone(),
+        frame_indices: spec.frames.clone(),
+        frame_times_s: solved.solutions.iter().map(|x| x.time_s).collect(),
+        units: [
+            (
+                "activation".to_string(),
+                "1 (force / max isometric force; reserves: control)".to_string(),
+            ),
+            ("time".to_string(), "s".to_string()),
+        ]
+        .into(),
+        precision,
+        extra: [
+            (
+                "reduce_contexts".to_string(),
+                serde_json::to_string(contexts)?,
+            ),
+            ("reduce_config".to_string(), serde_json::to_string(rcfg)?),
+        ]
+        .into(),
+    };
+    let opts = WriterOptions {
+        precision,
+        ..Default::default()
+    };
+    let mut w = SampleWriter::create(path, &meta, &opts)?;
+    for (k, sol) in solved.solutions.iter().enumerate() {
+        w.write_reference(&FrameReference {
+            frame_idx: spec.frames[k],
+            time_s: sol.time_s,
+            status: solve::status_name(&sol.status).to_string(),
+            status_json: serde_json::to_string(&sol.status)?,
+            j_act: sol.activation.clone(),
+            range_min: sol.range_min.clone(),
+            range_max: sol.range_max.clone(),
+            lo: sol.lo.clone(),
+            hi: sol.hi.clone(),
+        })?;
+    }
+    Ok(w)
 }

@@ -2,6 +2,7 @@
 //! fixtures skip with a message when `../shared` is absent.
 
 mod bad_input;
+mod campaign;
 mod cli;
 mod closed_form;
 mod configs;

@@ -1,0 +1,299 @@
+//! `campaign merge`: exact merge of the shards' reducer states per run,
+//! results and plots per run, the campaign summary and the side-by-side
+//! convergence table.
+
+use super::plan::Manifest;
+use super::shard::{states, ShardState};
+use super::Layout;
+use crate::output::write_atomic;
+use crate::reduce::{FrameContext, ReduceConfig, Reduction, Tables};
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Result of a merge.
+pub struct MergeOutcome {
+    pub runs: Vec<(String, Tables)>,
+    pub summary_csv: String,
+}
+
+fn read(p: &Path) -> Result<String> {
+    std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
+}
+
+/// The merged reduction of run `i` from its shards' states.
+pub fn merge_run(m: &Manifest, dir: &Path, i: usize) -> Result<Reduction> {
+    let l = Layout::new(dir);
+    let shards: Vec<usize> = m
+        .shards
+        .iter()
+        .filter(|s| s.run == i)
+        .map(|s| s.index)
+        .collect();
+    let mut cfg: Option<ReduceConfig> = None;
+    let mut ctx: BTreeMap<usize, FrameContext> = BTreeMap::new();
+    for &k in &shards {
+        let d = l.shard(k);
+        let c: ReduceConfig = serde_json::from_str(&read(&d.join("reduce_config.json"))?)?;
+        match &cfg {
+            None => cfg = Some(c),
+            Some(have) if *have != c => {
+                bail!("shard {k}: reduce settings differ from the run's first shard")
+            }
+            Some(_) => {}
+        }
+        let cs: Vec<FrameContext> = serde_json::from_str(&read(&d.join("contexts.json"))?)?;
+        for c in cs {
+            match ctx.get(&c.frame_idx) {
+                Some(have) if *have != c => {
+                    bail!(
+                        "shard {k}: frame {} differs from another shard's",
+                        c.frame_idx
+                    )
+                }
+                Some(_) => {}
+                None => {
+                    ctx.insert(c.frame_idx, c);
+                }
+            }
+        }
+    }
+    let Some(cfg) = cfg else {
+        bail!("run {}: no shards", m.runs[i].entry.id)
+    };
+    let contexts: Vec<FrameContext> = ctx.into_values().collect();
+    let mut total = Reduction::new(cfg.clone(), contexts.clone())?;
+    for &k in &shards {
+        let json = read(&l.shard(k).join("state.json"))?;
+        let r = Reduction::from_state_json(cfg.clone(), contexts.clone(), &json)
+            .with_context(|| format!("shard {k}: loading reducer state"))?;
+        total.merge(&r);
+    }
+    Ok(total)
+}
+
+/// Merges every run; fails (writing nothing) unless every shard is done.
+pub fn merge(dir: &Path) -> Result<MergeOutcome> {
+    let m = Manifest::load(dir)?;
+    let st = states(&m, dir);
+    let not_done: Vec<String> = st
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| !s.is_done())
+        .map(|(k, s)| format!("{k} ({})", s.name()))
+        .collect();
+    if !not_done.is_empty() {
+        bail!(
+            "{} of {} shards are not done: {}; run them (`campaign run`, `campaign submit` or `shard run`) first",
+            not_done.len(),
+            st.len(),
+            not_done.join(", ")
+        );
+    }
+    let l = Layout::new(dir);
+    let res = l.results();
+    let mut runs = Vec::new();
+    for (i, r) in m.runs.iter().enumerate() {
+        let tables = merge_run(&m, dir, i)?.finish();
+        let out = res.join(&r.entry.id);
+        crate::commands::reduce::write_tables(&tables, &out)?;
+        write_atomic(&out.join("config.toml"), r.entry.config_toml.as_bytes())?;
+        runs.push((r.entry.id.clone(), tables));
+    }
+    let summary_csv = summary_csv(&m, &st);
+    write_atomic(&res.join("summary.csv"), summary_csv.as_bytes())?;
+    crate::output::write_json(&res.join("summary.json"), &summary_json(&m, &st, dir))?;
+    write_atomic(&res.join("runs.csv"), runs_csv(&m).as_bytes())?;
+    write_atomic(
+        &res.join("convergence.csv"),
+        convergence_csv(&m, &runs).as_bytes(),
+    )?;
+    Ok(MergeOutcome { runs, summary_csv })
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "'"))
+    } else {
+        s.to_string()
+    }
+}
+
+/// One row per shard: `shard,run,label,frames,chains,status,host,threads,wall_s,core_s`.
+pub fn summary_csv(m: &Manifest, st: &[ShardState]) -> String {
+    let mut s = String::from("shard,run,label,frame_start,frame_end,chain_start,chain_end,status,host,threads,wall_s,core_s\n");
+    for (sh, state) in m.shards.iter().zip(st) {
+        let r = &m.runs[sh.run].entry;
+        let (host, threads, wall, core) = match state {
+            ShardState::Done(rec) => (
+                rec.host.clone(),
+                rec.threads.to_string(),
+                format!("{:.3}", rec.wall_s),
+                format!("{:.3}", rec.core_s),
+            ),
+            _ => (String::new(), String::new(), "NaN".into(), "NaN".into()),
+        };
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            sh.index,
+            r.id,
+            csv_field(&r.label),
+            sh.frames[0],
+            sh.frames[1],
+            sh.chains[0],
+            sh.chains[1],
+            state.name(),
+            csv_field(&host),
+            threads,
+            wall,
+            core
+        ));
+    }
+    s
+}
+
+fn summary_json(m: &Manifest, st: &[ShardState], dir: &Path) -> serde_json::Value {
+    let recs: Vec<_> = st
+        .iter()
+        .filter_map(|s| match s {
+            ShardState::Done(r) => Some(r),
+            _ => None,
+        })
+        .collect();
+    let wall: f64 = recs.iter().map(|r| r.wall_s).sum();
+    let core: f64 = recs.iter().map(|r| r.core_s).sum();
+    let first = recs
+        .iter()
+        .map(|r| r.started_unix_s)
+        .fold(f64::INFINITY, f64::min);
+    let last = recs
+        .iter()
+        .map(|r| r.started_unix_s + r.wall_s)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let estimate = std::fs::read_to_string(Layout::new(dir).estimate())
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["core_hours"].as_f64());
+    serde_json::json!({
+        "campaign": m.name,
+        "runs": m.runs.len(),
+        "shards": m.shards.len(),
+        "shards_done": recs.len(),
+        "shard_wall_s_total": wall,
+        "core_s_total": core,
+        "core_hours": core / 3600.0,
+        "estimated_core_hours": estimate,
+        "elapsed_s": if recs.is_empty() { 0.0 } else { last - first },
+    })
+}
+
+/// `run,label,input,walk,radius,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame`.
+pub fn runs_csv(m: &Manifest) -> String {
+    let mut s = String::from(
+        "run,label,input,walk,radius,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame\n",
+    );
+    for r in &m.runs {
+        let e = &r.entry;
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            e.id,
+            csv_field(&e.label),
+            csv_field(&e.input),
+            e.walk,
+            e.radius.map_or("box".into(), |x| format!("{x:?}")),
+            e.samples_per_frame,
+            e.base_seed,
+            e.seed,
+            e.study,
+            r.n_frames,
+            r.chains_per_frame
+        ));
+    }
+    s
+}
+
+/// Mean over frames (with draws) of each muscle's r_i, from `f`.
+fn mean_ratio(
+    t: &Tables,
+    f: impl Fn(&crate::reduce::FrameSummary) -> Option<Vec<f64>>,
+) -> Vec<f64> {
+    let m = t.muscle_names.len();
+    let (mut sum, mut n) = (vec![0.0; m], vec![0usize; m]);
+    for fr in &t.frames {
+        if let Some(r) = f(fr) {
+            for i in 0..m {
+                if r[i].is_finite() {
+                    sum[i] += r[i];
+                    n[i] += 1;
+                }
+            }
+        }
+    }
+    (0..m)
+        .map(|i| {
+            if n[i] == 0 {
+                f64::NAN
+            } else {
+                sum[i] / n[i] as f64
+            }
+        })
+        .collect()
+}
+
+/// Sample-size study, side by side: one row per (input, walk, radius, seed,
+/// muscle, N) with the mean r_LP over frames as a prefix of the longest run
+/// (`prefix_r_lp`, complete checkpoints only) and of an independent run of
+/// N draws (`independent_r_lp`); NaN where the campaign has no such run.
+pub fn convergence_csv(m: &Manifest, runs: &[(String, Tables)]) -> String {
+    type Key = (String, String, String, u64, String, u64);
+    let mut rows: BTreeMap<Key, (f64, f64)> = BTreeMap::new();
+    for (pr, (_, t)) in m.runs.iter().zip(runs) {
+        let e = &pr.entry;
+        let radius = e.radius.map_or("box".into(), |x| format!("{x:?}"));
+        let mut put = |n: u64, r: Vec<f64>, prefix: bool| {
+            for (i, name) in t.muscle_names.iter().enumerate() {
+                let key = (
+                    e.input.clone(),
+                    e.walk.clone(),
+                    radius.clone(),
+                    e.base_seed,
+                    name.clone(),
+                    n,
+                );
+                let v = rows.entry(key).or_insert((f64::NAN, f64::NAN));
+                if prefix {
+                    v.0 = r[i];
+                } else {
+                    v.1 = r[i];
+                }
+            }
+        };
+        match e.study.as_str() {
+            "prefixes" => {
+                for (ci, &n) in t.checkpoints.iter().enumerate() {
+                    let r = mean_ratio(t, |f| {
+                        f.convergence
+                            .get(ci)
+                            .filter(|c| c.complete)
+                            .map(|c| c.ratio_lp.clone())
+                    });
+                    put(n, r, true);
+                }
+            }
+            "independent" => {
+                let r = mean_ratio(t, |f| (f.n_draws > 0).then(|| f.ratio_lp.clone()));
+                put(e.samples_per_frame, r, false);
+            }
+            _ => {}
+        }
+    }
+    let mut s = String::from("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n");
+    for ((input, walk, radius, seed, muscle, n), (p, ind)) in rows {
+        s.push_str(&format!(
+            "{},{walk},{radius},{seed},{},{n},{p:?},{ind:?}\n",
+            csv_field(&input),
+            csv_field(&muscle)
+        ));
+    }
+    s
+}

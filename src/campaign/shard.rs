@@ -1,0 +1,340 @@
+//! `shard run DIR --index K`: one shard, written atomically, and the status
+//! of every shard read back from the files.
+//!
+//! A shard writes into `shards/.<K>.tmp-<host>-<pid>/`, renames it to
+//! `shards/<K>/`, then writes `shards/<K>/DONE`. Without `DONE` a shard is
+//! not done, whatever else exists; its leftovers are removed when it runs
+//! again. Running the same shard twice at the same time is not supported.
+
+use super::plan::{Manifest, ShardSpec};
+use super::{Layout, FAIL_ENV, PAUSE_ENV};
+use crate::commands::reduce::{contexts, reduce_config};
+use crate::commands::run::{
+    create_writer, diagnostics_csv, sample_chains, solve_positions, RunTargets,
+};
+use crate::output::write_atomic;
+use crate::progress::ProgressMode;
+use crate::reduce::Reduction;
+use crate::solve::FrameStatus;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+/// `shard.json` (also the content of `DONE`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShardRecord {
+    pub index: usize,
+    pub run: String,
+    pub frames: [usize; 2],
+    pub chains: [u32; 2],
+    pub host: String,
+    pub threads: usize,
+    pub started_unix_s: f64,
+    pub wall_s: f64,
+    /// CPU time of the process (user + system) while the shard ran, s.
+    pub core_s: f64,
+    pub frames_sampled: usize,
+    pub frames_skipped: usize,
+}
+
+/// What `run_shard` did.
+#[derive(Debug)]
+pub enum ShardOutcome {
+    Ran(ShardRecord),
+    AlreadyDone,
+}
+
+pub fn host() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .or_else(|_| std::env::var("HOSTNAME"))
+        .unwrap_or_else(|_| "localhost".into())
+}
+
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// User + system CPU seconds of this process (Linux `/proc`; 0 elsewhere).
+pub fn process_cpu_s() -> f64 {
+    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime, stime are 14, 15.
+    let Some(rest) = s.rsplit_once(')').map(|x| x.1) else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // f[0] is field 3 (state): utime = field 14 = f[11], stime = f[12]. USER_HZ is 100 on Linux.
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Whether `shard` is listed in `$MUSCLESPACE_FAIL_SHARD`.
+fn injected_fault(k: usize) -> bool {
+    std::env::var(FAIL_ENV).is_ok_and(|v| {
+        v.split(',')
+            .filter_map(|x| x.trim().parse::<usize>().ok())
+            .any(|x| x == k)
+    })
+}
+
+/// Runs shard `k` of the campaign in `dir` (skips it when done).
+pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOutcome> {
+    let m = Manifest::load(dir)?;
+    let Some(sh) = m.shards.get(k).copied() else {
+        bail!(
+            "shard {k}: the campaign in {} has {} shards (0..{})",
+            dir.display(),
+            m.shards.len(),
+            m.shards.len().saturating_sub(1)
+        );
+    };
+    let l = Layout::new(dir);
+    if l.done_marker(k).exists() {
+        return Ok(ShardOutcome::AlreadyDone);
+    }
+    remove_leftovers(&l, k)?;
+    let tmp = l.shards_dir().join(format!(
+        "{}{}-{}",
+        l.tmp_prefix(k),
+        host(),
+        std::process::id()
+    ));
+    let result = (|| {
+        if injected_fault(k) {
+            bail!("shard {k}: injected fault ({FAIL_ENV})");
+        }
+        let rec = compute(&m, dir, &sh, &tmp, progress)?;
+        if let Some(ms) = std::env::var(PAUSE_ENV).ok().and_then(|v| v.parse().ok()) {
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        let fin = l.shard(k);
+        if fin.exists() {
+            std::fs::remove_dir_all(&fin)?;
+        }
+        std::fs::rename(&tmp, &fin)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), fin.display()))?;
+        let mut json = serde_json::to_string_pretty(&rec)?;
+        json.push('\n');
+        write_atomic(&l.done_marker(k), json.as_bytes())?;
+        Ok(rec)
+    })();
+    match result {
+        Ok(rec) => {
+            let _ = std::fs::remove_file(l.failed_marker(k));
+            Ok(ShardOutcome::Ran(rec))
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            let note = serde_json::json!({
+                "index": k,
+                "host": host(),
+                "unix_s": unix_now(),
+                "error": format!("{e:#}"),
+            });
+            let _ = crate::output::write_json(&l.failed_marker(k), &note);
+            Err(e)
+        }
+    }
+}
+
+/// Removes a not-done `shards/<K>/` and the temporary folders of shard `k`.
+fn remove_leftovers(l: &Layout, k: usize) -> Result<()> {
+    let fin = l.shard(k);
+    if fin.exists() {
+        std::fs::remove_dir_all(&fin).with_context(|| format!("removing {}", fin.display()))?;
+    }
+    for t in tmp_dirs(l, k) {
+        std::fs::remove_dir_all(&t).with_context(|| format!("removing {}", t.display()))?;
+    }
+    Ok(())
+}
+
+fn tmp_dirs(l: &Layout, k: usize) -> Vec<PathBuf> {
+    let prefix = l.tmp_prefix(k);
+    let Ok(rd) = std::fs::read_dir(l.shards_dir()) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    v.sort();
+    v
+}
+
+/// Solves, samples and reduces the shard into `tmp`.
+fn compute(
+    m: &Manifest,
+    dir: &Path,
+    sh: &ShardSpec,
+    tmp: &Path,
+    progress: ProgressMode,
+) -> Result<ShardRecord> {
+    let started = Instant::now();
+    let started_unix = unix_now();
+    let cpu0 = process_cpu_s();
+    std::fs::create_dir_all(tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let run = &m.runs[sh.run];
+    let lc = m.run_config(dir, sh.run)?;
+    let s = lc.config.sampling.clone().expect("campaign runs sample");
+    let solved = solve_positions(&lc, sh.frames[0]..sh.frames[1])?;
+    let sampled: Vec<usize> = (0..solved.solutions.len())
+        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
+        .collect();
+    let (ctx, met_joint) = contexts(&solved, &lc, &sampled)?;
+    // n_chains is the run's chains per frame, not the shard's: checkpoint
+    // prefixes (ceil(N / C) draws per chain) stay those of the whole run.
+    let rcfg = reduce_config(&lc.config.reduce, met_joint, s.chains_per_frame as usize);
+    let mut reduction = Reduction::new(rcfg.clone(), ctx.clone())?;
+    let mut writer = if run.store_samples {
+        Some(create_writer(
+            &lc,
+            &solved,
+            &ctx,
+            &rcfg,
+            &tmp.join("samples.mcap"),
+        )?)
+    } else {
+        None
+    };
+    let out = sample_chains(
+        &lc,
+        solved,
+        progress,
+        RunTargets {
+            reduction: Some(&mut reduction),
+            writer: writer.as_mut(),
+            precision: lc.config.output.precision,
+        },
+        sh.chains[0]..sh.chains[1],
+    )?;
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    write_atomic(&tmp.join("state.json"), reduction.state_json().as_bytes())?;
+    write_atomic(
+        &tmp.join("contexts.json"),
+        serde_json::to_string(&ctx)?.as_bytes(),
+    )?;
+    write_atomic(
+        &tmp.join("reduce_config.json"),
+        serde_json::to_string(&rcfg)?.as_bytes(),
+    )?;
+    write_atomic(
+        &tmp.join("diagnostics.csv"),
+        diagnostics_csv(&out).as_bytes(),
+    )?;
+    let skipped = out
+        .frames
+        .iter()
+        .filter(|f| matches!(f, crate::commands::run::FrameRun::Skipped(_)))
+        .count();
+    let rec = ShardRecord {
+        index: sh.index,
+        run: run.entry.id.clone(),
+        frames: sh.frames,
+        chains: sh.chains,
+        host: host(),
+        threads: rayon::current_num_threads(),
+        started_unix_s: started_unix,
+        wall_s: started.elapsed().as_secs_f64(),
+        core_s: process_cpu_s() - cpu0,
+        frames_sampled: out.frames.len() - skipped,
+        frames_skipped: skipped,
+    };
+    let mut json = serde_json::to_string_pretty(&rec)?;
+    json.push('\n');
+    write_atomic(&tmp.join("shard.json"), json.as_bytes())?;
+    Ok(rec)
+}
+
+/// A shard's state as seen from the files.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ShardState {
+    Done(Box<ShardRecord>),
+    /// A temporary folder of a live process on this host (or of another host).
+    Running(String),
+    /// Left by a process that is gone (killed or preempted): redone on the next run.
+    Interrupted(String),
+    Failed(String),
+    Missing,
+}
+
+impl ShardState {
+    pub fn name(&self) -> &'static str {
+        match self {
+            ShardState::Done(_) => "done",
+            ShardState::Running(_) => "running",
+            ShardState::Interrupted(_) => "interrupted",
+            ShardState::Failed(_) => "failed",
+            ShardState::Missing => "missing",
+        }
+    }
+    pub fn is_done(&self) -> bool {
+        matches!(self, ShardState::Done(_))
+    }
+}
+
+fn pid_alive(pid: u32) -> bool {
+    // A zombie counts as dead.
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(')')
+            .and_then(|x| x.1.split_whitespace().next())
+            .is_some_and(|st| st != "Z" && st != "X")
+    })
+}
+
+impl PartialEq for ShardRecord {
+    fn eq(&self, o: &Self) -> bool {
+        self.index == o.index && self.started_unix_s == o.started_unix_s
+    }
+}
+
+/// The state of shard `k` from the files in `dir`.
+pub fn shard_state(l: &Layout, k: usize) -> ShardState {
+    if let Ok(text) = std::fs::read_to_string(l.done_marker(k)) {
+        if let Ok(rec) = serde_json::from_str::<ShardRecord>(&text) {
+            return ShardState::Done(Box::new(rec));
+        }
+    }
+    let me = host();
+    for t in tmp_dirs(l, k) {
+        let name = t
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        let owner = name.trim_start_matches(&l.tmp_prefix(k)).to_string();
+        if let Some((h, pid)) = owner.rsplit_once('-') {
+            let alive = h != me || pid.parse().is_ok_and(pid_alive);
+            return if alive {
+                ShardState::Running(owner)
+            } else {
+                ShardState::Interrupted(owner)
+            };
+        }
+    }
+    if l.shard(k).exists() {
+        return ShardState::Interrupted("renamed, no DONE marker".into());
+    }
+    if let Ok(text) = std::fs::read_to_string(l.failed_marker(k)) {
+        let msg = serde_json::from_str::<serde_json::Value>(&text)
+            .ok()
+            .and_then(|v| v["error"].as_str().map(String::from))
+            .unwrap_or(text);
+        return ShardState::Failed(msg);
+    }
+    ShardState::Missing
+}
+
+/// States of every shard of the manifest.
+pub fn states(m: &Manifest, dir: &Path) -> Vec<ShardState> {
+    let l = Layout::new(dir);
+    (0..m.shards.len()).map(|k| shard_state(&l, k)).collect()
+}

@@ -1,0 +1,509 @@
+//! Campaigns: the shard plan (property test), local runs equal direct runs
+//! bit for bit, faults (an injected failure blocks the merge and only that
+//! shard is retried; a shard killed mid-write is not done and is redone),
+//! and a real Slurm array + afterok merge (skips without Slurm unless CI=true).
+
+use musclespace::campaign::plan::{plan, plan_shards, Manifest};
+use musclespace::campaign::shard::{shard_state, ShardState};
+use musclespace::campaign::spec::{CampaignFile, ShardSize};
+use musclespace::campaign::{run_all, Layout, FAIL_ENV, PAUSE_ENV};
+use musclespace::commands::run::run_to_dir;
+use musclespace::progress::ProgressMode;
+use proptest::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_musclespace"))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn shard_plan_covers_every_run_frame_chain_exactly_once(
+        runs in proptest::collection::vec((1usize..40, 1u32..9), 1..6),
+        frames in 1usize..12,
+        chains in 1u32..7,
+    ) {
+        let shards = plan_shards(&runs, ShardSize { frames, chains });
+        let mut seen: BTreeMap<(usize, usize, u32), usize> = BTreeMap::new();
+        for (i, s) in shards.iter().enumerate() {
+            prop_assert_eq!(s.index, i);
+            prop_assert!(s.frames[0] < s.frames[1] && s.frames[1] - s.frames[0] <= frames);
+            prop_assert!(s.chains[0] < s.chains[1] && s.chains[1] - s.chains[0] <= chains);
+            for f in s.frames[0]..s.frames[1] {
+                for c in s.chains[0]..s.chains[1] {
+                    *seen.entry((s.run, f, c)).or_default() += 1;
+                }
+            }
+        }
+        let total: usize = runs.iter().map(|&(f, c)| f * c as usize).sum();
+        prop_assert_eq!(seen.len(), total);
+        prop_assert!(seen.values().all(|&n| n == 1));
+        for (&(r, f, c), _) in &seen {
+            prop_assert!(f < runs[r].0 && c < runs[r].1);
+        }
+        // Deterministic.
+        prop_assert_eq!(plan_shards(&runs, ShardSize { frames, chains }), shards);
+    }
+}
+
+#[test]
+fn shipped_campaign_files_parse_and_expand() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/campaigns");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        let c = CampaignFile::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let runs = c.expand(&p, p.parent().unwrap()).unwrap();
+        assert!(!runs.is_empty());
+        n += 1;
+    }
+    assert!(n >= 1);
+}
+
+/// Every file under `dir` (relative path → bytes), except timing-dependent
+/// ones and plots (PNG; derived from the CSVs).
+fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(base: &Path, d: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(base, &p, out);
+            } else {
+                let rel = p.strip_prefix(base).unwrap().to_string_lossy().to_string();
+                let skip = rel.ends_with(".png")
+                    || rel == "summary.csv"
+                    || rel == "summary.json"
+                    || rel.ends_with("manifest.json");
+                if !skip {
+                    out.insert(rel, std::fs::read(&p).unwrap());
+                }
+            }
+        }
+    }
+    let mut m = BTreeMap::new();
+    walk(dir, dir, &mut m);
+    m
+}
+
+fn assert_same_tree(a: &Path, b: &Path) {
+    let (ta, tb) = (tree(a), tree(b));
+    assert_eq!(
+        ta.keys().collect::<Vec<_>>(),
+        tb.keys().collect::<Vec<_>>(),
+        "{} and {} hold different files",
+        a.display(),
+        b.display()
+    );
+    for (k, v) in &ta {
+        assert!(
+            *v == tb[k],
+            "{k} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// A campaign over the built-in example: 2 seeds, a prefix/independent
+/// study, samples stored, 3 frames x 2 chains per shard.
+fn builtin_campaign(dir: &Path) -> PathBuf {
+    let p = dir.join("builtin.toml");
+    std::fs::write(
+        &p,
+        "schema_version = 1\nname = \"builtin\"\n\
+         [[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [grid]\nwalk = [\"coordinate-hit-and-run\"]\nseed = [3]\nradius = [0.1]\n\
+         [convergence]\nn = [600, 1200]\nmode = \"both\"\n\
+         [shards]\nframes = 3\nchains = 2\n\
+         [run.frames]\nstride = 10\n\
+         [run.sampling]\nchains_per_frame = 3\nthin = 2\nburn_in = 300\n\
+         [run.reduce]\njoints = [\"knee_r\"]\n\
+         [run.output]\nstore_samples = true\n",
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn local_campaign_equals_direct_runs_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let file = builtin_campaign(t);
+    let dir = t.join("c");
+    let p = plan(&file, &dir, true).unwrap();
+    // 6 frames (stride 10 of 51) → 2 frame groups × 2 chain groups, 3 runs.
+    assert_eq!(p.manifest.runs.len(), 3);
+    assert_eq!(p.manifest.shards.len(), 12);
+    assert!(p.estimate.unwrap().core_hours > 0.0);
+    // Planning again is idempotent; a different plan into the same folder is refused.
+    plan(&file, &dir, false).unwrap();
+    let text = std::fs::read_to_string(&file)
+        .unwrap()
+        .replace("seed = [3]", "seed = [4]");
+    std::fs::write(&file, text).unwrap();
+    assert!(plan(&file, &dir, false).is_err());
+
+    let o = run_all(&dir, ProgressMode::None, true).unwrap();
+    assert_eq!(o.ran.len(), 12);
+    assert!(o.failed.is_empty());
+    let m = Manifest::load(&dir).unwrap();
+    for (i, r) in m.runs.iter().enumerate() {
+        let lc = m.run_config(&dir, i).unwrap();
+        let direct = t.join(format!("direct_{}", r.entry.id));
+        run_to_dir(&lc, &direct, ProgressMode::None).unwrap();
+        let merged = dir.join("results").join(&r.entry.id);
+        std::fs::remove_file(merged.join("config.toml")).unwrap();
+        assert_same_tree(&merged, &direct.join("reduced"));
+        // The shards' stored samples reduce to the same tables too.
+        let files: Vec<PathBuf> = m
+            .shards
+            .iter()
+            .filter(|s| s.run == i)
+            .map(|s| Layout::new(&dir).shard(s.index).join("samples.mcap"))
+            .collect();
+        let (tables, notes) = musclespace::commands::reduce::reduce_files(&files, None).unwrap();
+        assert!(notes.is_empty());
+        musclespace::commands::reduce::write_tables(&tables, &t.join("offline")).unwrap();
+        assert_same_tree(&t.join("offline"), &direct.join("reduced"));
+        std::fs::remove_dir_all(t.join("offline")).unwrap();
+    }
+    let conv = std::fs::read_to_string(dir.join("results/convergence.csv")).unwrap();
+    assert!(conv.starts_with("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n"));
+    assert!(conv.lines().skip(1).all(|l| !l.ends_with("NaN,NaN")));
+    let summary = std::fs::read_to_string(dir.join("results/summary.csv")).unwrap();
+    assert_eq!(summary.lines().filter(|l| l.contains(",done,")).count(), 12);
+    // Everything done: running again does nothing.
+    let again = run_all(&dir, ProgressMode::None, false).unwrap();
+    assert_eq!((again.ran.len(), again.already_done), (0, 12));
+}
+
+/// A small builtin campaign planned into `dir`, without samples.
+fn small_campaign(t: &Path, dir: &Path) {
+    let file = t.join("small.toml");
+    std::fs::write(
+        &file,
+        "schema_version = 1\n[[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [shards]\nframes = 2\nchains = 1\n\
+         [run.frames]\nstride = 17\n\
+         [run.sampling]\nwalk = \"hit-and-run\"\nseed = 5\nsamples_per_frame = 1500\nchains_per_frame = 2\nthin = 2\nburn_in = 300\nradius = 0.1\n\
+         [run.output]\nstore_samples = false\n",
+    )
+    .unwrap();
+    plan(&file, dir, false).unwrap();
+}
+
+#[test]
+fn injected_failure_blocks_merge_and_only_that_shard_is_retried() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (dir, reference) = (t.join("c"), t.join("ref"));
+    small_campaign(t, &dir);
+    small_campaign(t, &reference);
+    let o = run_all(&reference, ProgressMode::None, true).unwrap();
+    assert!(o.failed.is_empty() && o.ran.len() == 4, "{:?}", o.failed);
+
+    let out = bin()
+        .args(["--progress", "none", "campaign", "run"])
+        .arg(&dir)
+        .env(FAIL_ENV, "2")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("injected fault"));
+    assert!(
+        !dir.join("results").exists(),
+        "merge ran despite a failed shard"
+    );
+    let l = Layout::new(&dir);
+    assert!(matches!(shard_state(&l, 2), ShardState::Failed(_)));
+    let merge = bin()
+        .args(["campaign", "merge"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!merge.status.success());
+    assert!(String::from_utf8_lossy(&merge.stderr).contains("2 (failed)"));
+    let status = bin()
+        .args(["campaign", "status"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let status = String::from_utf8_lossy(&status.stdout).to_string();
+    assert!(status.contains("3 done, 1 failed"), "{status}");
+
+    let before: Vec<Vec<u8>> = [0, 1, 3]
+        .iter()
+        .map(|&k| std::fs::read(l.done_marker(k)).unwrap())
+        .collect();
+    let out = bin()
+        .args(["--progress", "none", "campaign", "run"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("1 shards run, 3 already done, 0 failed"),
+        "{stdout}"
+    );
+    let after: Vec<Vec<u8>> = [0, 1, 3]
+        .iter()
+        .map(|&k| std::fs::read(l.done_marker(k)).unwrap())
+        .collect();
+    assert_eq!(before, after, "finished shards were touched");
+    assert!(!l.failed_marker(2).exists());
+    assert_same_tree(&dir.join("results"), &reference.join("results"));
+}
+
+#[test]
+fn shard_killed_mid_write_is_not_done_and_is_redone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (dir, reference) = (t.join("c"), t.join("ref"));
+    small_campaign(t, &dir);
+    small_campaign(t, &reference);
+    run_all(&reference, ProgressMode::None, true).unwrap();
+    let l = Layout::new(&dir);
+
+    // A real process, killed after it wrote its files into the temporary folder.
+    let mut child = bin()
+        .args(["--progress", "none", "shard", "run"])
+        .arg(&dir)
+        .args(["--index", "1"])
+        .env(PAUSE_ENV, "60000")
+        .spawn()
+        .unwrap();
+    let tmp_dir = l.shards_dir().join(format!(
+        "{}{}-{}",
+        l.tmp_prefix(1),
+        musclespace::campaign::shard::host(),
+        child.id()
+    ));
+    let end = Instant::now() + Duration::from_secs(60);
+    while !tmp_dir.join("shard.json").exists() {
+        assert!(
+            Instant::now() < end,
+            "shard never wrote {}",
+            tmp_dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(matches!(shard_state(&l, 1), ShardState::Running(_)));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(tmp_dir.join("state.json").exists());
+    assert!(matches!(shard_state(&l, 1), ShardState::Interrupted(_)));
+    assert!(!l.done_marker(1).exists());
+
+    // Simulated: shard 3 renamed but killed before its DONE marker.
+    std::fs::create_dir_all(l.shard(3)).unwrap();
+    std::fs::write(l.shard(3).join("state.json"), "{ truncated").unwrap();
+    assert!(matches!(shard_state(&l, 3), ShardState::Interrupted(_)));
+    assert!(musclespace::campaign::merge::merge(&dir).is_err());
+
+    let o = run_all(&dir, ProgressMode::None, true).unwrap();
+    assert_eq!(
+        o.ran.iter().map(|r| r.0).collect::<Vec<_>>(),
+        vec![0, 1, 2, 3]
+    );
+    assert!(!tmp_dir.exists(), "leftover temporary folder");
+    assert_same_tree(&dir.join("results"), &reference.join("results"));
+}
+
+/// Whether a Slurm cluster is reachable; `None` with the reason otherwise.
+fn slurm_available() -> Result<(), String> {
+    if std::env::var_os("SLURM_CONF").is_none() && !Path::new("/etc/slurm/slurm.conf").exists() {
+        return Err("SLURM_CONF is not set and /etc/slurm/slurm.conf is absent".into());
+    }
+    match Command::new("sinfo").args(["-h", "-o", "%T"]).output() {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(format!(
+            "sinfo failed: {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Err(format!("no sinfo/sbatch on PATH ({e})")),
+    }
+}
+
+fn wait_for_jobs(ids: &[String], timeout: Duration) {
+    let end = Instant::now() + timeout;
+    loop {
+        let out = Command::new("squeue")
+            .args(["-h", "-j", &ids.join(","), "-o", "%i %T %r"])
+            .output()
+            .unwrap();
+        let listed = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        if listed.is_empty() {
+            return;
+        }
+        assert!(
+            Instant::now() < end,
+            "jobs still queued after {timeout:?}:\n{listed}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
+/// `(array job, merge job)` from `campaign submit`'s output.
+fn submit(dir: &Path, fail: Option<&str>) -> (String, String) {
+    let mut c = bin();
+    c.args(["campaign", "submit"])
+        .arg(dir)
+        .args(["--max-parallel", "2", "--time", "00:10:00"]);
+    match fail {
+        Some(k) => c.env(FAIL_ENV, k),
+        None => c.env_remove(FAIL_ENV),
+    };
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "submit: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let subs = musclespace::campaign::slurm::submissions(dir);
+    let s = subs.last().unwrap();
+    (s.array_job.clone().unwrap(), s.merge_job.clone())
+}
+
+fn job_state(id: &str) -> String {
+    let out = Command::new("scontrol")
+        .args(["show", "job", id])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let mut states: Vec<String> = text
+        .split_whitespace()
+        .filter_map(|w| w.strip_prefix("JobState=").map(String::from))
+        .collect();
+    states.sort();
+    states.dedup();
+    states.join(" ")
+}
+
+#[test]
+fn slurm_array_campaign_with_a_fault_equals_single_process() {
+    if let Err(why) = slurm_available() {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but Slurm is unavailable: {why} (.ci/run starts it with ci/slurm/start-slurm.sh)");
+        }
+        eprintln!("SKIP slurm_array_campaign: {why}; start one with ci/slurm/start-slurm.sh and export SLURM_CONF");
+        return;
+    }
+    let (Some(a), Some(b)) = (
+        crate::fixtures::fixture("gait10dof18musc_walk"),
+        crate::fixtures::fixture("gait2392_walk"),
+    ) else {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but the shared fixtures are absent");
+        }
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let file = t.join("fixtures.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "schema_version = 1\nname = \"ci\"\n\
+             [[inputs]]\nname = \"gait10dof18musc\"\nbundle = \"{}\"\n\
+             [[inputs]]\nname = \"gait2392\"\nbundle = \"{}\"\n\
+             [inputs.run.problem]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n\
+             [grid]\nwalk = [\"hit-and-run\"]\nseed = [7]\nradius = [0.1]\nsamples_per_frame = [2000]\n\
+             [shards]\nframes = 3\nchains = 2\n\
+             [run.frames]\nstride = 20\n\
+             [run.problem]\nmuscles = [\"*_r\"]\n\
+             [run.actuators]\nmuscle_bounds = [0.0, 1.0]\n\
+             [run.sampling]\nchains_per_frame = 4\nthin = 2\nburn_in = 500\n\
+             [run.output]\nstore_samples = false\n",
+            a.join("bundle").display(),
+            b.join("bundle").display()
+        ),
+    )
+    .unwrap();
+    let (dir, local) = (t.join("slurm"), t.join("local"));
+    let p = plan(&file, &dir, true).unwrap();
+    plan(&file, &local, false).unwrap();
+    assert!(
+        p.manifest.shards.len() >= 8,
+        "{} shards",
+        p.manifest.shards.len()
+    );
+    let started = Instant::now();
+    let o = run_all(&local, ProgressMode::None, true).unwrap();
+    assert!(o.failed.is_empty(), "{:?}", o.failed);
+    eprintln!("single process: {:.1} s", started.elapsed().as_secs_f64());
+
+    // 1. Shard 3 fails: the array finishes, the merge is cancelled and never runs.
+    let started = Instant::now();
+    let (arr, merge) = submit(&dir, Some("3"));
+    wait_for_jobs(&[arr.clone(), merge.clone()], Duration::from_secs(300));
+    assert!(
+        !dir.join("results").exists(),
+        "merge ran although shard 3 failed"
+    );
+    assert_eq!(job_state(&merge), "CANCELLED", "merge job");
+    assert!(
+        job_state(&arr).contains("FAILED"),
+        "array: {}",
+        job_state(&arr)
+    );
+    let l = Layout::new(&dir);
+    let m = Manifest::load(&dir).unwrap();
+    for k in 0..m.shards.len() {
+        let st = shard_state(&l, k);
+        assert_eq!(
+            st.name(),
+            if k == 3 { "failed" } else { "done" },
+            "shard {k}"
+        );
+    }
+    eprintln!(
+        "slurm pass 1 (with fault): {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+
+    // 2. Resubmission runs only shard 3, then the merge.
+    let started = Instant::now();
+    let done_before = std::fs::read(l.done_marker(0)).unwrap();
+    let (arr, merge) = submit(&dir, None);
+    let subs = musclespace::campaign::slurm::submissions(&dir);
+    assert_eq!(subs.last().unwrap().indices, vec![3]);
+    assert_eq!(subs.last().unwrap().array_spec, "3");
+    wait_for_jobs(&[arr.clone(), merge.clone()], Duration::from_secs(300));
+    assert_eq!(job_state(&arr), "COMPLETED");
+    assert_eq!(job_state(&merge), "COMPLETED");
+    assert_eq!(std::fs::read(l.done_marker(0)).unwrap(), done_before);
+    eprintln!(
+        "slurm pass 2 (retry + merge): {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(dir.join("slurm/shard.sbatch").exists());
+    let logs = std::fs::read_dir(dir.join("slurm/logs")).unwrap().count();
+    assert!(logs >= m.shards.len() + 1, "{logs} log files");
+
+    // Bit for bit: the Slurm campaign's merged results equal the single-process run.
+    assert_same_tree(&dir.join("results"), &local.join("results"));
+    let summary = std::fs::read_to_string(dir.join("results/summary.csv")).unwrap();
+    assert_eq!(
+        summary.lines().filter(|l| l.contains(",done,")).count(),
+        m.shards.len()
+    );
+    let status = bin()
+        .args(["campaign", "status"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&status.stdout).contains(&format!(
+        "{} shards: {} done",
+        m.shards.len(),
+        m.shards.len()
+    )));
+}
