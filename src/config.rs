@@ -334,6 +334,29 @@ fn start_nudge() -> f64 {
     1e-3
 }
 
+/// Deserialises TOML with unknown keys rejected; errors name the key path.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    path: &Path,
+) -> Result<T, ConfigError> {
+    let de = toml::de::Deserializer::parse(text).map_err(|e| ConfigError::Invalid {
+        path: path.to_path_buf(),
+        msg: format!("TOML syntax: {}", e.message()),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        ConfigError::Key {
+            path: path.to_path_buf(),
+            key: if key == "." {
+                "(top level)".into()
+            } else {
+                key
+            },
+            msg: e.into_inner().message().to_string(),
+        }
+    })
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{path}: cannot read config: {source}")]
@@ -372,22 +395,7 @@ impl LoadedConfig {
     }
 
     pub fn from_str(text: &str, path: &Path, base_dir: &Path) -> Result<LoadedConfig, ConfigError> {
-        let de = toml::de::Deserializer::parse(text).map_err(|e| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            msg: format!("TOML syntax: {}", e.message()),
-        })?;
-        let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            ConfigError::Key {
-                path: path.to_path_buf(),
-                key: if key == "." {
-                    "(top level)".into()
-                } else {
-                    key
-                },
-                msg: e.into_inner().message().to_string(),
-            }
-        })?;
+        let config: Config = parse_toml(text, path)?;
         let lc = LoadedConfig {
             config,
             text: text.to_string(),

@@ -121,20 +121,7 @@ impl CampaignFile {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<CampaignFile, ConfigError> {
-        let de = toml::de::Deserializer::parse(text)
-            .map_err(|e| invalid(path, format!("TOML syntax: {}", e.message())))?;
-        let c: CampaignFile = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            ConfigError::Key {
-                path: path.to_path_buf(),
-                key: if key == "." {
-                    "(top level)".into()
-                } else {
-                    key
-                },
-                msg: e.into_inner().message().to_string(),
-            }
-        })?;
+        let c: CampaignFile = crate::config::parse_toml(text, path)?;
         let key = |k: &str, msg: &str| ConfigError::Key {
             path: path.to_path_buf(),
             key: k.into(),
