@@ -5,6 +5,7 @@ mod bad_input;
 mod campaign;
 mod cli;
 mod closed_form;
+mod exporter;
 mod configs;
 mod fixtures;
 mod joint_load;
