@@ -231,7 +231,11 @@ pub fn sample_chains(
     };
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
-    let group = (2 * rayon::current_num_threads()).max(1);
+    // About two tasks per thread per group: enough to balance the pool, and
+    // stored samples are buffered for one group only.
+    let n_chains =
+        (chains.end.min(s.chains_per_frame) - chains.start.min(s.chains_per_frame)).max(1) as usize;
+    let group = (2 * rayon::current_num_threads()).div_ceil(n_chains).max(1);
     let mut frames = Vec::with_capacity(n_frames);
     for start in (0..n_frames).step_by(group) {
         let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();

@@ -9,17 +9,27 @@ use musclespace::progress::ProgressMode;
 use std::process::Command;
 
 fn opensim_available() -> bool {
-    let ok = Command::new("python3").args(["-c", "import opensim, numpy"]).output().is_ok_and(|o| o.status.success());
+    let ok = Command::new("python3")
+        .args(["-c", "import opensim, numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !ok {
-        assert!(std::env::var("CI").as_deref() != Ok("true"), "CI=true but the opensim package is missing (test.sh installs tools/requirements.txt)");
-        eprintln!("SKIP: python3 cannot import opensim/numpy (pip install -r tools/requirements.txt)");
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true but the opensim package is missing (test.sh installs tools/requirements.txt)"
+        );
+        eprintln!(
+            "SKIP: python3 cannot import opensim/numpy (pip install -r tools/requirements.txt)"
+        );
     }
     ok
 }
 
 #[test]
 fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
-    let Some(dir) = fixture("gait10dof18musc_walk") else { return };
+    let Some(dir) = fixture("gait10dof18musc_walk") else {
+        return;
+    };
     if !opensim_available() {
         return;
     }
@@ -34,7 +44,20 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
         .arg(os.join("subject01_walk_IK.mot"))
         .arg("--external-loads")
         .arg(os.join("subject01_walk_grf.xml"))
-        .args(["--cutoff", "6", "--t0", "0.6183", "--t1", "1.8533", "--n-frames", "11", "--joints", "knee_r", "hip_r", "--out"])
+        .args([
+            "--cutoff",
+            "6",
+            "--t0",
+            "0.6183",
+            "--t1",
+            "1.8533",
+            "--n-frames",
+            "11",
+            "--joints",
+            "knee_r",
+            "hip_r",
+            "--out",
+        ])
         .arg(&out)
         .status()
         .unwrap();
@@ -49,7 +72,10 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
         meas.push_str(&format!("{:?},{:?}\n", first.solutions[k].time_s, 1.1 * f));
     }
     std::fs::write(tmp.path().join("knee.csv"), meas).unwrap();
-    let lc = config(&format!("{base}measured = \"knee.csv\"\nmatch_joint = \"knee_r\"\n"), tmp.path());
+    let lc = config(
+        &format!("{base}measured = \"knee.csv\"\nmatch_joint = \"knee_r\"\n"),
+        tmp.path(),
+    );
     let out = solve(&lc, ProgressMode::None).unwrap();
     assert!(out.n_not_optimal() == 0);
     let jo = out.joint_load.as_ref().unwrap();
@@ -62,16 +88,29 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
         let got = musclespace::commands::joint_load::magnitude(&out, fm, k, "knee_r");
         match &fm.status[k] {
             LoadStatus::Optimal => {
-                assert!((got - target).abs() <= 0.01 * target, "frame {k}: {got} vs {target}");
+                assert!(
+                    (got - target).abs() <= 0.01 * target,
+                    "frame {k}: {got} vs {target}"
+                );
                 reached += 1;
             }
             LoadStatus::TargetOutOfReach { achieved_n } => assert!((achieved_n - got).abs() < 1e-6),
             s => panic!("frame {k}: {s:?}"),
         }
     }
-    assert!(reached >= out.spec.frames.len() / 2, "J_Fmatch reached only {reached} frames");
+    assert!(
+        reached >= out.spec.frames.len() / 2,
+        "J_Fmatch reached only {reached} frames"
+    );
     musclespace::commands::solve::write(&out, &lc, &tmp.path().join("out")).unwrap();
-    for f in ["j_f_knee_r.csv", "j_f_hip_r.csv", "j_fmatch.csv", "contact_forces.csv", "peak_contact_forces.csv", "contact_forces.png"] {
+    for f in [
+        "j_f_knee_r.csv",
+        "j_f_hip_r.csv",
+        "j_fmatch.csv",
+        "contact_forces.csv",
+        "peak_contact_forces.csv",
+        "contact_forces.png",
+    ] {
         assert!(tmp.path().join("out").join(f).is_file(), "{f} missing");
     }
     let cf = std::fs::read_to_string(tmp.path().join("out/contact_forces.csv")).unwrap();
