@@ -359,11 +359,8 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: cannot read config: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read config: {err}")]
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{path}: key '{key}': {msg}")]
     Key {
         path: PathBuf,
@@ -386,9 +383,9 @@ pub struct LoadedConfig {
 
 impl LoadedConfig {
     pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|err| ConfigError::Io {
             path: path.to_path_buf(),
-            source,
+            err,
         })?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Self::from_str(&text, path, &base)
@@ -489,11 +486,14 @@ impl LoadedConfig {
                     "must be at least 1".into(),
                 ));
             }
-            if s.chains_per_frame == 0 || s.thin == 0 {
+            if s.chains_per_frame == 0 {
                 return Err(key(
                     "sampling.chains_per_frame",
-                    "chains and thin must be at least 1".into(),
+                    "must be at least 1".into(),
                 ));
+            }
+            if s.thin == 0 {
+                return Err(key("sampling.thin", "must be at least 1".into()));
             }
             if let Some(r) = s.radius {
                 if !(r.is_finite() && r > 0.0) {

@@ -5,11 +5,11 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {source_err}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        // Not a #[source]: the message already holds it, and `{:#}` would repeat it.
+        source_err: std::io::Error,
     },
     #[error("{path}: {msg}")]
     Format { path: PathBuf, msg: String },
@@ -57,7 +57,7 @@ impl InputError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         InputError::Io {
             path: path.into(),
-            source,
+            source_err: source,
         }
     }
 }

@@ -62,6 +62,10 @@ enum Command {
         /// Unit of the measured force.
         #[arg(long, default_value = "N", value_parser = ["N", "BW"])]
         measured_unit: String,
+        /// Further force trajectories for the RMSE/R² table, as NAME=FILE
+        /// (CSV `time,force` in N), e.g. `--trajectory j_fmatch=forces.csv`.
+        #[arg(long = "trajectory", value_name = "NAME=FILE")]
+        trajectories: Vec<String>,
     },
     /// `run` on the built-in example (gait10dof18musc walking).
     Example {
@@ -217,8 +221,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             measured,
             joint,
             measured_unit,
+            trajectories,
         } => {
-            use musclespace::commands::reduce::{reduce_files, write_tables, MeasuredArg};
+            use musclespace::commands::reduce::{
+                reduce_files, run_frames_of, supplied_trajectory, write_tables_with, MeasuredArg,
+                RunFrames,
+            };
             use musclespace::inputs::measured::ForceUnit;
             let m = measured.map(|path| MeasuredArg {
                 path,
@@ -233,7 +241,23 @@ fn run(cli: Cli) -> Result<ExitCode> {
             for n in notes {
                 eprintln!("warning: {n}");
             }
-            write_tables(&tables, &out)?;
+            let mut supplied = Vec::new();
+            for t in &trajectories {
+                let Some((name, file)) = t.split_once('=') else {
+                    anyhow::bail!("--trajectory '{t}': expected NAME=FILE");
+                };
+                supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
+            }
+            let (frames, muscles) = run_frames_of(&files)?;
+            write_tables_with(
+                &tables,
+                &out,
+                Some(RunFrames {
+                    frames: &frames,
+                    muscle_names: &muscles,
+                }),
+                &supplied,
+            )?;
             println!(
                 "reduced {} frames from {} file(s); tables, plots and manifest.json in {}",
                 tables.frames.len(),

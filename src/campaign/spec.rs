@@ -115,7 +115,7 @@ impl CampaignFile {
     pub fn load(path: &Path) -> Result<CampaignFile, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.to_path_buf(),
-            source,
+            err: source,
         })?;
         Self::parse(&text, path)
     }

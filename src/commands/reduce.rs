@@ -155,10 +155,111 @@ pub fn new_reduction(
 
 /// Writes the tables, plots and manifest of a finished reduction into `dir`.
 pub fn write_tables(t: &Tables, dir: &Path) -> Result<()> {
-    let files = crate::reduce::write::output_files(t, &[]);
+    write_tables_with(t, dir, None, &[])
+}
+
+/// Every frame of a run (index, time) and its muscle names: frames without
+/// samples (infeasible, no interior, cut off in a killed run) still get a
+/// row in the wide tables, with NaN values and a count of 0.
+pub struct RunFrames<'a> {
+    pub frames: &'a [(usize, f64)],
+    pub muscle_names: &'a [String],
+}
+
+/// [`write_tables`] with NaN rows for `all`'s frames that have no samples,
+/// and extra trajectories for the RMSE/R² table.
+pub fn write_tables_with(
+    t: &Tables,
+    dir: &Path,
+    all: Option<RunFrames>,
+    supplied: &[(String, Vec<f64>)],
+) -> Result<()> {
+    let mut files = crate::reduce::write::output_files(t, supplied);
+    if let Some(all) = all {
+        for f in &mut files {
+            let name = f.entry.file.as_str();
+            let wide = name.starts_with("range_ratio_")
+                || name.starts_with("joint_force_")
+                || name == "met_close.csv"
+                || name == "j_met.csv";
+            if wide && name.ends_with(".csv") {
+                f.contents = fill_missing_frames(&f.contents, &all);
+            }
+        }
+    }
     let plots = crate::plot::write_plots(t, dir)?;
     crate::reduce::write::write_dir(dir, &files, &plots)?;
     Ok(())
+}
+
+/// Inserts a row for every frame of `all` that `csv` (header `time,...`,
+/// optionally `frame` second) lacks, in frame order.
+fn fill_missing_frames(csv: &str, all: &RunFrames) -> String {
+    let mut lines = csv.lines();
+    let mut header: Vec<String> = lines
+        .next()
+        .unwrap_or("time")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    if header.len() == 1 {
+        // No frame had samples: the columns are the muscles.
+        header.extend(all.muscle_names.iter().cloned());
+    }
+    let rows: std::collections::HashMap<String, &str> = lines
+        .map(|l| (l.split(',').next().unwrap_or("").to_string(), l))
+        .collect();
+    let mut out = header.join(",");
+    out.push('\n');
+    for &(frame, time) in all.frames {
+        let key = format!("{time:?}");
+        match rows.get(&key) {
+            Some(l) => out.push_str(l),
+            None => {
+                let cells: Vec<String> = header
+                    .iter()
+                    .map(|h| match h.as_str() {
+                        "time" => key.clone(),
+                        "frame" => frame.to_string(),
+                        "n" | "count" | "overflow" => "0".to_string(),
+                        _ => "NaN".to_string(),
+                    })
+                    .collect();
+                out.push_str(&cells.join(","));
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Every frame (index, time) of the runs in `paths` and their muscle names,
+/// from the files' metadata (frames without samples included).
+pub fn run_frames_of(paths: &[std::path::PathBuf]) -> Result<(Vec<(usize, f64)>, Vec<String>)> {
+    let mut frames = std::collections::BTreeMap::new();
+    let mut names = Vec::new();
+    for p in paths {
+        let r = crate::stream::SampleReader::open(p)?;
+        let m = r.metadata();
+        for (&f, &t) in m.frame_indices.iter().zip(&m.frame_times_s) {
+            frames.insert(f, t);
+        }
+        names = m.actuator_names[..m.n_muscles].to_vec();
+    }
+    Ok((frames.into_iter().collect(), names))
+}
+
+/// A force trajectory file (`time,force`, N) resampled to the tables' frames,
+/// for the RMSE/R² table.
+pub fn supplied_trajectory(t: &Tables, name: &str, path: &Path) -> Result<(String, Vec<f64>)> {
+    let m = Measured::read(path, crate::inputs::measured::ForceUnit::Newton, None)?;
+    Ok((
+        name.to_string(),
+        t.times()
+            .iter()
+            .map(|&x| m.at(x).unwrap_or(f64::NAN))
+            .collect(),
+    ))
 }
 
 /// A measured force given on the command line of `reduce`.
@@ -285,6 +386,33 @@ pub fn reduce_files(
             if let Some(s) = sink.take() {
                 reduction.add(&s);
             }
+        }
+    }
+    // Frames with fewer draws than the run asked for (a cut file, missing shards).
+    let expected: Option<u64> = crate::config::parse_toml::<crate::config::Config>(
+        &first.metadata().config_toml,
+        first.path(),
+    )
+    .ok()
+    .and_then(|c| c.sampling.map(|s| s.samples_per_frame));
+    if let Some(expected) = expected {
+        let mut draws: std::collections::BTreeMap<usize, u64> = Default::default();
+        for r in &readers {
+            for f in r.frames() {
+                let n: u64 = r.frame_batches(f)?.iter().map(|b| b.n_rows() as u64).sum();
+                *draws.entry(f).or_default() += n;
+            }
+        }
+        let short: Vec<String> = draws
+            .iter()
+            .filter(|(_, &n)| n < expected)
+            .map(|(f, n)| format!("frame {f} ({n} of {expected})"))
+            .collect();
+        if !short.is_empty() {
+            notes.push(format!(
+                "frames with fewer draws than samples_per_frame: {}",
+                short.join(", ")
+            ));
         }
     }
     Ok((reduction.finish(), notes))

@@ -224,10 +224,12 @@ pub fn sample_chains(
     chains: std::ops::Range<u32>,
 ) -> Result<RunOutcome> {
     let Some(s) = lc.config.sampling.clone() else {
-        bail!(
-            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
-            lc.path.display()
-        );
+        return Err(crate::config::ConfigError::Key {
+            path: lc.path.clone(),
+            key: "sampling".into(),
+            msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
+        }
+        .into());
     };
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
@@ -442,10 +444,12 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
 /// reductions in `reduced/` (tables, plots, manifest).
 pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
     let Some(s) = lc.config.sampling.clone() else {
-        bail!(
-            "{}: `run` needs a [sampling] table (see `musclespace config template`)",
-            lc.path.display()
-        );
+        return Err(crate::config::ConfigError::Key {
+            path: lc.path.clone(),
+            key: "sampling".into(),
+            msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
+        }
+        .into());
     };
     let solved = solve::solve(lc, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -491,7 +495,24 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
         &dir.join("diagnostics.csv"),
         diagnostics_csv(&out).as_bytes(),
     )?;
-    crate::commands::reduce::write_tables(&reduction.finish(), &dir.join("reduced"))?;
+    let all: Vec<(usize, f64)> = out
+        .solved
+        .spec
+        .frames
+        .iter()
+        .zip(&out.solved.solutions)
+        .map(|(&f, s)| (f, s.time_s))
+        .collect();
+    let all = crate::commands::reduce::RunFrames {
+        frames: &all,
+        muscle_names: &out.solved.spec.muscle_names,
+    };
+    crate::commands::reduce::write_tables_with(
+        &reduction.finish(),
+        &dir.join("reduced"),
+        Some(all),
+        &[],
+    )?;
     Ok(out)
 }
 

@@ -11,6 +11,11 @@ pub fn fixture(name: &str) -> Option<PathBuf> {
     let p = shared.join("fixtures").join(name);
     if p.is_dir() {
         Some(p)
+    } else if std::env::var("CI").as_deref() == Ok("true") {
+        panic!(
+            "CI=true but fixture {} is missing: ../shared must sit beside the repo",
+            p.display()
+        );
     } else {
         eprintln!(
             "SKIP: fixture {} not found (expected ../shared beside the repo, or MUSCLESPACE_SHARED)",

@@ -137,3 +137,66 @@ fn measured_force_gives_met_close_and_fit_tables() {
     );
     assert!(act[1] > 0.0 && met[2] > act[2]);
 }
+
+#[test]
+fn frames_without_samples_keep_nan_rows_in_the_reduced_tables() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    // With muscles capped at 0.4 some frames of the example cannot be balanced.
+    let lc = config(
+        &format!("{BASE}[frames]\nstride = 10\n[actuators]\nmuscle_bounds = [0.0, 0.4]\nreserves = \"none\"\n{}", SAMPLING.replace("radius = 0.1\n", "")),
+        t,
+    );
+    let out = run_to_dir(&lc, &t.join("run"), ProgressMode::None).unwrap();
+    let infeasible: Vec<usize> = (0..out.frames.len())
+        .filter(|&k| {
+            matches!(
+                out.frames[k],
+                musclespace::commands::run::FrameRun::Skipped(_)
+            )
+        })
+        .collect();
+    assert!(
+        !infeasible.is_empty() && infeasible.len() < out.frames.len(),
+        "test needs both kinds of frame: {infeasible:?}"
+    );
+    let j_act = std::fs::read_to_string(t.join("run/j_act.csv")).unwrap();
+    for dir in ["run/reduced", "offline"] {
+        if dir == "offline" {
+            let (tables, _) = reduce_files(&[t.join("run/samples.mcap")], None).unwrap();
+            let (frames, muscles) =
+                musclespace::commands::reduce::run_frames_of(&[t.join("run/samples.mcap")])
+                    .unwrap();
+            let all = musclespace::commands::reduce::RunFrames {
+                frames: &frames,
+                muscle_names: &muscles,
+            };
+            musclespace::commands::reduce::write_tables_with(&tables, &t.join(dir), Some(all), &[])
+                .unwrap();
+        }
+        let rr = std::fs::read_to_string(t.join(dir).join("range_ratio_lp.csv")).unwrap();
+        assert_eq!(
+            rr.lines().count(),
+            j_act.lines().count(),
+            "{dir}: one row per frame"
+        );
+        assert_eq!(
+            rr.lines().next().unwrap(),
+            j_act.lines().next().unwrap(),
+            "{dir}: same header"
+        );
+        for &k in &infeasible {
+            let row = rr.lines().nth(k + 1).unwrap();
+            assert!(
+                row.split(',').skip(1).all(|v| v == "NaN"),
+                "{dir} frame {k}: {row}"
+            );
+        }
+        let jf = std::fs::read_to_string(t.join(dir).join("joint_force_knee_r.csv")).unwrap();
+        assert_eq!(jf.lines().count(), j_act.lines().count());
+    }
+    assert_eq!(
+        std::fs::read_to_string(t.join("run/reduced/range_ratio_lp.csv")).unwrap(),
+        std::fs::read_to_string(t.join("offline/range_ratio_lp.csv")).unwrap()
+    );
+}

@@ -156,7 +156,7 @@ fn frames_split_in_two_runs_equal_one_run() {
 #[test]
 fn frame_without_interior_is_skipped_and_reported() {
     let tmp = tempfile::tempdir().unwrap();
-    // Max moment is 0.05·1000 + 0.04·1000 = 90 N·m: frame 1 asks exactly that,
+    // Max moment is (0.05 + 0.04 + 0.03)·1000 = 120 N·m: frame 1 asks exactly that,
     // so its polytope is a single point (every muscle at 1).
     crate::closed_form::tiny_bundle(
         tmp.path(),
