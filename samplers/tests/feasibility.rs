@@ -306,3 +306,46 @@ fn sink_can_stop_early() {
     .unwrap();
     assert_eq!((sink.0, rep.emitted, rep.stopped_early), (1, 10, true));
 }
+
+#[test]
+fn long_hit_and_run_and_random_walk_chains_stay_feasible() {
+    // 1e7 steps each (1e5 checked draws, thin 100) on a 5 × 43 frame; the
+    // sink checks every emitted draw against A x = b and the bounds.
+    let (problem, _) = random_problem(2025, 5, 43);
+    let basis = Basis::new(&problem).unwrap();
+    let (cheb, _) = chebyshev_centre(&problem, &basis).unwrap();
+    for walk in [
+        Walk::HitAndRun,
+        Walk::RandomWalk {
+            step: StepSize::Tuned {
+                target_acceptance: 0.25,
+            },
+        },
+    ] {
+        let mut sink = CheckSink {
+            problem: &problem,
+            m: 43,
+            worst: 0.0,
+            n: 0,
+        };
+        let cfg = ChainConfig::new(walk, 100_000, 100, 10_000);
+        let rep = run_chain(
+            &problem,
+            &basis,
+            &cheb,
+            &cfg,
+            &mut stream(2, 0, 0),
+            0,
+            0,
+            &mut sink,
+        )
+        .unwrap();
+        assert_eq!(rep.steps, 10_010_000, "{walk:?}");
+        assert_eq!(sink.n, 100_000);
+        assert!(
+            sink.worst < 1e-12,
+            "{walk:?}: worst residual {:e}",
+            sink.worst
+        );
+    }
+}
