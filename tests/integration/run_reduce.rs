@@ -200,3 +200,28 @@ fn frames_without_samples_keep_nan_rows_in_the_reduced_tables() {
         std::fs::read_to_string(t.join("offline/range_ratio_lp.csv")).unwrap()
     );
 }
+
+#[test]
+fn run_directory_is_byte_identical_for_1_and_2_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let lc = config(&format!("{BASE}[frames]\nstride = 10\n{SAMPLING}"), t);
+    for n in [1, 2] {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| run_to_dir(&lc, &t.join(format!("t{n}")), ProgressMode::None).unwrap());
+    }
+    let bytes = |p: &str| std::fs::read(t.join(p)).unwrap();
+    assert_eq!(
+        bytes("t1/samples.mcap"),
+        bytes("t2/samples.mcap"),
+        "samples.mcap differs"
+    );
+    assert_eq!(bytes("t1/diagnostics.csv"), bytes("t2/diagnostics.csv"));
+    assert_eq!(
+        csv_files(&t.join("t1/reduced")),
+        csv_files(&t.join("t2/reduced"))
+    );
+}
