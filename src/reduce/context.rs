@@ -144,43 +144,35 @@ impl FrameContext {
     }
 }
 
-/// `Σ x_i y_i` in 4 interleaved partial sums (fixed order, so every caller
-/// rounds identically), combined as `(s0 + s1) + (s2 + s3)`.
+/// `Σ f(x_i, y_i)` in 4 interleaved partial sums (fixed order, so every
+/// caller rounds identically), combined as `(s0 + s1) + (s2 + s3)`.
 #[inline]
-pub(crate) fn dot4(x: &[f64], y: &[f64]) -> f64 {
+fn lanes4(x: &[f64], y: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
     assert_eq!(x.len(), y.len());
     let mut s = [0.0; 4];
     let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
     let (xr, yr) = (xc.remainder(), yc.remainder());
     for (a, b) in xc.zip(yc) {
         for l in 0..4 {
-            s[l] += a[l] * b[l];
+            s[l] += f(a[l], b[l]);
         }
     }
     for (l, (a, b)) in xr.iter().zip(yr).enumerate() {
-        s[l] += a * b;
+        s[l] += f(*a, *b);
     }
     (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// `Σ x_i y_i`.
+#[inline]
+pub(crate) fn dot4(x: &[f64], y: &[f64]) -> f64 {
+    lanes4(x, y, |a, b| a * b)
 }
 
 /// `Σ (x_i − y_i)²`, same lane order as [`dot4`].
 #[inline]
 pub(crate) fn sq_dist4(x: &[f64], y: &[f64]) -> f64 {
-    assert_eq!(x.len(), y.len());
-    let mut s = [0.0; 4];
-    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
-    let (xr, yr) = (xc.remainder(), yc.remainder());
-    for (a, b) in xc.zip(yc) {
-        for l in 0..4 {
-            let d = a[l] - b[l];
-            s[l] += d * d;
-        }
-    }
-    for (l, (a, b)) in xr.iter().zip(yr).enumerate() {
-        let d = a - b;
-        s[l] += d * d;
-    }
-    (s[0] + s[1]) + (s[2] + s[3])
+    lanes4(x, y, |a, b| (a - b) * (a - b))
 }
 
 /// `f0 + GS · a` with `gs = G ∘ Fmax` (`3 × m` row-major).
