@@ -142,6 +142,8 @@ pub struct InputsConfig {
     pub model: Option<PathBuf>,
     pub inverse_dynamics: Option<PathBuf>,
     pub moment_arms: Option<PathBuf>,
+    /// IK coordinates (.mot), for coupler constraints with nonlinear functions.
+    pub kinematics: Option<PathBuf>,
     /// Overrides the body mass from the bundle (kg).
     pub body_mass_kg: Option<f64>,
 }
@@ -444,6 +446,12 @@ impl LoadedConfig {
                     ));
                 }
             }
+        }
+        if i.kinematics.is_some() && i.model.is_none() {
+            return Err(key(
+                "inputs.kinematics",
+                "is read only with 'inputs.model' (OpenSim files); a bundle's tau is already projected".into(),
+            ));
         }
         if c.frames.stride == 0 {
             return Err(key("frames.stride", "must be at least 1".into()));

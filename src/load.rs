@@ -15,10 +15,12 @@ pub fn inputs(lc: &LoadedConfig) -> Result<Inputs, InputError> {
         let model = lc.resolve(i.model.as_ref().expect("validated"));
         let id = lc.resolve(i.inverse_dynamics.as_ref().expect("validated"));
         let ma = lc.resolve(i.moment_arms.as_ref().expect("validated"));
+        let kin = i.kinematics.as_ref().map(|k| lc.resolve(k));
         opensim::read(&opensim::OpenSimPaths {
             model: &model,
             inverse_dynamics: &id,
             moment_arm_dir: &ma,
+            kinematics: kin.as_deref(),
             body_mass_kg: i.body_mass_kg,
             window_s: (
                 lc.config.frames.start_s.unwrap_or(f64::NEG_INFINITY),

@@ -208,6 +208,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 spec.root_names.len(),
                 spec.root_names.join(", ")
             );
+            for n in &inputs.notes {
+                println!("note: {n}");
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Solve { config, out } => {
@@ -467,6 +470,9 @@ fn run_and_write(
     for line in musclespace::commands::run::frame_lines(&outcome) {
         println!("{line}");
     }
+    for n in &outcome.solved.inputs.notes {
+        eprintln!("note: {n}");
+    }
     for line in solve::report_problems(&outcome.solved) {
         eprintln!("warning: {line}");
     }
@@ -494,6 +500,9 @@ fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Res
     let started = std::time::Instant::now();
     let outcome = solve::solve(lc, progress)?;
     solve::write(&outcome, lc, out)?;
+    for n in &outcome.inputs.notes {
+        eprintln!("note: {n}");
+    }
     for line in solve::report_problems(&outcome) {
         eprintln!("warning: {line}");
     }

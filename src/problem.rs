@@ -95,11 +95,22 @@ impl ProblemSpec {
                             "config key 'problem.coordinates[{k}]': '{c}' belongs to the root joint; its residual is eliminated"
                         )));
                     }
+                    if let Some(why) = &inputs.coord_constraint[i] {
+                        return Err(InputError::Selection(format!(
+                            "config key 'problem.coordinates[{k}]': '{c}' is {why}, so it is no equilibrium row (its force is carried by the constraint)"
+                        )));
+                    }
+                    if !inputs.coord_has_moment_arms[i] {
+                        return Err(InputError::Selection(format!(
+                            "config key 'problem.coordinates[{k}]': '{c}' has no moment arms in {}",
+                            inputs.source
+                        )));
+                    }
                     Ok(i)
                 })
                 .collect::<Result<_, _>>()?,
             None => (0..n)
-                .filter(|&c| !inputs.coord_is_root[c])
+                .filter(|&c| inputs.is_free(c))
                 .filter(|&c| {
                     frames.iter().any(|&f| {
                         muscle_idx
@@ -186,6 +197,31 @@ impl ProblemSpec {
             max_force_n,
             frames,
         })
+    }
+
+    /// Sampling needs a bounded polytope: every actuator bounded, unless an
+    /// activation radius boxes it. Returns the config key to change and why.
+    pub fn unbounded_for_sampling(&self, radius: Option<f64>) -> Option<(String, String)> {
+        if radius.is_some() {
+            return None;
+        }
+        let names = self.actuator_names();
+        let m = self.n_muscles();
+        let i =
+            (0..self.lo.len()).find(|&i| !(self.lo[i].is_finite() && self.hi[i].is_finite()))?;
+        let key = if i < m {
+            "actuators.muscle_bounds"
+        } else {
+            "actuators.reserve_control_bounds"
+        };
+        Some((
+            key.to_string(),
+            format!(
+                "actuator '{}' has bounds [{}, {}]: sampling needs a bounded polytope; set finite bounds \
+                 (e.g. [-1, 1] for reserves) or an activation radius 'sampling.radius'",
+                names[i], self.lo[i], self.hi[i]
+            ),
+        ))
     }
 
     /// Equilibrium data of one frame (index into `self.frames`).

@@ -22,8 +22,15 @@ use serde::Serialize;
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum FrameStatus {
     Optimal,
-    Infeasible { unbalanced: Vec<Unbalanced> },
-    NumericalTrouble { detail: String },
+    Infeasible {
+        unbalanced: Vec<Unbalanced>,
+        /// Reserves at a bound in the closest (phase-1) solution: widening
+        /// `actuators.reserve_control_bounds` may make the frame feasible.
+        reserves_at_bound: Vec<ReserveAtBound>,
+    },
+    NumericalTrouble {
+        detail: String,
+    },
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -31,6 +38,14 @@ pub struct Unbalanced {
     pub coordinate: String,
     /// Generalized force (N·m or N) the actuators cannot supply within their bounds.
     pub shortfall: f64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ReserveAtBound {
+    pub reserve: String,
+    pub coordinate: String,
+    /// The bound (control) it sits at.
+    pub control: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -242,7 +257,36 @@ fn diagnose_infeasible(spec: &ProblemSpec, fd: &FrameData, opts: &SolveOptions) 
             ),
         };
     }
+    let x = &solver.solution.x[..k];
     let s = &solver.solution.x[k..];
+    let m = spec.n_muscles();
+    // At a bound: within 1e-6 of the bound interval's width (or of 1 when unbounded on one side).
+    let reserves_at_bound = spec
+        .reserves
+        .iter()
+        .enumerate()
+        .filter_map(|(q, r)| {
+            let (i, lo, hi) = (m + q, spec.lo[m + q], spec.hi[m + q]);
+            let tol = 1e-6
+                * if (hi - lo).is_finite() {
+                    (hi - lo).max(1e-12)
+                } else {
+                    1.0
+                };
+            let at = if (x[i] - lo).abs() <= tol {
+                lo
+            } else if (hi - x[i]).abs() <= tol {
+                hi
+            } else {
+                return None;
+            };
+            Some(ReserveAtBound {
+                reserve: r.name.clone(),
+                coordinate: spec.coord_names[r.row].clone(),
+                control: at,
+            })
+        })
+        .collect();
     let tol = 1e-6 * fd.tau_inf().max(1.0);
     let unbalanced = (0..n)
         .filter(|&j| s[j].abs() > tol)
@@ -251,7 +295,10 @@ fn diagnose_infeasible(spec: &ProblemSpec, fd: &FrameData, opts: &SolveOptions) 
             shortfall: s[j],
         })
         .collect();
-    FrameStatus::Infeasible { unbalanced }
+    FrameStatus::Infeasible {
+        unbalanced,
+        reserves_at_bound,
+    }
 }
 
 /// Bounds in force for the ranges and the sampler: the actuator bounds, or the

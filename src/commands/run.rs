@@ -68,6 +68,22 @@ pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
     total / chains as u64 + u64::from((c as u64) < total % chains as u64)
 }
 
+fn refuse_unbounded(
+    lc: &LoadedConfig,
+    spec: &crate::problem::ProblemSpec,
+    radius: Option<f64>,
+) -> Result<()> {
+    match spec.unbounded_for_sampling(radius) {
+        None => Ok(()),
+        Some((key, msg)) => Err(crate::config::ConfigError::Key {
+            path: lc.path.clone(),
+            key,
+            msg,
+        }
+        .into()),
+    }
+}
+
 /// Solves only the frames at `positions` (indices into the config's frame
 /// list): frames are independent, so each solution equals the whole run's.
 /// `[joint_load]` is not computed (samples do not depend on it).
@@ -83,6 +99,9 @@ pub fn solve_positions(
             positions.start,
             positions.end
         );
+    }
+    if let Some(s) = &lc.config.sampling {
+        refuse_unbounded(lc, &spec, s.radius)?;
     }
     spec.frames = spec.frames[positions].to_vec();
     let solutions = crate::solve::solve_all(&spec, &inputs, &solve::options(lc), &|| {});
@@ -452,6 +471,7 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
         .into());
     };
     let solved = solve::solve(lc, ProgressMode::None)?;
+    refuse_unbounded(lc, &solved.spec, s.radius)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // The deterministic results go to disk before sampling starts, so a
     // killed run keeps them.

@@ -145,6 +145,7 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
         "version": env!("CARGO_PKG_VERSION"),
         "config": lc.path.display().to_string(),
         "inputs": out.inputs.source,
+        "input_notes": out.inputs.notes,
         "units": {
             "activation": "1 (force / max isometric force)",
             "residual_forces": "N·m (rotational) or N (translational)",
@@ -184,16 +185,33 @@ pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
         .iter()
         .filter_map(|s| match &s.status {
             FrameStatus::Optimal => None,
-            FrameStatus::Infeasible { unbalanced } => Some(format!(
-                "frame {} (t = {} s): infeasible; cannot balance {}",
-                s.frame_idx,
-                s.time_s,
-                unbalanced
-                    .iter()
-                    .map(|u| format!("{} (short by {:.4})", u.coordinate, u.shortfall))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )),
+            FrameStatus::Infeasible {
+                unbalanced,
+                reserves_at_bound,
+            } => {
+                let mut line = format!(
+                    "frame {} (t = {} s): infeasible; cannot balance {}",
+                    s.frame_idx,
+                    s.time_s,
+                    unbalanced
+                        .iter()
+                        .map(|u| format!("{} (short by {:.4})", u.coordinate, u.shortfall))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+                if !reserves_at_bound.is_empty() {
+                    line.push_str(&format!(
+                        "; reserves at their control bound: {} (config key 'actuators.reserve_control_bounds'; \
+                         OpenSim's StaticOptimization leaves reserves unbounded: [-inf, inf])",
+                        reserves_at_bound
+                            .iter()
+                            .map(|r| format!("{} = {}", r.reserve, r.control))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ));
+                }
+                Some(line)
+            }
             FrameStatus::NumericalTrouble { detail } => Some(format!(
                 "frame {} (t = {} s): numerical trouble: {detail}",
                 s.frame_idx, s.time_s

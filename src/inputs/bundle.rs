@@ -127,6 +127,7 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
             ))
         }
     };
+    let constraints = read_constraints(&meta, &meta_path, &coord_names, &coord_is_root)?;
     let times_bytes = src.required("times.npy", "frame times")?;
     let times = npy::parse(&times_bytes, &src.path("times.npy"))?;
     if times.shape.len() != 1 || times.shape[0] == 0 {
@@ -181,6 +182,16 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
+    check_muscle_dofs(
+        &meta,
+        &meta_path,
+        &constraints.kind,
+        &coord_is_root,
+        &moment_arms_m,
+        (t, n, m),
+        &coord_names,
+    )?;
+    let mut notes = constraints.notes;
     let mut reserves = Vec::new();
     if let Some(map) = so
         .and_then(|s| s.pointer("/reserves/reserve_optimal_force"))
@@ -199,6 +210,12 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
                     &meta_path,
                     format!("reserve '{coord}': bad optimal force"),
                 ));
+            }
+            if let Some(why) = &constraints.kind[idx] {
+                notes.push(format!(
+                    "reserve on coordinate '{coord}' ignored: the coordinate is {why}"
+                ));
+                continue;
             }
             // The bundle exporter's SO ran with unbounded reserve controls.
             reserves.push(Reserve {
@@ -251,6 +268,7 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         coord_has_moment_arms: vec![true; n],
         coord_names,
         coord_is_root,
+        coord_constraint: constraints.kind,
         muscles,
         reserves,
         moment_arms_m,
@@ -258,5 +276,189 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         body_mass_kg: meta.get("body_mass_kg").and_then(Value::as_f64),
         joints,
         reference_activation,
+        notes,
     })
+}
+
+struct BundleConstraints {
+    /// Per coordinate: why it is no equilibrium row (locked / dependent).
+    kind: Vec<Option<String>>,
+    notes: Vec<String>,
+}
+
+fn bools(meta: &Value, key: &str, n: usize, path: &Path) -> Result<Option<Vec<bool>>, InputError> {
+    match meta.get(key) {
+        None => Ok(None),
+        Some(v) => v
+            .as_array()
+            .filter(|a| a.len() == n)
+            .and_then(|a| a.iter().map(Value::as_bool).collect::<Option<Vec<_>>>())
+            .map(Some)
+            .ok_or_else(|| {
+                InputError::format(path, format!("key '{key}' is not a list of {n} booleans"))
+            }),
+    }
+}
+
+/// `coord_locked`, `coord_constrained`, `coupler_constraints`,
+/// `tau_projected_onto_independent_coords` and `ignored_constraints`. A bundle
+/// without them keeps every non-root coordinate as a candidate row.
+fn read_constraints(
+    meta: &Value,
+    path: &Path,
+    names: &[String],
+    root: &[bool],
+) -> Result<BundleConstraints, InputError> {
+    let n = names.len();
+    let err = |m: String| InputError::format(path, m);
+    let locked = bools(meta, "coord_locked", n, path)?.unwrap_or_else(|| vec![false; n]);
+    let constrained = bools(meta, "coord_constrained", n, path)?.unwrap_or_else(|| vec![false; n]);
+    let mut kind: Vec<Option<String>> = vec![None; n];
+    let mut notes = Vec::new();
+    let couplers = match meta.get("coupler_constraints") {
+        None => Vec::new(),
+        Some(Value::Array(a)) => a.clone(),
+        Some(_) => return Err(err("key 'coupler_constraints' is not a list".into())),
+    };
+    for (k, c) in couplers.iter().enumerate() {
+        let key = format!("coupler_constraints[{k}]");
+        let dep = c
+            .get("dependent")
+            .and_then(Value::as_str)
+            .ok_or_else(|| err(format!("key '{key}.dependent' missing or not a string")))?;
+        let ind: Vec<&str> = c
+            .get("independent")
+            .and_then(Value::as_array)
+            .and_then(|a| a.iter().map(Value::as_str).collect())
+            .ok_or_else(|| {
+                err(format!(
+                    "key '{key}.independent' missing or not a list of strings"
+                ))
+            })?;
+        for name in ind.iter().chain(std::iter::once(&dep)) {
+            if !names.iter().any(|x| x == name) {
+                return Err(err(format!(
+                    "key '{key}' names unknown coordinate '{name}'"
+                )));
+            }
+        }
+        let d = names.iter().position(|x| x == dep).expect("checked");
+        if root[d] {
+            return Err(err(format!(
+                "key '{key}': dependent coordinate '{dep}' belongs to the root joint"
+            )));
+        }
+        kind[d] = Some(format!(
+            "dependent on {} (coupler constraint)",
+            ind.join(", ")
+        ));
+    }
+    if !couplers.is_empty()
+        && meta
+            .get("tau_projected_onto_independent_coords")
+            .and_then(Value::as_bool)
+            != Some(true)
+    {
+        return Err(err(
+            "the bundle has coupler constraints but 'tau_projected_onto_independent_coords' is not true: \
+             the dependent coordinates' forces are not in the independent rows; re-export it with tools/opensim_export"
+                .into(),
+        ));
+    }
+    // The exporter lists here the constraints that are not enforced in the model.
+    match meta.get("ignored_constraints") {
+        None => {}
+        Some(Value::Array(a)) => {
+            let names: Option<Vec<&str>> = a.iter().map(Value::as_str).collect();
+            let names = names
+                .ok_or_else(|| err("key 'ignored_constraints' is not a list of names".into()))?;
+            if !names.is_empty() {
+                notes.push(format!(
+                    "constraints not enforced in the model, not modelled (key 'ignored_constraints'): {}",
+                    names.join(", ")
+                ));
+            }
+        }
+        Some(_) => {
+            return Err(err(
+                "key 'ignored_constraints' is not a list of names".into()
+            ))
+        }
+    }
+    for c in 0..n {
+        if locked[c] {
+            kind[c] = Some("locked".into());
+        } else if constrained[c] && kind[c].is_none() {
+            return Err(err(format!(
+                "coordinate '{}' is constrained (key 'coord_constrained') but neither locked nor the dependent of a coupler constraint",
+                names[c]
+            )));
+        }
+    }
+    let excluded: Vec<&str> = (0..n)
+        .filter(|&c| kind[c].is_some())
+        .map(|c| names[c].as_str())
+        .collect();
+    if !excluded.is_empty() {
+        notes.push(format!(
+            "locked or dependent coordinates, no equilibrium rows: {}",
+            excluded.join(", ")
+        ));
+    }
+    Ok(BundleConstraints { kind, notes })
+}
+
+/// The exporter's `muscle_dofs` must be what this reader derives: not root,
+/// not locked or dependent, and crossed by some muscle (max |B| > 1e-5 m, the
+/// exporter's documented threshold).
+fn check_muscle_dofs(
+    meta: &Value,
+    path: &Path,
+    kind: &[Option<String>],
+    root: &[bool],
+    b: &[f64],
+    (t, n, m): (usize, usize, usize),
+    names: &[String],
+) -> Result<(), InputError> {
+    let Some(v) = meta.get("muscle_dofs") else {
+        return Ok(());
+    };
+    let listed: Vec<usize> = v
+        .as_array()
+        .and_then(|a| {
+            a.iter()
+                .map(|x| x.as_u64().map(|u| u as usize))
+                .collect::<Option<Vec<_>>>()
+        })
+        .filter(|l| l.iter().all(|&i| i < n))
+        .ok_or_else(|| {
+            InputError::format(
+                path,
+                format!("key 'muscle_dofs' is not a list of coordinate indices below {n}"),
+            )
+        })?;
+    const EXPORT_THRESHOLD_M: f64 = 1e-5;
+    let derived: Vec<usize> = (0..n)
+        .filter(|&c| !root[c] && kind[c].is_none())
+        .filter(|&c| {
+            (0..t).any(|f| (0..m).any(|i| b[(f * n + c) * m + i].abs() > EXPORT_THRESHOLD_M))
+        })
+        .collect();
+    if listed != derived {
+        let show = |l: &[usize]| {
+            l.iter()
+                .map(|&i| names[i].as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        return Err(InputError::format(
+            path,
+            format!(
+                "key 'muscle_dofs' lists [{}], but the free coordinates crossed by a muscle are [{}]",
+                show(&listed),
+                show(&derived)
+            ),
+        ));
+    }
+    Ok(())
 }

@@ -3,6 +3,8 @@
 //! generalized forces on one time grid, the muscles and the reserves.
 
 pub mod bundle;
+pub mod functions;
+pub mod kinematics;
 pub mod measured;
 pub mod npy;
 pub mod opensim;
@@ -46,6 +48,9 @@ pub struct Inputs {
     pub times_s: Vec<f64>,
     pub coord_names: Vec<String>,
     pub coord_is_root: Vec<bool>,
+    /// Why a coordinate is no equilibrium row although not root (locked, or
+    /// dependent through a coupler constraint); None for an ordinary coordinate.
+    pub coord_constraint: Vec<Option<String>>,
     /// False where no moment-arm data exists for the coordinate (its row is 0).
     pub coord_has_moment_arms: Vec<bool>,
     pub muscles: Vec<Muscle>,
@@ -58,6 +63,10 @@ pub struct Inputs {
     pub joints: Option<JointMaps>,
     /// OpenSim's own StaticOptimization activations (T × m) when the source has them.
     pub reference_activation: Option<Vec<f64>>,
+    /// How the reader interpreted the inputs (ignored reserves, coordinates
+    /// without muscles, unknown force classes): printed as warnings and kept
+    /// in `solve_summary.json`.
+    pub notes: Vec<String>,
 }
 
 impl Inputs {
@@ -73,6 +82,12 @@ impl Inputs {
     pub fn moment_arm(&self, frame: usize, coord: usize, muscle: usize) -> f64 {
         let (n, m) = (self.n_coords(), self.n_muscles());
         self.moment_arms_m[(frame * n + coord) * m + muscle]
+    }
+    /// Not root, not locked, not dependent, with moment arms: may be an equilibrium row.
+    pub fn is_free(&self, coord: usize) -> bool {
+        !self.coord_is_root[coord]
+            && self.coord_constraint[coord].is_none()
+            && self.coord_has_moment_arms[coord]
     }
     pub fn tau(&self, frame: usize, coord: usize) -> f64 {
         self.tau[frame * self.n_coords() + coord]

@@ -2,11 +2,21 @@
 //! inverse-dynamics `.sto` and the MuscleAnalysis `*_MomentArm_<coord>.sto`
 //! files (one per coordinate).
 //!
+//! Constrained coordinates: a locked coordinate, or the dependent coordinate
+//! of an enforced CoordinateCouplerConstraint, is no equilibrium row and needs
+//! no moment-arm file. The dependent coordinate's inverse-dynamics force is
+//! projected onto its independent coordinate by virtual work,
+//! tau_ind += scale · f'(q_ind) · tau_dep, with q_ind from the kinematics file
+//! when f is not linear. MuscleAnalysis moment arms about the independent
+//! coordinate already include the coupled motion. A non-root coordinate
+//! without a file is accepted only when no muscle path spans its joint.
+//!
 //! Time-grid rule: the frames are the rows of the moment-arm files, which must
 //! all share one grid. Inverse dynamics is sampled at each frame time: the row
 //! itself when one lies within 1 µs, else linear interpolation between the
 //! bracketing rows; a frame outside the file's time range is an error.
 
+use super::kinematics::Kinematics;
 use super::osim::OsimModel;
 use super::sto::{StoTable, TIME_MATCH_S};
 use super::{Inputs, Muscle, Reserve};
@@ -17,6 +27,8 @@ pub struct OpenSimPaths<'a> {
     pub model: &'a Path,
     pub inverse_dynamics: &'a Path,
     pub moment_arm_dir: &'a Path,
+    /// IK coordinates (`.mot`/`.sto`); needed only by nonlinear coupler functions.
+    pub kinematics: Option<&'a Path>,
     pub body_mass_kg: Option<f64>,
     /// Only moment-arm rows inside this window (s) become frames, so inverse
     /// dynamics need only cover the frames in use.
@@ -64,22 +76,53 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
         })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .collect();
-    let coords: Vec<_> = model.coordinates.iter().filter(|c| !c.locked).collect();
+    let coords: Vec<_> = model.coordinates.iter().collect();
     let n = coords.len();
+    let mut notes = Vec::new();
+    let constraint: Vec<Option<String>> = coords
+        .iter()
+        .map(|c| {
+            if c.locked {
+                Some("locked".to_string())
+            } else {
+                model
+                    .couplers
+                    .iter()
+                    .find(|k| k.dependent == c.name)
+                    .map(|k| format!("dependent on '{}' (constraint '{}')", k.independent, k.name))
+            }
+        })
+        .collect();
     let m = model.muscles.len();
     let mut grid: Option<(PathBuf, Vec<f64>)> = None;
     let mut per_coord: Vec<Option<StoTable>> = Vec::with_capacity(n);
-    for c in &coords {
+    for (ci, c) in coords.iter().enumerate() {
         let file = moment_arm_file(dir, &files, &c.name)?;
         let table = match file {
             Some(f) => Some(StoTable::read(&f)?),
-            None if c.is_root => None,
-            None => {
-                return Err(InputError::MissingFile {
-                    path: dir.join(format!("*_MomentArm_{}.sto", c.name)),
-                    what: format!("MuscleAnalysis moment arms for coordinate '{}'", c.name),
-                })
-            }
+            None if c.is_root || constraint[ci].is_some() => None,
+            None => match model.muscles_spanning(&c.name) {
+                Some(sp) if sp.is_empty() => {
+                    notes.push(format!(
+                        "coordinate '{}': no moment-arm file and no muscle path spans joint '{}': no equilibrium row",
+                        c.name, c.joint
+                    ));
+                    None
+                }
+                sp => {
+                    let why = match sp {
+                        Some(sp) => format!(", which the paths of {} span", sp.join(", ")),
+                        None => String::new(),
+                    };
+                    return Err(InputError::MissingFile {
+                        path: dir.join(format!("*_MomentArm_{}.sto", c.name)),
+                        what: format!(
+                            "MuscleAnalysis moment arms for coordinate '{}' of joint '{}'{why}",
+                            c.name, c.joint
+                        ),
+                    });
+                }
+            },
         };
         if let Some(t) = &table {
             match &grid {
@@ -153,45 +196,74 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
     }
     let id = StoTable::read(p.inverse_dynamics)?;
     let mut tau = vec![0.0; t_n * n];
+    let mut extrapolated_times: Vec<f64> = Vec::new();
     for (ci, c) in coords.iter().enumerate() {
         let col = id
             .column_index(&format!("{}_moment", c.name))
-            .or_else(|| id.column_index(&format!("{}_force", c.name)))
-            .ok_or_else(|| InputError::MissingColumn {
-                path: id.path.clone(),
-                column: format!("{}_moment", c.name),
-                hint: format!(
-                    " (nor '{}_force'): inverse dynamics for coordinate '{}'",
-                    c.name, c.name
-                ),
-            })?;
+            .or_else(|| id.column_index(&format!("{}_force", c.name)));
+        // A locked coordinate's force is carried by its lock; a coordinate
+        // without moment arms is no row: neither needs inverse dynamics.
+        let needed =
+            !c.locked && (c.is_root || constraint[ci].is_some() || per_coord[ci].is_some());
+        if col.is_none() && !needed {
+            continue;
+        }
+        let col = col.ok_or_else(|| InputError::MissingColumn {
+            path: id.path.clone(),
+            column: format!("{}_moment", c.name),
+            hint: format!(
+                " (nor '{}_force'): inverse dynamics for coordinate '{}'",
+                c.name, c.name
+            ),
+        })?;
         for (f, &t) in times.iter().enumerate() {
-            tau[f * n + ci] = id.sample(col, t).ok_or_else(|| InputError::TimeRange {
-                a: p.moment_arm_dir.to_path_buf(),
-                a_start: times[0],
-                a_end: times[t_n - 1],
-                b: id.path.clone(),
-                b_start: id.time_s[0],
-                b_end: *id.time_s.last().expect("non-empty"),
-                time_s: t,
-            })?;
+            let (v, extrapolated) =
+                id.sample_near(col, t)
+                    .ok_or_else(|| InputError::TimeRange {
+                        a: p.moment_arm_dir.to_path_buf(),
+                        a_start: times[0],
+                        a_end: times[t_n - 1],
+                        b: id.path.clone(),
+                        b_start: id.time_s[0],
+                        b_end: *id.time_s.last().expect("non-empty"),
+                        time_s: t,
+                    })?;
+            tau[f * n + ci] = v;
+            if extrapolated && !extrapolated_times.contains(&t) {
+                extrapolated_times.push(t);
+            }
         }
     }
+    if !extrapolated_times.is_empty() {
+        notes.push(format!(
+            "{}: frame times {:?} s lie less than half a row beyond the file's time range ({}..{} s); inverse dynamics extrapolated linearly from the two end rows",
+            id.path.display(),
+            extrapolated_times,
+            id.time_s[0],
+            id.time_s[id.time_s.len() - 1]
+        ));
+    }
+    project_couplers(&model, &coords, p, &times, &mut tau, &mut notes)?;
     let coord_names: Vec<String> = coords.iter().map(|c| c.name.clone()).collect();
     let reserves = model
         .coordinate_actuators
         .iter()
         .filter_map(|a| {
-            coord_names
-                .iter()
-                .position(|c| *c == a.coordinate)
-                .map(|idx| Reserve {
-                    name: a.name.clone(),
-                    coord_idx: idx,
-                    optimal_force: a.optimal_force,
-                    min_control: a.min_control,
-                    max_control: a.max_control,
-                })
+            let idx = coord_names.iter().position(|c| *c == a.coordinate)?;
+            if let Some(why) = &constraint[idx] {
+                notes.push(format!(
+                    "CoordinateActuator '{}' on coordinate '{}' ignored: the coordinate is {why}",
+                    a.name, a.coordinate
+                ));
+                return None;
+            }
+            Some(idx).map(|idx| Reserve {
+                name: a.name.clone(),
+                coord_idx: idx,
+                optimal_force: a.optimal_force,
+                min_control: a.min_control,
+                max_control: a.max_control,
+            })
         })
         .collect();
     Ok(Inputs {
@@ -203,6 +275,7 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
         ),
         times_s: times,
         coord_is_root: coords.iter().map(|c| c.is_root).collect(),
+        coord_constraint: constraint,
         coord_has_moment_arms: per_coord.iter().map(Option::is_some).collect(),
         coord_names,
         muscles: model
@@ -222,5 +295,101 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
         body_mass_kg: p.body_mass_kg,
         joints: None,
         reference_activation: None,
+        notes: {
+            if !model.unrecognised_forces.is_empty() {
+                notes.push(format!(
+                    "force objects of unrecognised classes, not used as actuators (inverse dynamics must already include them): {}",
+                    model.unrecognised_forces.join(", ")
+                ));
+            }
+            if !model.other_actuators.is_empty() {
+                notes.push(format!(
+                    "actuators that are neither muscles nor CoordinateActuators, not modelled: {}",
+                    model.other_actuators.join(", ")
+                ));
+            }
+            notes
+        },
     })
+}
+
+/// Adds each dependent coordinate's generalized force to its independent
+/// coordinate, weighted by dq_dep/dq_ind = scale · f'(q_ind) (virtual work).
+/// Chains (an independent that is itself dependent) are followed in order.
+fn project_couplers(
+    model: &OsimModel,
+    coords: &[&super::osim::OsimCoordinate],
+    p: &OpenSimPaths,
+    times: &[f64],
+    tau: &mut [f64],
+    notes: &mut Vec<String>,
+) -> Result<(), InputError> {
+    let n = coords.len();
+    let idx = |name: &str| {
+        coords
+            .iter()
+            .position(|c| c.name == name)
+            .expect("checked by the model reader")
+    };
+    let mut kin: Option<Kinematics> = None;
+    let mut done = vec![false; model.couplers.len()];
+    for _ in 0..model.couplers.len() {
+        // Next: a coupler whose dependent receives nothing more from others.
+        let Some(k) = (0..model.couplers.len()).find(|&k| {
+            !done[k]
+                && !model
+                    .couplers
+                    .iter()
+                    .enumerate()
+                    .any(|(j, o)| !done[j] && o.independent == model.couplers[k].dependent)
+        }) else {
+            return Err(InputError::format(
+                p.model,
+                "coupler constraints form a cycle (a dependent coordinate drives its own independent one)",
+            ));
+        };
+        done[k] = true;
+        let cp = &model.couplers[k];
+        let (i, d) = (idx(&cp.independent), idx(&cp.dependent));
+        if coords[i].locked {
+            notes.push(format!(
+                "constraint '{}': independent coordinate '{}' is locked; its lock carries the force of '{}'",
+                cp.name, cp.independent, cp.dependent
+            ));
+            continue;
+        }
+        let slope: Vec<f64> = if cp.function.is_linear() {
+            vec![cp.scale * cp.function.derivative(0.0); times.len()]
+        } else {
+            let needed_by = format!(
+                "constraint '{}' ({} coupler function)",
+                cp.name, "nonlinear"
+            );
+            if kin.is_none() {
+                let path = p.kinematics.ok_or_else(|| {
+                    InputError::format(
+                        p.model,
+                        format!(
+                            "{needed_by} needs the value of '{}' at each frame: set inputs.kinematics to the IK coordinates file (.mot)",
+                            cp.independent
+                        ),
+                    )
+                })?;
+                kin = Some(Kinematics::read(path)?);
+            }
+            let q = kin.as_ref().expect("just read").values(
+                &cp.independent,
+                coords[i].rotational,
+                times,
+                &needed_by,
+            )?;
+            q.iter()
+                .map(|&q| cp.scale * cp.function.derivative(q))
+                .collect()
+        };
+        for (f, s) in slope.iter().enumerate() {
+            tau[f * n + i] += s * tau[f * n + d];
+        }
+    }
+    Ok(())
 }

@@ -189,6 +189,31 @@ impl StoTable {
     }
 }
 
+impl StoTable {
+    /// As [`sample`](Self::sample), but a time beyond either end by at most
+    /// half the end rows' spacing is extrapolated linearly from the two end
+    /// rows (OpenSim tools often stop a fraction of a row short of the last
+    /// frame). The flag says it was extrapolated.
+    pub fn sample_near(&self, col: usize, t: f64) -> Option<(f64, bool)> {
+        if let Some(v) = self.sample(col, t) {
+            return Some((v, false));
+        }
+        let ts = &self.time_s;
+        let k = ts.len();
+        if k < 2 {
+            return None;
+        }
+        let (i0, i1) = if t < ts[0] { (0, 1) } else { (k - 2, k - 1) };
+        let h = ts[i1] - ts[i0];
+        let out = if t < ts[0] { ts[0] - t } else { t - ts[k - 1] };
+        if !(h > 0.0 && out <= 0.5 * h) {
+            return None;
+        }
+        let w = (t - ts[i0]) / h;
+        Some((self.get(i0, col) * (1.0 - w) + self.get(i1, col) * w, true))
+    }
+}
+
 /// Rows closer than this in time are the same instant (OpenSim writes times
 /// with 8-10 decimals).
 pub const TIME_MATCH_S: f64 = 1e-6;

@@ -223,7 +223,7 @@ fn infeasible_frame_is_reported_and_the_run_continues() {
     assert_eq!(out.solutions[0].status, FrameStatus::Optimal);
     assert_eq!(out.solutions[2].status, FrameStatus::Optimal);
     match &out.solutions[1].status {
-        FrameStatus::Infeasible { unbalanced } => {
+        FrameStatus::Infeasible { unbalanced, .. } => {
             assert_eq!(unbalanced.len(), 1);
             assert_eq!(unbalanced[0].coordinate, "knee_angle");
             assert!(

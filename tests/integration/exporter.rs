@@ -8,7 +8,7 @@ use musclespace::joint_load::LoadStatus;
 use musclespace::progress::ProgressMode;
 use std::process::Command;
 
-fn opensim_available() -> bool {
+pub fn opensim_available() -> bool {
     let ok = Command::new("python3")
         .args(["-c", "import opensim, numpy"])
         .output()

@@ -6,6 +6,7 @@ mod campaign;
 mod cli;
 mod closed_form;
 mod configs;
+mod constrained;
 mod exporter;
 mod fixtures;
 mod joint_load;

@@ -2,9 +2,9 @@
 
 Run with ``python3 -m pytest tests/tools -q`` or ``python3 tests/tools/test_export.py``.
 
-The fixture is read from ``$MUSCLESPACE_SHARED/fixtures`` or ``<repo>/../shared/fixtures``;
-without it the tests skip. Without the ``opensim`` package they skip too, except
-under ``CI=true``, where a missing opensim is a failure.
+The fixture is read from ``$MUSCLESPACE_SHARED/fixtures`` or ``<repo>/../shared/fixtures``.
+Without it, or without the ``opensim`` package, the tests skip, except under ``CI=true``,
+where a missing fixture or a missing opensim is a failure.
 
 One export of a subset of the fixture frames (16 of 101, all 6 joints) is shared
 by the tests; it takes a few seconds.
@@ -29,6 +29,10 @@ FIXTURE = "gait10dof18musc_walk"
 JOINTS = ["knee_r", "hip_r", "ankle_r", "knee_l", "hip_l", "ankle_l"]
 # Frame subset: every 7th fixture frame plus the last one.
 FRAMES = list(range(0, 101, 7)) + [100]
+# Max abs difference allowed between an exported array and the fixture bundle's
+# (test_export_constraints.py uses the same).
+ARRAY_TOLS = {"q": 1e-12, "qdot": 1e-10, "qddot": 1e-8, "B": 1e-10, "lmt": 1e-10,
+              "tau": 1e-6, "reaction_f0": 1e-6, "reaction_G": 1e-9}
 
 _PLAIN = False  # True when run as a script (no pytest)
 
@@ -45,13 +49,21 @@ def skip(msg: str):
     pytest.skip(msg)
 
 
-def fixture_dir() -> Path:
+def under_ci() -> bool:
+    return os.environ.get("CI", "").lower() == "true"
+
+
+def fixture_dir(name: str = FIXTURE) -> Path:
+    """The fixture folder; skips without it, except under CI=true, where it fails."""
     env = os.environ.get("MUSCLESPACE_SHARED")
     base = Path(env) if env else REPO.parent / "shared"
-    for cand in (base / "fixtures" / FIXTURE, base / FIXTURE):
+    for cand in (base / "fixtures" / name, base / name):
         if (cand / "bundle" / "meta.json").is_file():
             return cand
-    skip(f"fixture {FIXTURE} not found under {base} (set MUSCLESPACE_SHARED to the shared/ folder)")
+    msg = f"fixture {name} not found under {base} (set MUSCLESPACE_SHARED to the shared/ folder)"
+    if under_ci():
+        raise AssertionError("CI=true: " + msg)
+    skip(msg)
 
 
 def require_opensim():
@@ -61,7 +73,7 @@ def require_opensim():
         opensim.Logger.removeFileSink()  # no ./opensim.log
     except Exception as e:  # ImportError or a missing shared library
         msg = f"cannot import opensim ({e}); pip install -r tools/requirements.txt"
-        if os.environ.get("CI", "").lower() == "true":
+        if under_ci():
             raise AssertionError("CI=true: " + msg)
         print("SKIP: " + msg)
         skip(msg)
@@ -140,8 +152,7 @@ def test_reproduces_fixture_bundle():
     out, fx = exported()
     b = fx / "bundle"
     assert load(out, "times").tolist() == load(b, "times")[FRAMES].tolist()
-    tols = {"q": 1e-12, "qdot": 1e-10, "qddot": 1e-8, "B": 1e-10, "lmt": 1e-10,
-            "tau": 1e-6, "reaction_f0": 1e-6, "reaction_G": 1e-9}
+    tols = ARRAY_TOLS
     print(f"\n  export of {len(FRAMES)} frames, {len(JOINTS)} joints: {_CACHE['seconds']:.2f} s")
     for name, tol in tols.items():
         mine, ref = load(out, name), load(b, name)[FRAMES]
@@ -216,10 +227,12 @@ def read_sto(path: Path) -> np.ndarray:
     return np.array([[float(x) for x in ln.split()] for ln in lines[start:] if ln.strip()])
 
 
-def _main() -> int:
+def _main(namespace=None) -> int:
+    """Run the test_* functions of namespace (default: this module) without pytest."""
     global _PLAIN
     _PLAIN = True
-    tests = [(k, v) for k, v in globals().items() if k.startswith("test_") and callable(v)]
+    tests = [(k, v) for k, v in (namespace or globals()).items()
+             if k.startswith("test_") and callable(v)]
     passed = failed = skipped = 0
     t0 = time.time()
     for name, fn in tests:
