@@ -7,10 +7,14 @@
 //!
 //! - J_Fj (Eq 4.4-4.5): min w1·‖F_j(x)‖/‖F_j(x_act)‖ + w2·R(x), R = Σ over
 //!   actuators not spanning j of x_i² / m, a second-order-cone program.
-//!   Reserves count as not spanning, so the load is not moved onto them;
-//!   the spanning actuators get a tiny tie-break weight ([`TIE_BREAK`]).
+//!   "Spans j" is [`spanning`]: |G| above [`SPAN_RTOL`] of the joint's largest
+//!   entry, so round-off in exported maps does not count. Reserves count as
+//!   not spanning, so the load is not moved onto them; the spanning
+//!   actuators get a small regulariser weight ([`TIE_BREAK`]).
 //! - J_Fmatch (Eq 5.1): min w1·((F_exp − ‖F_j(x)‖)/F_exp)² + w2·R(x), non-convex;
-//!   solved locally by sequential convex programming from a zero start.
+//!   solved locally by sequential convex programming from a zero start, with
+//!   step rejection (no accepted step raises the objective). Whether a missed
+//!   target is out of reach is decided by [`force_bounds`].
 
 use crate::inputs::Inputs;
 use crate::problem::{FrameData, ProblemSpec};
@@ -67,15 +71,40 @@ pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> O
             g[r * na + c] = jm.g[(base + r) * m_all + mi] * inputs.muscles[mi].max_force_n;
         }
     }
-    let spans = (0..na)
-        .map(|c| (0..3).any(|r| g[r * na + c] != 0.0))
-        .collect();
+    let spans = spanning(
+        &jm.g[base * m_all..(base + 6) * m_all],
+        m_all,
+        &spec.muscle_idx,
+        na,
+    );
     Some(JointMap {
         name: name.to_string(),
         f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]],
         g,
         spans,
     })
+}
+
+/// A muscle spans a joint when some entry of its reaction-map column (all six
+/// rows, N or N·m per N of tension) exceeds this fraction of the joint's
+/// largest entry. Exported maps carry round-off of about 1e-13 N/N for
+/// muscles that do not cross the joint; crossing muscles have entries of
+/// order 0.01-1.
+pub const SPAN_RTOL: f64 = 1e-8;
+
+/// Which problem actuators span a joint, from its 6 × m_all map `g6` (one
+/// frame): the one rule J_Fj, J_Fmatch and the reducers use. Reserves (the
+/// columns past the muscles) never span.
+pub fn spanning(g6: &[f64], m_all: usize, muscle_idx: &[usize], n_actuators: usize) -> Vec<bool> {
+    let scale = g6.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let tol = SPAN_RTOL * scale;
+    (0..n_actuators)
+        .map(|c| {
+            muscle_idx
+                .get(c)
+                .is_some_and(|&mi| scale > 0.0 && (0..6).any(|r| g6[r * m_all + mi].abs() > tol))
+        })
+        .collect()
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -85,8 +114,19 @@ pub enum LoadStatus {
     SkippedZeroLoad,
     /// J_act was not optimal, nothing to do.
     NoReference,
-    /// J_Fmatch ended more than 1 % from the target.
+    /// The target lies outside what the polytope can produce: below the
+    /// minimum ‖F_j‖ (an SOCP) or above an upper bound of the maximum (the
+    /// norm of the per-component LP extremes; the maximum of a norm over a
+    /// polytope is not a convex program).
     TargetOutOfReach {
+        achieved_n: f64,
+        min_n: f64,
+        max_bound_n: f64,
+    },
+    /// The target lies within those bounds but the solution ended more than
+    /// 1 % from it: at this (local) optimum of Eq 5.1 the w2·R term outweighs
+    /// the match (J_Fmatch is a penalty form and non-convex).
+    TargetNotReached {
         achieved_n: f64,
     },
     Failed(String),
@@ -169,18 +209,22 @@ fn solve_qp_cone(
     }
 }
 
-/// Weights of R(x): 1/m for actuators that do not span the joint.
-fn r_weights(map: &JointMap, n_muscles: usize) -> Vec<f64> {
+/// Weights of R(x): 1/m for actuators that do not span the joint,
+/// `tie_break`/m for those that do.
+fn r_weights(map: &JointMap, n_muscles: usize, tie_break: f64) -> Vec<f64> {
     map.spans
         .iter()
-        .map(|&s| if s { TIE_BREAK } else { 1.0 } / n_muscles as f64)
+        .map(|&s| if s { tie_break } else { 1.0 } / n_muscles as f64)
         .collect()
 }
 
-/// Weight of Σ a_i²/m over the actuators that DO span the joint. Eq 4.5
-/// leaves them unpenalised, so the optimum of Eq 4.4 is a whole face when
-/// they are redundant; this tiny weight picks its least-activation point
-/// (deterministic, smooth over frames) without changing the trade-off.
+/// Regulariser: weight of Σ a_i²/m over the actuators that DO span the joint.
+/// Eq 4.5 leaves them unpenalised, so the optimum of Eq 4.4 can be a face
+/// when they are redundant; this small weight picks one point of it
+/// (deterministic, smooth over frames). Stated bound, tested on gait2392's
+/// right leg (`tie_break_moves_the_peaks_by_less_than_its_stated_bound`): it
+/// moves targeted peaks by < 0.1 % and non-targeted ones by < 1 % (measured:
+/// 0.00 % and 0.02 %).
 pub const TIE_BREAK: f64 = 1e-2;
 
 pub const W1: f64 = 10.0;
@@ -194,12 +238,24 @@ pub fn j_f(
     x_act: &[f64],
     opts: &SolveOptions,
 ) -> (Vec<f64>, LoadStatus) {
+    j_f_with(spec, fd, map, x_act, opts, TIE_BREAK)
+}
+
+/// [`j_f`] with the regularisation weight of the spanning actuators given.
+pub fn j_f_with(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    map: &JointMap,
+    x_act: &[f64],
+    opts: &SolveOptions,
+    tie_break: f64,
+) -> (Vec<f64>, LoadStatus) {
     let f_act = map.magnitude(x_act);
     if !(f_act > 0.0) {
         return (x_act.to_vec(), LoadStatus::SkippedZeroLoad);
     }
     let k = fd.n_cols;
-    let w = r_weights(map, spec.n_muscles());
+    let w = r_weights(map, spec.n_muscles(), tie_break);
     let p_diag: Vec<f64> = w.iter().map(|wi| 2.0 * W2 * wi).collect();
     let mut q = vec![0.0; k + 1];
     q[k] = W1 / f_act;
@@ -221,14 +277,12 @@ pub fn j_fmatch(
     opts: &SolveOptions,
 ) -> (Vec<f64>, LoadStatus) {
     let k = fd.n_cols;
-    let w = r_weights(map, spec.n_muscles());
+    let w = r_weights(map, spec.n_muscles(), TIE_BREAK);
     let mut x = vec![0.0; k];
     let mut rho = 1e-2;
-    let mut last_obj = f64::INFINITY;
-    let objective = |x: &[f64]| {
-        let e = (target_n - map.magnitude(x)) / target_n;
-        W1 * e * e + W2 * w.iter().zip(x).map(|(wi, xi)| wi * xi * xi).sum::<f64>()
-    };
+    let objective = |x: &[f64]| j_fmatch_objective(spec, map, target_n, x);
+    // x = 0 is off A x = b: the first step (onto the polytope) is always taken.
+    let mut obj_x = f64::INFINITY;
     for _ in 0..100 {
         let f = map.force(&x);
         let fm = norm3(f).max(1e-9);
@@ -259,26 +313,76 @@ pub fn j_fmatch(
             .zip(&x)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
+        // Step rejection: a step that raises the objective is never taken;
+        // the proximal weight grows until steps are short enough to descend.
+        if obj > obj_x {
+            rho *= 4.0;
+            if rho > 1e8 {
+                break;
+            }
+            continue;
+        }
+        let converged = (obj_x - obj) <= 1e-12 * obj_x.max(1.0) && step < 1e-7;
         x = next;
-        if (last_obj - obj).abs() <= 1e-12 * last_obj.max(1.0) && step < 1e-7 {
+        obj_x = obj;
+        if converged {
             break;
         }
-        if obj < last_obj {
-            rho = (rho * 0.5).max(1e-8);
-        } else {
-            rho *= 4.0;
-        }
-        last_obj = obj;
+        rho = (rho * 0.5).max(1e-8);
     }
     let achieved = map.magnitude(&x);
-    if (achieved - target_n).abs() > 0.01 * target_n {
+    if (achieved - target_n).abs() <= 0.01 * target_n {
+        return (x, LoadStatus::Optimal);
+    }
+    let (min_n, max_bound_n) = match force_bounds(spec, fd, map, opts) {
+        Ok(b) => b,
+        Err(e) => return (x, LoadStatus::Failed(format!("J_Fmatch bounds: {e}"))),
+    };
+    // 1 % slack on either side, the same as the reach criterion above.
+    if target_n < 0.99 * min_n || target_n > 1.01 * max_bound_n {
         (
             x,
             LoadStatus::TargetOutOfReach {
                 achieved_n: achieved,
+                min_n,
+                max_bound_n,
             },
         )
     } else {
-        (x, LoadStatus::Optimal)
+        (x, LoadStatus::TargetNotReached { achieved_n: achieved })
     }
 }
+
+/// The J_Fmatch objective (Eq 5.1): w1·((F_exp − ‖F_j(x)‖)/F_exp)² + w2·R(x).
+pub fn j_fmatch_objective(spec: &ProblemSpec, map: &JointMap, target_n: f64, x: &[f64]) -> f64 {
+    let w = r_weights(map, spec.n_muscles(), TIE_BREAK);
+    let e = (target_n - map.magnitude(x)) / target_n;
+    W1 * e * e + W2 * w.iter().zip(x).map(|(wi, xi)| wi * xi * xi).sum::<f64>()
+}
+
+/// Bounds on ‖F_j‖ over the polytope: the exact minimum (SOCP) and an upper
+/// bound of the maximum, ‖(max |F_x|, max |F_y|, max |F_z|)‖ from 6 LPs.
+pub fn force_bounds(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    map: &JointMap,
+    opts: &SolveOptions,
+) -> Result<(f64, f64), String> {
+    let k = fd.n_cols;
+    let zero = vec![0.0; k];
+    let mut q = vec![0.0; k + 1];
+    q[k] = 1.0;
+    let x_min = solve_qp_cone(fd, &spec.lo, &spec.hi, &zero, None, &q, Some(map), opts)?;
+    let mut ub2 = 0.0;
+    for r in 0..3 {
+        let mut ext = 0.0f64;
+        for sign in [1.0, -1.0] {
+            let q: Vec<f64> = (0..k).map(|i| sign * map.g[r * k + i]).collect();
+            let x = solve_qp_cone(fd, &spec.lo, &spec.hi, &zero, None, &q, None, opts)?;
+            ext = ext.max(map.force(&x)[r].abs());
+        }
+        ub2 += ext * ext;
+    }
+    Ok((map.magnitude(&x_min), f64::sqrt(ub2)))
+}
+

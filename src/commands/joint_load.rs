@@ -273,8 +273,15 @@ pub fn status_label(s: &LoadStatus) -> String {
         LoadStatus::Optimal => "optimal".into(),
         LoadStatus::SkippedZeroLoad => "skipped_zero_load".into(),
         LoadStatus::NoReference => "no_reference".into(),
-        LoadStatus::TargetOutOfReach { achieved_n } => {
-            format!("target_out_of_reach(achieved {achieved_n:.1} N)")
+        LoadStatus::TargetOutOfReach {
+            achieved_n,
+            min_n,
+            max_bound_n,
+        } => format!(
+            "target_out_of_reach(achieved {achieved_n:.1} N; reachable {min_n:.1} N to at most {max_bound_n:.1} N)"
+        ),
+        LoadStatus::TargetNotReached { achieved_n } => {
+            format!("target_not_reached(achieved {achieved_n:.1} N; local optimum)")
         }
         LoadStatus::Failed(e) => format!("failed({})", e.replace(',', ";")),
     }

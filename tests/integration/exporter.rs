@@ -94,7 +94,10 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
                 );
                 reached += 1;
             }
-            LoadStatus::TargetOutOfReach { achieved_n } => assert!((achieved_n - got).abs() < 1e-6),
+            LoadStatus::TargetOutOfReach { achieved_n, .. }
+            | LoadStatus::TargetNotReached { achieved_n } => {
+                assert!((achieved_n - got).abs() < 1e-6)
+            }
             s => panic!("frame {k}: {s:?}"),
         }
     }
