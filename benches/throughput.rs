@@ -110,7 +110,7 @@ fn sampling_alone(bencher: divan::Bencher, label: &str) {
             run_chain(
                 &p.problem,
                 &p.basis,
-                &p.start,
+                &p.starts[0],
                 &cfg(),
                 &mut stream(5, 0, 0),
                 0,
@@ -133,7 +133,7 @@ fn writing_alone(bencher: divan::Bencher, label: &str) {
     run_chain(
         &p.problem,
         &p.basis,
-        &p.start,
+        &p.starts[0],
         &c,
         &mut stream(5, 0, 0),
         0,
@@ -176,7 +176,7 @@ fn sampling_and_writing(bencher: divan::Bencher, label: &str) {
             run_chain(
                 &p.problem,
                 &p.basis,
-                &p.start,
+                &p.starts[0],
                 &cfg(),
                 &mut stream(5, 0, 0),
                 0,

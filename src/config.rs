@@ -12,6 +12,8 @@ pub const SCHEMA_VERSION: u32 = 1;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// Config format version; absent means the current one.
+    #[serde(default = "schema_version")]
     pub schema_version: u32,
     pub inputs: InputsConfig,
     #[serde(default)]
@@ -32,6 +34,10 @@ pub struct Config {
     pub output: OutputConfig,
 }
 
+fn schema_version() -> u32 {
+    SCHEMA_VERSION
+}
+
 /// Reductions of the samples (online during `run`, or `musclespace reduce`).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -47,6 +53,10 @@ pub struct ReduceTomlConfig {
     pub met_joint: Option<String>,
     #[serde(default = "met_tolerance")]
     pub met_tolerance: f64,
+    /// Label of the reference force in tables and plots; "measured" only
+    /// when it is measured data (default "reference").
+    #[serde(default = "crate::reduce::default_reference_label")]
+    pub reference_label: String,
     /// Sample sizes N for the convergence table (prefixes of the run).
     pub checkpoints: Option<Vec<u64>>,
     #[serde(default = "convergence_threshold")]
@@ -66,6 +76,7 @@ impl Default for ReduceTomlConfig {
             measured_unit: newton(),
             met_joint: None,
             met_tolerance: met_tolerance(),
+            reference_label: crate::reduce::default_reference_label(),
             checkpoints: None,
             convergence_threshold: convergence_threshold(),
             force_max_bw: force_max_bw(),
@@ -268,18 +279,24 @@ fn max_iter() -> u32 {
     200
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum WalkKind {
     RandomWalk,
     HitAndRun,
+    /// The default: the fastest walk this engine measures (steps benchmark:
+    /// 159 ns at 5 × 43 against 0.78 µs for hit-and-run).
+    #[default]
     CoordinateHitAndRun,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StartKind {
-    /// The Chebyshev centre of the polytope (deepest interior point).
+    /// Each chain its own over-dispersed point along a random chord through
+    /// the Chebyshev centre (the default: split-R̂ can then see a short run).
+    Dispersed,
+    /// The Chebyshev centre of the polytope (deepest interior point); all chains.
     Chebyshev,
     /// J_act pulled `start_fraction` of the way toward the Chebyshev centre.
     TowardChebyshev,
@@ -290,14 +307,17 @@ pub enum StartKind {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SamplingConfig {
+    #[serde(default)]
     pub walk: WalkKind,
+    #[serde(default = "samples_per_frame")]
     pub samples_per_frame: u64,
     #[serde(default = "chains")]
     pub chains_per_frame: u32,
-    #[serde(default = "thin")]
-    pub thin: u64,
-    #[serde(default = "burn_in")]
-    pub burn_in: u64,
+    /// Steps per kept draw; absent: one sweep, d steps (d = the frame's
+    /// null-space dimension).
+    pub thin: Option<u64>,
+    /// Steps discarded first; absent: [`BURN_IN_SWEEPS`] sweeps, d steps each.
+    pub burn_in: Option<u64>,
     pub seed: u64,
     pub radius: Option<f64>,
     pub threads: Option<usize>,
@@ -314,20 +334,36 @@ pub struct SamplingConfig {
     pub rounding: bool,
 }
 
+/// Default burn-in, in sweeps of d steps.
+pub const BURN_IN_SWEEPS: u64 = 1000;
+
+impl SamplingConfig {
+    /// Thinning for a frame of null-space dimension `d`.
+    pub fn thin_for(&self, d: usize) -> u64 {
+        self.thin.unwrap_or((d as u64).max(1))
+    }
+    /// Burn-in steps for a frame of null-space dimension `d`.
+    pub fn burn_in_for(&self, d: usize) -> u64 {
+        self.burn_in.unwrap_or(BURN_IN_SWEEPS * (d as u64).max(1))
+    }
+}
+
+/// Draws per frame when `sampling.samples_per_frame` is absent.
+pub const DEFAULT_SAMPLES_PER_FRAME: u64 = 20_000;
+/// `sampling.walk` when absent (campaign files name walks as text).
+pub const DEFAULT_WALK: &str = "coordinate-hit-and-run";
+
+fn samples_per_frame() -> u64 {
+    DEFAULT_SAMPLES_PER_FRAME
+}
 fn chains() -> u32 {
     4
-}
-fn thin() -> u64 {
-    10
-}
-fn burn_in() -> u64 {
-    10_000
 }
 fn target_acceptance() -> f64 {
     0.25
 }
 fn start_kind() -> StartKind {
-    StartKind::TowardChebyshev
+    StartKind::Dispersed
 }
 fn start_fraction() -> f64 {
     0.5
@@ -500,7 +536,7 @@ impl LoadedConfig {
                     "must be at least 1".into(),
                 ));
             }
-            if s.thin == 0 {
+            if s.thin == Some(0) {
                 return Err(key("sampling.thin", "must be at least 1".into()));
             }
             if let Some(r) = s.radius {

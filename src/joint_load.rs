@@ -349,7 +349,12 @@ pub fn j_fmatch(
             },
         )
     } else {
-        (x, LoadStatus::TargetNotReached { achieved_n: achieved })
+        (
+            x,
+            LoadStatus::TargetNotReached {
+                achieved_n: achieved,
+            },
+        )
     }
 }
 
@@ -385,4 +390,3 @@ pub fn force_bounds(
     }
     Ok((map.magnitude(&x_min), f64::sqrt(ub2)))
 }
-

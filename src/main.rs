@@ -62,6 +62,10 @@ enum Command {
         /// Unit of the measured force.
         #[arg(long, default_value = "N", value_parser = ["N", "BW"])]
         measured_unit: String,
+        /// Label of the `--measured` force in tables and plots (default
+        /// "reference"; say "measured" only for measured data).
+        #[arg(long)]
+        reference_label: Option<String>,
         /// Further force trajectories for the RMSE/R² table, as NAME=FILE
         /// (CSV `time,force` in N), e.g. `--trajectory j_fmatch=forces.csv`.
         #[arg(long = "trajectory", value_name = "NAME=FILE")]
@@ -224,6 +228,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             measured,
             joint,
             measured_unit,
+            reference_label,
             trajectories,
         } => {
             use musclespace::commands::reduce::{
@@ -239,6 +244,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     ForceUnit::Newton
                 },
                 joint,
+                label: reference_label,
             });
             let (tables, notes) = reduce_files(&files, m.as_ref())?;
             for n in notes {
@@ -489,7 +495,19 @@ fn run_and_write(
         started.elapsed().as_secs_f64(),
         out.join("diagnostics.csv").display()
     );
-    Ok(if skipped == 0 {
+    // Draws beyond the equality tolerance make the run partial, like a skipped frame.
+    let drifted = outcome.frames.iter().any(|f| match f {
+        musclespace::commands::run::FrameRun::Sampled {
+            diagnostics,
+            reports,
+            ..
+        } => {
+            musclespace::commands::run::FrameVerdict::of(diagnostics, reports).residual_failures > 0
+        }
+        _ => false,
+    });
+    println!("{}", musclespace::commands::run::convergence_line(&outcome));
+    Ok(if skipped == 0 && !drifted {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(4)

@@ -70,6 +70,16 @@ pub struct ChainReport {
     pub step_size: Option<f64>,
     /// Coordinate hit-and-run: rounding was applied.
     pub rounded: bool,
+    /// Largest `‖A x − b‖∞` over the emitted draws (each one is checked).
+    pub max_emitted_residual: f64,
+    /// Largest bound violation `max(lo − x, x − hi, 0)` over the emitted draws.
+    pub max_bound_violation: f64,
+    /// Draws that exceeded [`FrameProblem::residual_tol`] and were
+    /// re-projected (`x = a_p + N z`, clamped) before being emitted.
+    pub reprojected: u64,
+    /// Draws still beyond the tolerance after re-projection (emitted; the
+    /// frame must then report a status).
+    pub residual_failures: u64,
 }
 
 impl ChainReport {
@@ -196,6 +206,7 @@ fn drive<K: Kernel, S: SampleSink>(
     }
     kernel.finish_burn_in();
     let mut buf = Vec::with_capacity(cfg.batch.min(cfg.samples as usize).max(1) * m);
+    let tol = problem.residual_tol();
     let mut first = 0u64;
     for s in 0..cfg.samples {
         for _ in 0..cfg.thin {
@@ -204,6 +215,18 @@ fn drive<K: Kernel, S: SampleSink>(
             rep.proposed += 1;
             tick(&mut kernel, &mut x, &mut rep);
         }
+        // Every emitted draw is checked against the documented limit.
+        let mut r = problem.residual_inf(&x);
+        if r > tol {
+            kernel.refresh(&mut x);
+            rep.reprojected += 1;
+            r = problem.residual_inf(&x);
+            if r > tol {
+                rep.residual_failures += 1;
+            }
+        }
+        rep.max_emitted_residual = rep.max_emitted_residual.max(r);
+        rep.max_bound_violation = rep.max_bound_violation.max(bound_violation(problem, &x));
         buf.extend_from_slice(&x);
         if buf.len() == cfg.batch * m || s + 1 == cfg.samples {
             rep.max_residual = rep.max_residual.max(problem.residual_inf(&x));
@@ -223,4 +246,88 @@ fn drive<K: Kernel, S: SampleSink>(
     rep.step_size = kernel.step_size();
     rep.rounded = kernel.rounded();
     Ok(rep)
+}
+
+fn bound_violation(problem: &FrameProblem, x: &[f64]) -> f64 {
+    x.iter()
+        .zip(problem.lo.iter().zip(&problem.hi))
+        .map(|(&xi, (&l, &h))| (l - xi).max(xi - h).max(0.0))
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sink::CollectSink;
+    use rand::SeedableRng;
+
+    /// x on the simplex x0 + x1 + x2 = 1 in [0, 1]^3; each step pushes x off
+    /// A x = b by `drift`; refresh restores it only when `fixes`.
+    struct Drifting {
+        drift: f64,
+        fixes: bool,
+    }
+    impl Kernel for Drifting {
+        fn step(&mut self, x: &mut [f64], _rng: &mut Xoshiro256PlusPlus) -> bool {
+            x[0] = (x[0] + self.drift).min(1.0);
+            true
+        }
+        fn refresh(&mut self, x: &mut [f64]) {
+            if self.fixes {
+                x.copy_from_slice(&[1.0 / 3.0; 3]);
+            }
+        }
+    }
+
+    fn simplex() -> FrameProblem {
+        FrameProblem {
+            n_rows: 1,
+            n_cols: 3,
+            a: vec![1.0; 3],
+            b: vec![1.0],
+            lo: vec![0.0; 3],
+            hi: vec![1.0; 3],
+        }
+    }
+
+    fn run(fixes: bool) -> ChainReport {
+        let p = simplex();
+        let cfg = ChainConfig::new(Walk::HitAndRun, 50, 1, 0);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let mut sink = CollectSink::default();
+        let rep = drive(
+            Drifting { drift: 1e-6, fixes },
+            &p,
+            &[1.0 / 3.0; 3],
+            &cfg,
+            &mut rng,
+            0,
+            0,
+            &mut sink,
+        )
+        .unwrap();
+        for x in sink.samples.chunks_exact(3) {
+            let r = p.residual_inf(x);
+            if fixes {
+                assert!(r <= p.residual_tol(), "an emitted draw has residual {r:e}");
+            }
+        }
+        rep
+    }
+
+    #[test]
+    fn a_drifted_draw_is_reprojected_before_it_is_emitted() {
+        let rep = run(true);
+        assert_eq!(rep.reprojected, 50, "every drifted draw is re-projected");
+        assert_eq!(rep.residual_failures, 0);
+        assert!(rep.max_emitted_residual <= simplex().residual_tol());
+        assert_eq!(rep.max_bound_violation, 0.0);
+    }
+
+    #[test]
+    fn a_draw_that_cannot_be_reprojected_is_counted_not_hidden() {
+        let rep = run(false);
+        assert!(rep.residual_failures > 0, "{rep:?}");
+        assert!(rep.max_emitted_residual > simplex().residual_tol());
+    }
 }

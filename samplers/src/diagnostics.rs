@@ -41,6 +41,20 @@ pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
     all.sort_by(|a, b| a.0.total_cmp(&b.0));
     let s = all.len() as f64;
     let normal = Normal::standard();
+    // Φ⁻¹ of the integer ranks depends only on S: computed once per S and
+    // thread (the diagnostics rank-normalise every actuator of every frame).
+    thread_local! {
+        static TABLE: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let table = TABLE.with(|t| {
+        let mut t = t.borrow_mut();
+        if t.len() != all.len() {
+            *t = (1..=all.len())
+                .map(|r| normal.inverse_cdf((r as f64 - 0.375) / (s + 0.25)))
+                .collect();
+        }
+        t.clone()
+    });
     let mut out: Vec<Vec<f64>> = chains.iter().map(|c| vec![0.0; c.len()]).collect();
     let mut i = 0;
     while i < all.len() {
@@ -48,8 +62,12 @@ pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
         while j + 1 < all.len() && all[j + 1].0 == all[i].0 {
             j += 1;
         }
-        let rank = (i + j) as f64 / 2.0 + 1.0;
-        let z = normal.inverse_cdf((rank - 0.375) / (s + 0.25));
+        let z = if i == j {
+            table[i]
+        } else {
+            let rank = (i + j) as f64 / 2.0 + 1.0;
+            normal.inverse_cdf((rank - 0.375) / (s + 0.25))
+        };
         for &(_, c, k) in &all[i..=j] {
             out[c][k] = z;
         }
@@ -155,11 +173,22 @@ fn ess_of(chains: &[Vec<f64>]) -> f64 {
 
 /// Rank-normalised split-R̂, max of bulk and folded (see module docs).
 pub fn rhat(chains: &[&[f64]]) -> f64 {
+    rhat_and_ess_bulk(chains).0
+}
+
+/// [`rhat`] and [`ess_bulk`] from one rank normalisation.
+pub fn rhat_and_ess_bulk(chains: &[&[f64]]) -> (f64, f64) {
     let split = split_chains(chains);
     if !valid(&split) {
-        return f64::NAN;
+        return (f64::NAN, f64::NAN);
     }
-    let bulk = rhat_of(&rank_normalise(&split));
+    let ranked = rank_normalise(&split);
+    let ess = if is_constant(&split) {
+        total_draws(chains)
+    } else {
+        ess_of(&ranked)
+    };
+    let bulk = rhat_of(&ranked);
     let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
     pooled.sort_by(f64::total_cmp);
     let med = pooled[pooled.len() / 2];
@@ -168,7 +197,7 @@ pub fn rhat(chains: &[&[f64]]) -> f64 {
         .map(|c| c.iter().map(|x| (x - med).abs()).collect())
         .collect();
     let tail = rhat_of(&rank_normalise(&folded));
-    bulk.max(tail)
+    (bulk.max(tail), ess)
 }
 
 /// Classic split-R̂ on raw draws.
@@ -191,6 +220,50 @@ pub fn ess_bulk(chains: &[&[f64]]) -> f64 {
 /// `M · N` with `N` the shortest chain (the ESS of a constant coordinate).
 fn total_draws(chains: &[&[f64]]) -> f64 {
     (chains.len() * chains.iter().map(|c| c.len()).min().unwrap_or(0)) as f64
+}
+
+/// Tail ESS (Vehtari et al. 2021 §4.3): the smaller ESS of the indicators
+/// `θ ≤ q05` and `θ ≤ q95` (pooled quantiles) on split chains. Ranges and
+/// r_i live in the tails, where bulk ESS can look fine while the extremes
+/// are still poorly explored.
+pub fn ess_tail(chains: &[&[f64]]) -> f64 {
+    let split = split_chains(chains);
+    if !valid(&split) {
+        return f64::NAN;
+    }
+    if is_constant(&split) {
+        return total_draws(chains);
+    }
+    let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
+    pooled.sort_by(f64::total_cmp);
+    let q = |p: f64| pooled[((pooled.len() - 1) as f64 * p).round() as usize];
+    [q(0.05), q(0.95)]
+        .iter()
+        .map(|&qv| {
+            let ind: Vec<Vec<f64>> = split
+                .iter()
+                .map(|c| c.iter().map(|&x| f64::from(u8::from(x <= qv))).collect())
+                .collect();
+            if is_constant(&ind) {
+                total_draws(chains)
+            } else {
+                ess_of(&ind)
+            }
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Monte Carlo standard error of the mean: sd / sqrt(ESS of the raw draws).
+pub fn mcse_mean(chains: &[&[f64]]) -> f64 {
+    let ess = ess_basic(chains);
+    let n = chains.iter().map(|c| c.len()).min().unwrap_or(0);
+    let pooled: Vec<f64> = chains.iter().flat_map(|c| c[..n].iter().copied()).collect();
+    if pooled.len() < 2 || !ess.is_finite() || ess <= 0.0 {
+        return f64::NAN;
+    }
+    let mu = mean(&pooled);
+    let var = pooled.iter().map(|x| (x - mu) * (x - mu)).sum::<f64>() / (pooled.len() - 1) as f64;
+    (var / ess).sqrt()
 }
 
 /// Geyer-IMS ESS of the raw split chains.

@@ -4,7 +4,7 @@
 //! One [`DiagnosticsSink`] per (frame, chain) keeps the exact running mean,
 //! min and max over *all* draws, and the draws with index `0, s, 2s, …`
 //! where the stride `s` starts at 1 and doubles (dropping every other kept
-//! draw) whenever `cap` draws are held, so at most `cap` (default 2000) and,
+//! draw) whenever `cap` draws are held, so at most `cap` (default [`DIAG_CAP`], 4000) and,
 //! once the stride is above 1, at least `cap/2` evenly spaced draws remain.
 //!
 //! [`FrameDiagnostics::from_chains`] computes R̂ and bulk ESS on the thinned
@@ -14,8 +14,11 @@
 //! for), so it is a conservative estimate; `thin_stride` is reported
 //! alongside so a caller may apply the upper bound.
 
-use crate::diagnostics::{ess_bulk, rhat};
+use crate::diagnostics::{ess_tail, mcse_mean, rhat_and_ess_bulk};
 use crate::sink::SampleSink;
+
+/// Draws per chain kept for R̂/ESS by [`DiagnosticsSink::new`].
+pub const DIAG_CAP: usize = 4000;
 
 /// Per-chain accumulator; a [`SampleSink`] that never stops the chain.
 #[derive(Clone, Debug)]
@@ -31,9 +34,9 @@ pub struct DiagnosticsSink {
 }
 
 impl DiagnosticsSink {
-    /// Keeps at most 2000 draws.
+    /// Keeps at most [`DIAG_CAP`] draws.
     pub fn new(n_muscles: usize) -> Self {
-        Self::with_cap(n_muscles, 2000)
+        Self::with_cap(n_muscles, DIAG_CAP)
     }
 
     /// Keeps at most `cap` (≥ 2) draws.
@@ -138,6 +141,10 @@ pub struct FrameDiagnostics {
     pub rhat: Vec<f64>,
     /// Bulk ESS of the thinned copies (conservative; see module docs).
     pub ess_bulk: Vec<f64>,
+    /// Tail ESS (5 % and 95 % quantiles) of the thinned copies.
+    pub ess_tail: Vec<f64>,
+    /// Monte Carlo standard error of the mean, from the thinned copies.
+    pub mcse_mean: Vec<f64>,
     /// Largest thinning stride among the chains.
     pub thin_stride: u64,
     /// Draws per chain used for R̂/ESS (shortest kept copy).
@@ -169,6 +176,7 @@ impl FrameDiagnostics {
             .min()
             .unwrap_or(0);
         let (mut rh, mut ess) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        let (mut tail, mut mcse) = (Vec::with_capacity(m), Vec::with_capacity(m));
         for i in 0..m {
             let cols: Vec<Vec<f64>> = chains
                 .iter()
@@ -181,8 +189,11 @@ impl FrameDiagnostics {
                 })
                 .collect();
             let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
-            rh.push(rhat(&refs));
-            ess.push(ess_bulk(&refs));
+            let (r, e) = rhat_and_ess_bulk(&refs);
+            rh.push(r);
+            ess.push(e);
+            tail.push(ess_tail(&refs));
+            mcse.push(mcse_mean(&refs));
         }
         FrameDiagnostics {
             n_draws,
@@ -191,6 +202,8 @@ impl FrameDiagnostics {
             max,
             rhat: rh,
             ess_bulk: ess,
+            ess_tail: tail,
+            mcse_mean: mcse,
             thin_stride: chains.iter().map(|c| c.stride).max().unwrap_or(1),
             draws_per_chain: per_chain,
         }

@@ -246,6 +246,73 @@ pub fn resolve_start(
     Ok(x)
 }
 
+/// An over-dispersed start for one chain: along a random chord through
+/// `centre` (a uniform direction in z-space), on a random side, at a
+/// uniform 50-90 % of the way to the boundary. Chains of one frame thus start
+/// far apart, which gives split-R̂ its power to detect a short run.
+pub fn dispersed_start(
+    problem: &FrameProblem,
+    basis: &Basis,
+    centre: &[f64],
+    rng: &mut crate::rng::Xoshiro256PlusPlus,
+) -> Result<Vec<f64>, InteriorError> {
+    use rand::RngExt;
+    use rand_distr::StandardNormal;
+    let (m, d) = (problem.n_cols, basis.dim);
+    if d == 0 {
+        return Err(InteriorError::ZeroDimensional);
+    }
+    let mut u: Vec<f64> = (0..d).map(|_| rng.sample(StandardNormal)).collect();
+    let norm = u
+        .iter()
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt()
+        .max(f64::MIN_POSITIVE);
+    u.iter_mut().for_each(|v| *v /= norm);
+    // v = N u: the direction in activation space (N has orthonormal columns).
+    let mut v = vec![0.0; m];
+    for (col, uj) in basis.null.chunks_exact(m).zip(&u) {
+        for (vi, ni) in v.iter_mut().zip(col) {
+            *vi += ni * uj;
+        }
+    }
+    // Largest t with lo ≤ centre ± t v ≤ hi, for either sign.
+    let reach = |sign: f64| -> f64 {
+        (0..m)
+            .filter(|&i| basis.is_free(i) && v[i] != 0.0)
+            .map(|i| {
+                let s = sign * v[i];
+                if s > 0.0 {
+                    (problem.hi[i] - centre[i]) / s
+                } else {
+                    (problem.lo[i] - centre[i]) / s
+                }
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+    let t_max = reach(sign);
+    let frac: f64 = rng.random_range(0.5..0.9);
+    if !t_max.is_finite() {
+        return Err(InteriorError::BadPoint {
+            reason: "the polytope is unbounded along a direction".into(),
+        });
+    }
+    let mut x: Vec<f64> = centre
+        .iter()
+        .zip(&v)
+        .map(|(c, vi)| c + sign * frac * t_max * vi)
+        .collect();
+    if inscribed_radius(problem, basis, &x) <= 0.0 {
+        return Err(InteriorError::BadPoint {
+            reason: "dispersed point is not strictly inside the bounds".into(),
+        });
+    }
+    clamp_into(problem, &mut x);
+    Ok(x)
+}
+
 enum StepKind {
     Fraction(f64),
     Absolute(f64),

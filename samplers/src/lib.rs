@@ -25,14 +25,15 @@ pub mod walk;
 
 pub use basis::{Basis, BasisError, FIXED_ROW_TOL};
 pub use chain::{run_chain, ChainConfig, ChainError, ChainReport};
-pub use diagnostics::{ess_basic, ess_bulk, rhat, rhat_basic};
+pub use diagnostics::{ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic};
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
-    chebyshev_centre, inscribed_radius, resolve_start, InteriorError, Start, NO_INTERIOR_RTOL,
+    chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, InteriorError, Start,
+    NO_INTERIOR_RTOL,
 };
 pub use parallel::{run_tasks, Task, TaskOutput};
 pub use problem::{FrameProblem, ProblemError};
-pub use rng::{splitmix64, stream, Xoshiro256PlusPlus};
+pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
 pub use walk::{StepSize, Walk};
 

@@ -25,6 +25,8 @@ pub struct Task<'a> {
     pub basis: &'a Basis,
     /// Start point (length m, feasible).
     pub start: &'a [f64],
+    /// What the chain does (draws, thinning, burn-in may differ per task).
+    pub cfg: &'a ChainConfig,
 }
 
 /// Result of one task.
@@ -42,12 +44,7 @@ pub struct TaskOutput<S: SampleSink> {
 
 /// Runs all tasks on the current rayon pool (use `ThreadPool::install` to
 /// choose one); `make_sink(frame_idx, chain_idx)` builds each task's sink.
-pub fn run_tasks<S, F>(
-    tasks: &[Task<'_>],
-    cfg: &ChainConfig,
-    seed: u64,
-    make_sink: F,
-) -> Vec<TaskOutput<S>>
+pub fn run_tasks<S, F>(tasks: &[Task<'_>], seed: u64, make_sink: F) -> Vec<TaskOutput<S>>
 where
     S: SampleSink + Send,
     S::Error: Send,
@@ -63,7 +60,7 @@ where
                 t.problem,
                 t.basis,
                 t.start,
-                cfg,
+                t.cfg,
                 &mut rng,
                 t.frame_idx,
                 t.chain_idx,

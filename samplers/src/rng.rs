@@ -27,6 +27,16 @@ pub fn stream(seed: u64, frame_idx: u64, chain_idx: u64) -> Xoshiro256PlusPlus {
     Xoshiro256PlusPlus::seed_from_u64(h2)
 }
 
+/// A second generator per (seed, frame, chain), independent of [`stream`]:
+/// it picks the chain's dispersed start, so the chain's own draws do not
+/// depend on how its start was chosen.
+pub fn start_stream(seed: u64, frame_idx: u64, chain_idx: u64) -> Xoshiro256PlusPlus {
+    let h0 = splitmix64(seed ^ 0x5354_4152_5420_5054); // "START PT"
+    let h1 = splitmix64(h0 ^ frame_idx.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let h2 = splitmix64(h1 ^ chain_idx.wrapping_mul(0x8CB9_2BA7_2F3D_8DD7));
+    Xoshiro256PlusPlus::seed_from_u64(splitmix64(h2 ^ 0xA076_1D64_78BD_642F))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -41,6 +51,10 @@ mod tests {
             for f in 0..16 {
                 for c in 0..16 {
                     assert!(seen.insert(first(s, f, c)), "collision at {s} {f} {c}");
+                    assert!(
+                        seen.insert(start_stream(s, f, c).next_u64()),
+                        "start stream collides at {s} {f} {c}"
+                    );
                 }
             }
         }

@@ -26,7 +26,11 @@ fn frames() -> Frames {
     }
 }
 
-fn tasks<'a>(fr: &'a Frames, frames: std::ops::Range<usize>) -> Vec<Task<'a>> {
+fn tasks<'a>(
+    fr: &'a Frames,
+    frames: std::ops::Range<usize>,
+    cfg: &'a ChainConfig,
+) -> Vec<Task<'a>> {
     frames
         .flat_map(|f| {
             (0..3).map(move |c| Task {
@@ -35,6 +39,7 @@ fn tasks<'a>(fr: &'a Frames, frames: std::ops::Range<usize>) -> Vec<Task<'a>> {
                 problem: &fr.problems[f],
                 basis: &fr.bases[f],
                 start: &fr.starts[f],
+                cfg,
             })
         })
         .collect()
@@ -54,8 +59,8 @@ fn run(
         batch: 37,
         ..ChainConfig::new(walk, 300, 2, 100)
     };
-    let ts = tasks(fr, range);
-    pool.install(|| run_tasks(&ts, &cfg, 42, |_, _| CollectSink::default()))
+    let ts = tasks(fr, range, &cfg);
+    pool.install(|| run_tasks(&ts, 42, |_, _| CollectSink::default()))
         .into_iter()
         .map(|o| (o.frame_idx, o.chain_idx, o.sink.samples, o.report.unwrap()))
         .collect()

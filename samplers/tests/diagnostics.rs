@@ -125,6 +125,12 @@ fn sampler_chains_converge_on_simplex() {
     };
     let basis = Basis::new(&problem).unwrap();
     let (x0, _) = chebyshev_centre(&problem, &basis).unwrap();
+    let cfg = ChainConfig::new(
+        Walk::CoordinateHitAndRun { rounding: false },
+        20_000,
+        1,
+        1000,
+    );
     let tasks: Vec<Task> = (0..4)
         .map(|c| Task {
             frame_idx: 0,
@@ -132,20 +138,84 @@ fn sampler_chains_converge_on_simplex() {
             problem: &problem,
             basis: &basis,
             start: &x0,
+            cfg: &cfg,
         })
         .collect();
-    let cfg = ChainConfig::new(
-        Walk::CoordinateHitAndRun { rounding: false },
-        20_000,
-        1,
-        1000,
-    );
-    let out = run_tasks(&tasks, &cfg, 5, |_, _| DiagnosticsSink::new(d + 1));
+    let out = run_tasks(&tasks, 5, |_, _| DiagnosticsSink::new(d + 1));
     let sinks: Vec<&DiagnosticsSink> = out.iter().map(|o| &o.sink).collect();
     let fd = FrameDiagnostics::from_chains(&sinks);
     for i in 0..=d {
         assert!(fd.rhat[i] < 1.02, "R̂[{i}] = {}", fd.rhat[i]);
         assert!(fd.ess_bulk[i] > 500.0, "ESS[{i}] = {}", fd.ess_bulk[i]);
         assert!((fd.mean[i] - 1.0 / 6.0).abs() < 0.01);
+    }
+}
+
+#[test]
+fn tail_ess_and_mcse_match_independent_and_ar1_theory() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
+    let (m, n) = (4, 20_000);
+    // Independent draws: the tail indicators are Bernoulli(0.05), ESS = M n.
+    let iid: Vec<Vec<f64>> = (0..m).map(|_| ar1(&mut rng, 0.0, n, 0.0)).collect();
+    let refs: Vec<&[f64]> = iid.iter().map(|c| c.as_slice()).collect();
+    let t = ess_tail(&refs);
+    // Relative sd of a Geyer ESS of a Bernoulli(0.05) series ~ a few %; 15 %.
+    assert!((t / (m * n) as f64 - 1.0).abs() < 0.15, "iid tail ESS {t}");
+    // AR(1), ρ = 0.5: MCSE of the mean = sd · sqrt((1+ρ)/(1−ρ) / (M n)), sd = 1.
+    let rho = 0.5;
+    let ar: Vec<Vec<f64>> = (0..m).map(|_| ar1(&mut rng, rho, n, 0.0)).collect();
+    let refs: Vec<&[f64]> = ar.iter().map(|c| c.as_slice()).collect();
+    let want = ((1.0 + rho) / (1.0 - rho) / (m * n) as f64).sqrt();
+    let got = mcse_mean(&refs);
+    assert!((got / want - 1.0).abs() < 0.1, "MCSE {got} vs {want}");
+    // Correlation lowers the tail ESS below the iid one.
+    assert!(ess_tail(&refs) < 0.8 * t, "{} vs iid {t}", ess_tail(&refs));
+    // A chain that never visits the lower tail: tail ESS collapses while bulk stays high.
+    let mut stuck = ar.clone();
+    for x in stuck[0].iter_mut() {
+        *x = x.abs() + 0.5;
+    }
+    let refs: Vec<&[f64]> = stuck.iter().map(|c| c.as_slice()).collect();
+    assert!(ess_tail(&refs) < 0.5 * ess_tail(&ar.iter().map(|c| c.as_slice()).collect::<Vec<_>>()));
+}
+
+#[test]
+fn dispersed_starts_are_feasible_distinct_and_reproducible() {
+    let d = 6;
+    let problem = FrameProblem {
+        n_rows: 1,
+        n_cols: d + 1,
+        a: vec![1.0; d + 1],
+        b: vec![1.0],
+        lo: vec![0.0; d + 1],
+        hi: vec![1.0; d + 1],
+    };
+    let basis = Basis::new(&problem).unwrap();
+    let (cheb, _) = chebyshev_centre(&problem, &basis).unwrap();
+    let starts: Vec<Vec<f64>> = (0..8)
+        .map(|c| dispersed_start(&problem, &basis, &cheb, &mut start_stream(3, 5, c)).unwrap())
+        .collect();
+    for (c, s) in starts.iter().enumerate() {
+        assert!(problem.is_feasible(s), "chain {c}");
+        assert!(
+            inscribed_radius(&problem, &basis, s) > 0.0,
+            "chain {c} on the boundary"
+        );
+        let again =
+            dispersed_start(&problem, &basis, &cheb, &mut start_stream(3, 5, c as u64)).unwrap();
+        assert_eq!(*s, again);
+        // 50-90 % of the way to the boundary: well away from the centre.
+        let dist = s
+            .iter()
+            .zip(&cheb)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            .sqrt();
+        assert!(dist > 0.05, "chain {c} starts {dist} from the centre");
+    }
+    for i in 0..8 {
+        for j in 0..i {
+            assert_ne!(starts[i], starts[j]);
+        }
     }
 }

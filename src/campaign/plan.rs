@@ -216,13 +216,13 @@ const CALIBRATION_STEPS: u64 = 4000;
 /// Times the solve of one middle frame and a short chain on it, once per
 /// distinct (input, walk, radius), and extrapolates every run.
 pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
-    let mut cache: Vec<(String, [f64; 3])> = Vec::new();
+    let mut cache: Vec<(String, [f64; 4])> = Vec::new();
     let mut runs = Vec::new();
     for (i, r) in m.runs.iter().enumerate() {
         let key = format!("{}|{}|{:?}", r.entry.input, r.entry.walk, r.entry.radius);
         let lc = m.run_config(dir, i)?;
         let s = lc.config.sampling.clone().expect("campaign runs sample");
-        let [load_s, solve_s, step_s] = match cache.iter().find(|c| c.0 == key) {
+        let [load_s, solve_s, step_s, dim] = match cache.iter().find(|c| c.0 == key) {
             Some(c) => c.1,
             None => {
                 let c = calibrate(&lc, r.n_frames)?;
@@ -232,7 +232,11 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
         };
         let shards = m.shards.iter().filter(|s| s.run == i).count();
         let per_frame: u64 = (0..s.chains_per_frame)
-            .map(|c| s.burn_in + chain_samples(s.samples_per_frame, s.chains_per_frame, c) * s.thin)
+            .map(|c| {
+                let d = dim as usize;
+                s.burn_in_for(d)
+                    + chain_samples(s.samples_per_frame, s.chains_per_frame, c) * s.thin_for(d)
+            })
             .sum();
         let steps = per_frame * r.n_frames as u64;
         // Frames of a chain-split shard are solved by every shard holding them.
@@ -256,8 +260,9 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
     })
 }
 
-/// [load seconds, solve seconds per frame, seconds per chain step] on the middle frame.
-fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 3]> {
+/// [load seconds, solve seconds per frame, seconds per chain step, null-space
+/// dimension] on the middle frame (the dimension sets default thin and burn-in).
+fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
     let s = lc.config.sampling.clone().expect("campaign runs sample");
     let t = Instant::now();
     crate::load::problem(lc).map_err(anyhow::Error::from)?;
@@ -277,21 +282,22 @@ fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 3]> {
         }
     }
     let Some((solved, p)) = found else {
-        return Ok([load_s, solve_s, 0.0]);
+        return Ok([load_s, solve_s, 0.0, 1.0]);
     };
+    let half = CALIBRATION_STEPS / 2;
+    let cfg = ChainConfig::new(walk_of(&s), half, 1, half);
     let task = Task {
         frame_idx: solved.spec.frames[0],
         chain_idx: 0,
         problem: &p.problem,
         basis: &p.basis,
-        start: &p.start,
+        start: &p.starts[0],
+        cfg: &cfg,
     };
-    let half = CALIBRATION_STEPS / 2;
-    let cfg = ChainConfig::new(walk_of(&s), half, 1, half);
     let m = solved.spec.n_actuators();
     let t = Instant::now();
-    let out = run_tasks(&[task], &cfg, s.seed, |_, _| DiagnosticsSink::new(m));
+    let out = run_tasks(&[task], s.seed, |_, _| DiagnosticsSink::new(m));
     let step_s = t.elapsed().as_secs_f64() / CALIBRATION_STEPS as f64;
     drop(out);
-    Ok([load_s, solve_s, step_s])
+    Ok([load_s, solve_s, step_s, p.basis.dim as f64])
 }

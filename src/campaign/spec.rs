@@ -207,7 +207,8 @@ impl CampaignFile {
         };
         let walks = match &self.grid.walk {
             Some(w) => w.clone(),
-            None => vec![one_str("walk").ok_or_else(|| need("walk"))?],
+            // Absent: the run config's default walk.
+            None => vec![one_str("walk").unwrap_or_else(|| crate::config::DEFAULT_WALK.into())],
         };
         let radii: Vec<Option<f64>> = match &self.grid.radius {
             Some(r) => r.iter().map(|&x| Some(x)).collect(),
@@ -236,7 +237,8 @@ impl CampaignFile {
             None => match &self.grid.samples_per_frame {
                 Some(v) => sizes.extend(v.iter().map(|&n| (n, None, "grid"))),
                 None => sizes.push((
-                    one_int("samples_per_frame").ok_or_else(|| need("samples_per_frame"))?,
+                    one_int("samples_per_frame")
+                        .unwrap_or(crate::config::DEFAULT_SAMPLES_PER_FRAME),
                     None,
                     "grid",
                 )),

@@ -20,6 +20,7 @@ pub fn reduce_config(
         c.checkpoints = cp.clone();
     }
     c.met_tolerance = rc.met_tolerance;
+    c.reference_label = rc.reference_label.clone();
     c.convergence_threshold = rc.convergence_threshold;
     c.force_bins = ForceBins {
         max_bw: rc.force_max_bw,
@@ -267,6 +268,8 @@ pub struct MeasuredArg {
     pub path: std::path::PathBuf,
     pub unit: crate::inputs::measured::ForceUnit,
     pub joint: Option<String>,
+    /// Label of the force in tables and plots (default "reference").
+    pub label: Option<String>,
 }
 
 /// Offline reduction of one or more sample files (shards of one campaign
@@ -363,6 +366,10 @@ pub fn reduce_files(
         if cfg.met_joint.is_none() {
             bail!("--measured needs joint-reaction maps in the run");
         }
+        cfg.reference_label = m
+            .label
+            .clone()
+            .unwrap_or_else(crate::reduce::default_reference_label);
     }
     let mut reduction = Reduction::new(cfg, contexts.into_values())?;
     for r in &readers {

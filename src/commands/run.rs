@@ -14,8 +14,9 @@ use crate::solve::FrameStatus;
 use crate::stream::{FrameReference, Precision, RunMetadata, SampleWriter, WriterOptions};
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{
-    chebyshev_centre, resolve_start, run_tasks, Basis, ChainConfig, ChainReport, DiagnosticsSink,
-    FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize, Task, Walk,
+    chebyshev_centre, dispersed_start, resolve_start, run_tasks, start_stream, Basis, ChainConfig,
+    ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize,
+    Task, Walk,
 };
 use std::path::Path;
 
@@ -43,7 +44,8 @@ pub struct Prepared {
     pub k: usize,
     pub problem: FrameProblem,
     pub basis: Basis,
-    pub start: Vec<f64>,
+    /// Start point of every chain of the frame (index = chain).
+    pub starts: Vec<Vec<f64>>,
 }
 
 pub fn walk_of(s: &SamplingConfig) -> Walk {
@@ -136,7 +138,24 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
         .map_err(|e| format!("bad polytope: {e}"))?;
     let basis = Basis::new(&problem).map_err(|e| format!("null-space basis: {e}"))?;
     let (cheb, _r) = chebyshev_centre(&problem, &basis).map_err(|e| format!("no interior: {e}"))?;
+    let frame_idx = solved.spec.frames[k] as u64;
+    if s.start == StartKind::Dispersed {
+        let starts = (0..s.chains_per_frame as u64)
+            .map(|c| {
+                let mut rng = start_stream(s.seed, frame_idx, c);
+                dispersed_start(&problem, &basis, &cheb, &mut rng)
+                    .map_err(|e| format!("start point of chain {c}: {e}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        return Ok(Prepared {
+            k,
+            problem,
+            basis,
+            starts,
+        });
+    }
     let start = match s.start {
+        StartKind::Dispersed => unreachable!("handled above"),
         StartKind::Chebyshev => Start::Chebyshev,
         StartKind::TowardChebyshev => Start::Toward {
             point: sol.activation.clone(),
@@ -153,7 +172,7 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
         k,
         problem,
         basis,
-        start,
+        starts: vec![start; s.chains_per_frame as usize],
     })
 }
 
@@ -264,44 +283,49 @@ pub fn sample_chains(
             use rayon::prelude::*;
             ks.par_iter().map(|&k| prepare(&solved, &s, k)).collect()
         };
-        // Chains differ only in their sample count (the remainder goes to the
-        // first chains): one parallel call per distinct count.
+        // One chain config per (frame, chain): thinning and burn-in follow the
+        // frame's dimension, the draw count the chain (remainder to the first).
         let m = solved.spec.n_actuators();
         let frame_of = &solved.spec.frames;
-        let mut outputs = Vec::new();
-        let counts: Vec<u64> = (0..s.chains_per_frame)
-            .map(|c| chain_samples(s.samples_per_frame, s.chains_per_frame, c))
-            .collect();
-        let mut distinct: Vec<u64> = counts[(chains.start.min(s.chains_per_frame) as usize)
-            ..(chains.end.min(s.chains_per_frame) as usize)]
-            .to_vec();
-        distinct.dedup();
-        for n in distinct {
-            let tasks: Vec<Task> = prepared
-                .iter()
-                .filter_map(|p| p.as_ref().ok())
-                .flat_map(|p| {
-                    (chains.start as usize..chains.end.min(s.chains_per_frame) as usize)
-                        .filter(|&c| counts[c] == n)
-                        .map(move |c| Task {
-                            frame_idx: frame_of[p.k],
-                            chain_idx: c,
-                            problem: &p.problem,
-                            basis: &p.basis,
-                            start: &p.start,
-                        })
+        let walk = walk_of(&s);
+        let (c0, c1) = (
+            chains.start.min(s.chains_per_frame) as usize,
+            chains.end.min(s.chains_per_frame) as usize,
+        );
+        let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
+        let cfgs: Vec<ChainConfig> = ok
+            .iter()
+            .flat_map(|p| {
+                let d = p.basis.dim;
+                let walk = walk.clone();
+                let s = &s;
+                (c0..c1).map(move |c| {
+                    let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c as u32);
+                    ChainConfig::new(walk.clone(), n, s.thin_for(d), s.burn_in_for(d))
                 })
-                .collect();
-            let cfg = ChainConfig::new(walk_of(&s), n, s.thin, s.burn_in);
-            let reduction = targets.reduction.as_deref();
-            let store = targets.writer.is_some();
-            outputs.extend(run_tasks(&tasks, &cfg, s.seed, |f, _| RunSink {
-                diag: DiagnosticsSink::new(m),
-                reducer: reduction.and_then(|r| r.sink(f)),
-                batches: store.then(Vec::new),
-                round_f32: targets.precision == Precision::F32,
-            }));
-        }
+            })
+            .collect();
+        let tasks: Vec<Task> = ok
+            .iter()
+            .flat_map(|p| (c0..c1).map(move |c| (*p, c)))
+            .zip(&cfgs)
+            .map(|((p, c), cfg)| Task {
+                frame_idx: frame_of[p.k],
+                chain_idx: c,
+                problem: &p.problem,
+                basis: &p.basis,
+                start: &p.starts[c],
+                cfg,
+            })
+            .collect();
+        let reduction = targets.reduction.as_deref();
+        let store = targets.writer.is_some();
+        let mut outputs = run_tasks(&tasks, s.seed, |f, _| RunSink {
+            diag: DiagnosticsSink::new(m),
+            reducer: reduction.and_then(|r| r.sink(f)),
+            batches: store.then(Vec::new),
+            round_f32: targets.precision == Precision::F32,
+        });
         outputs.sort_by_key(|o| (o.frame_idx, o.chain_idx));
         for o in &outputs {
             if let (Some(red), Some(r)) = (targets.reduction.as_deref_mut(), &o.sink.reducer) {
@@ -356,9 +380,65 @@ pub fn sample_chains(
     Ok(RunOutcome { solved, frames })
 }
 
-/// `diagnostics.csv`: one row per frame and actuator.
+/// Convergence targets a frame must meet to count as converged.
+pub const RHAT_MAX: f64 = 1.01;
+pub const ESS_MIN: f64 = 400.0;
+
+/// Per-frame summary of the diagnostics (worst actuator).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameVerdict {
+    pub max_rhat: f64,
+    pub min_ess_bulk: f64,
+    pub min_ess_tail: f64,
+    pub max_residual: f64,
+    pub max_bound_violation: f64,
+    pub residual_failures: u64,
+}
+
+impl FrameVerdict {
+    pub fn of(d: &FrameDiagnostics, reports: &[ChainReport]) -> Self {
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        FrameVerdict {
+            max_rhat: d.rhat.iter().copied().fold(0.0, f64::max),
+            min_ess_bulk: min(&d.ess_bulk),
+            min_ess_tail: min(&d.ess_tail),
+            max_residual: reports
+                .iter()
+                .map(|r| r.max_emitted_residual)
+                .fold(0.0, f64::max),
+            max_bound_violation: reports
+                .iter()
+                .map(|r| r.max_bound_violation)
+                .fold(0.0, f64::max),
+            residual_failures: reports.iter().map(|r| r.residual_failures).sum(),
+        }
+    }
+    /// R̂ ≤ [`RHAT_MAX`] and bulk and tail ESS ≥ [`ESS_MIN`] for every actuator.
+    /// NaN (too few draws) is not converged.
+    pub fn converged(&self) -> bool {
+        self.max_rhat <= RHAT_MAX && self.min_ess_bulk >= ESS_MIN && self.min_ess_tail >= ESS_MIN
+    }
+    /// `sampled`, `not_converged`, or `residual_exceeded` (draws beyond the
+    /// equality tolerance even after re-projection).
+    pub fn status(&self) -> &'static str {
+        if self.residual_failures > 0 {
+            "residual_exceeded"
+        } else if self.converged() {
+            "sampled"
+        } else {
+            "not_converged"
+        }
+    }
+}
+
+/// `diagnostics.csv`: one row per frame and actuator. ESS, R̂ and MCSE come
+/// from an evenly thinned copy of each chain (every `diag_stride`-th kept
+/// draw, at most 2000 per chain), so ESS is conservative.
 pub fn diagnostics_csv(out: &RunOutcome) -> String {
-    let mut s = String::from("frame,time,muscle,mean,min,max,ess,rhat,acceptance,status\n");
+    let mut s = String::from(
+        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,\
+         frame_max_residual,frame_max_bound_violation,status\n",
+    );
     let names = out.solved.spec.actuator_names();
     for (k, fr) in out.frames.iter().enumerate() {
         let f = out.solved.spec.frames[k];
@@ -371,17 +451,28 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
             } => {
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
                     / reports.len().max(1) as f64;
+                let v = FrameVerdict::of(d, reports);
                 for (i, n) in names.iter().enumerate() {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{acc:?},sampled\n",
-                        d.mean[i], d.min[i], d.max[i], d.ess_bulk[i], d.rhat[i]
+                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{}\n",
+                        d.mean[i],
+                        d.mcse_mean[i],
+                        d.min[i],
+                        d.max[i],
+                        d.ess_bulk[i],
+                        d.ess_tail[i],
+                        d.rhat[i],
+                        d.thin_stride,
+                        v.max_residual,
+                        v.max_bound_violation,
+                        v.status()
                     ));
                 }
             }
             FrameRun::Skipped(why) => {
                 for n in &names {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,\"{}\"\n",
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\"\n",
                         why.replace('"', "'")
                     ));
                 }
@@ -401,19 +492,64 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let t = out.solved.solutions[k].time_s;
             match fr {
                 FrameRun::Sampled { diagnostics: d, reports, dim, rank, condition } => {
-                    let min_ess = d.ess_bulk.iter().cloned().fold(f64::INFINITY, f64::min);
-                    let max_rhat = d.rhat.iter().cloned().fold(0.0, f64::max);
+                    let v = FrameVerdict::of(d, reports);
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
-                    let resid = reports.iter().map(|r| r.max_residual).fold(0.0, f64::max);
                     format!(
-                        "frame {f:4} t={t:.4} s  d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS={min_ess:.0}  max R-hat={max_rhat:.3}  acceptance={acc:.3}  max |Ax-b|={resid:.1e}",
-                        d.n_draws
+                        "frame {f:4} t={t:.4} s  d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}",
+                        d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
                     )
                 }
                 FrameRun::Skipped(why) => format!("frame {f:4} t={t:.4} s  skipped: {why}"),
             }
         })
         .collect()
+}
+
+/// The run's last line: converged or not, against the stated targets.
+pub fn convergence_line(out: &RunOutcome) -> String {
+    let verdicts: Vec<FrameVerdict> = out
+        .frames
+        .iter()
+        .filter_map(|fr| match fr {
+            FrameRun::Sampled {
+                diagnostics,
+                reports,
+                ..
+            } => Some(FrameVerdict::of(diagnostics, reports)),
+            FrameRun::Skipped(_) => None,
+        })
+        .collect();
+    if verdicts.is_empty() {
+        return "not converged: no frame was sampled".into();
+    }
+    let worst_rhat =
+        verdicts.iter().map(|v| v.max_rhat).fold(
+            0.0,
+            |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
+        );
+    let min_bulk = verdicts
+        .iter()
+        .map(|v| v.min_ess_bulk)
+        .fold(f64::INFINITY, f64::min);
+    let min_tail = verdicts
+        .iter()
+        .map(|v| v.min_ess_tail)
+        .fold(f64::INFINITY, f64::min);
+    let bad = verdicts.iter().filter(|v| !v.converged()).count();
+    let figures = format!(
+        "max split-R-hat {worst_rhat:.4} (target <= {RHAT_MAX}), min ESS bulk {min_bulk:.0} / tail {min_tail:.0} (target >= {ESS_MIN:.0})"
+    );
+    if bad == 0 {
+        format!(
+            "converged on all {} sampled frames: {figures}",
+            verdicts.len()
+        )
+    } else {
+        format!(
+            "NOT converged on {bad} of {} sampled frames: {figures}; raise sampling.samples_per_frame or sampling.thin",
+            verdicts.len()
+        )
+    }
 }
 
 pub fn write(out: &RunOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
@@ -586,6 +722,10 @@ pub fn create_writer(
                 serde_json::to_string(contexts)?,
             ),
             ("reduce_config".to_string(), serde_json::to_string(rcfg)?),
+            (
+                "config_schema_version".to_string(),
+                lc.config.schema_version.to_string(),
+            ),
         ]
         .into(),
     };

@@ -142,6 +142,7 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
     };
     let summary = json!({
         "tool": "musclespace",
+        "config_schema_version": lc.config.schema_version,
         "version": env!("CARGO_PKG_VERSION"),
         "config": lc.path.display().to_string(),
         "inputs": out.inputs.source,

@@ -119,7 +119,7 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
         }))
         .map_err(err)?;
         let lines: [(&str, &[f64], RGBColor); 3] = [
-            ("measured", &measured, BLACK),
+            (t.reference_label.as_str(), &measured, BLACK),
             ("J_act", &j_act, RGBColor(220, 30, 30)),
             ("J_met", &j_met, RGBColor(240, 140, 0)),
         ];

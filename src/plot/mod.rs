@@ -205,7 +205,7 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
         joint_force_band(t, &j, &dir.join(&file))?;
         entry(
             file,
-            format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with measured, J_act and J_met forces"),
+            format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with the {} force, J_act and J_met", t.reference_label),
             "time s; force in body weights",
         );
     }

@@ -246,8 +246,12 @@ pub struct ReduceConfig {
     pub force_bins: ForceBins,
     /// Joint for Met_close / J_met; `None`: the first joint.
     pub met_joint: Option<String>,
-    /// Met_close tolerance as a fraction of the measured force (0.05 = 5 %).
+    /// Met_close tolerance as a fraction of the reference force (0.05 = 5 %).
     pub met_tolerance: f64,
+    /// What the reference force is, for labels ("reference" unless the
+    /// config says, e.g., "measured").
+    #[serde(default = "default_reference_label")]
+    pub reference_label: String,
     /// Chains per frame `C`; checkpoint `N` takes each chain's first
     /// `ceil(N / C)` draws.
     pub n_chains: usize,
@@ -256,6 +260,10 @@ pub struct ReduceConfig {
     /// A muscle is "still changing" if its r_i (Eq 3.4) moved by more than
     /// this from the second-to-last to the last checkpoint at any frame.
     pub convergence_threshold: f64,
+}
+
+pub fn default_reference_label() -> String {
+    "reference".into()
 }
 
 impl ReduceConfig {
@@ -267,6 +275,7 @@ impl ReduceConfig {
             force_bins: ForceBins::default(),
             met_joint: None,
             met_tolerance: 0.05,
+            reference_label: default_reference_label(),
             n_chains,
             checkpoints: vec![100_000, 200_000, 300_000, 1_000_000],
             convergence_threshold: 0.01,
@@ -287,6 +296,13 @@ impl ReduceConfig {
         }
         if !(self.met_tolerance.is_finite() && self.met_tolerance >= 0.0) {
             return bad(format!("met_tolerance {} must be ≥ 0", self.met_tolerance));
+        }
+        if self.reference_label.trim().is_empty() || self.reference_label.contains(['\n', ',', '"'])
+        {
+            return bad(format!(
+                "reference_label '{}' must be a non-empty name without commas, quotes or newlines",
+                self.reference_label
+            ));
         }
         if !(self.convergence_threshold.is_finite() && self.convergence_threshold >= 0.0) {
             return bad("convergence_threshold must be ≥ 0".into());

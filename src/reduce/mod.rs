@@ -27,7 +27,10 @@ mod state;
 mod summary;
 pub mod write;
 
-pub use context::{DistanceBins, ForceBins, FrameContext, JointMap, ReduceConfig, ReduceError};
+pub use context::{
+    default_reference_label, DistanceBins, ForceBins, FrameContext, JointMap, ReduceConfig,
+    ReduceError,
+};
 pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
 pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};
 pub use hist::{FixedSum, Histogram};

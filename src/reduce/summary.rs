@@ -111,6 +111,8 @@ pub struct Tables {
     pub frames: Vec<FrameSummary>,
     pub checkpoints: Vec<u64>,
     pub convergence_threshold: f64,
+    /// Label of the reference force ("reference", or e.g. "measured").
+    pub reference_label: String,
     /// Empty with fewer than two checkpoints.
     pub verdicts: Vec<MuscleVerdict>,
 }
@@ -295,6 +297,7 @@ impl Reduction {
             frames,
             checkpoints: self.cfg.checkpoints.clone(),
             convergence_threshold: self.cfg.convergence_threshold,
+            reference_label: self.cfg.reference_label.clone(),
             verdicts,
         }
     }

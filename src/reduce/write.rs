@@ -143,11 +143,11 @@ pub fn joint_force_csv(t: &Tables, joint: &str) -> String {
     s
 }
 
-/// `time,frame,measured_n,tolerance,count,empty,<muscle>...` with r_i of
+/// `time,frame,reference_n,tolerance,count,empty,<muscle>...` with r_i of
 /// Met_close vs the box (Eq 5.7); `empty = 1` marks a frame with no close
-/// draw (its r_i are NaN). Only frames with a measured force.
+/// draw (its r_i are NaN). Only frames with a reference force.
 pub fn met_close_csv(t: &Tables) -> String {
-    let mut s = String::from("time,frame,measured_n,tolerance,count,empty");
+    let mut s = String::from("time,frame,reference_n,tolerance,count,empty");
     for n in &t.muscle_names {
         let _ = write!(s, ",{n}");
     }
@@ -174,7 +174,7 @@ pub fn met_close_csv(t: &Tables) -> String {
 
 /// J_met per frame: its force, identity `(chain, step)` and full draw.
 pub fn j_met_csv(t: &Tables) -> String {
-    let mut s = String::from("time,frame,measured_n,force_n,error_n,force_bw,chain,step");
+    let mut s = String::from("time,frame,reference_n,force_n,error_n,force_bw,chain,step");
     for n in t.muscle_names.iter().chain(&t.reserve_names) {
         let _ = write!(s, ",{n}");
     }
@@ -295,18 +295,19 @@ pub fn output_files(t: &Tables, supplied: &[(String, Vec<f64>)]) -> Vec<OutputFi
         });
     }
     if t.met_joint().is_some() {
+        let label = &t.reference_label;
         v.push(OutputFile {
             entry: entry(
                 "met_close.csv",
-                "per frame with a measured force: draws within tolerance of it (Met_close), empty flag, their r_i vs the box (Eq 5.7)",
-                "time s; measured_n N; tolerance fraction; r_i dimensionless",
+                &format!("per frame with a {label} force (reference_n): draws within tolerance of it (Met_close), empty flag, their r_i vs the box (Eq 5.7)"),
+                "time s; reference_n N; tolerance fraction; r_i dimensionless",
             ),
             contents: met_close_csv(t),
         });
         v.push(OutputFile {
             entry: entry(
                 "j_met.csv",
-                "per frame: the draw whose joint force is closest to the measured one (J_met), ties by (chain, step)",
+                &format!("per frame: the draw whose joint force is closest to the {label} one (J_met), ties by (chain, step)"),
                 "time s; _n N; _bw body weights; activations dimensionless",
             ),
             contents: j_met_csv(t),
@@ -314,7 +315,7 @@ pub fn output_files(t: &Tables, supplied: &[(String, Vec<f64>)]) -> Vec<OutputFi
         v.push(OutputFile {
             entry: entry(
                 "fit_metrics.csv",
-                "RMSE (Eq 5.5) and R^2 (Eq 5.6) of J_act, J_met and supplied force trajectories vs the measured force",
+                &format!("RMSE (Eq 5.5) and R^2 (Eq 5.6) of J_act, J_met and supplied force trajectories vs the {label} force"),
                 "rmse in body weights; r2 dimensionless",
             ),
             contents: fit_metrics_csv(t, supplied),

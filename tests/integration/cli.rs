@@ -49,9 +49,22 @@ fn example_runs_and_writes_every_table() {
         assert!(tmp.path().join(f).is_file(), "{f} missing");
     }
     let diag = std::fs::read_to_string(tmp.path().join("diagnostics.csv")).unwrap();
-    assert!(diag.starts_with("frame,time,muscle,mean,min,max,ess,rhat,acceptance"));
+    assert!(diag.starts_with(
+        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,frame_max_residual,frame_max_bound_violation,status\n"
+    ));
     // 51 frames × 24 actuators + header.
     assert_eq!(diag.lines().count(), 51 * 24 + 1);
+    // The defaults converge, and the last line says so.
+    assert!(
+        diag.lines().skip(1).all(|l| l.ends_with(",sampled")),
+        "a frame did not converge"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("converged on all 51 sampled frames"),
+        "{last}"
+    );
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("sample: 51/51 frames"),
         "log-line progress"

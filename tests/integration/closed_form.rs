@@ -39,17 +39,23 @@ pub fn tiny_bundle(dir: &Path, arms_m: &[f64], fmax_n: &[f64], tau: &[f64]) {
 
 /// Closed-form range of x_i on one row c·x = tau over the box [0,1]^m.
 fn range_1row(c: &[f64], tau: f64, i: usize) -> (f64, f64) {
-    let others_max: f64 = (0..c.len())
-        .filter(|&j| j != i)
-        .map(|j| c[j].max(0.0))
-        .sum();
-    let others_min: f64 = (0..c.len())
-        .filter(|&j| j != i)
-        .map(|j| c[j].min(0.0))
-        .sum();
+    let m = c.len();
+    range_1row_box(c, tau, &vec![0.0; m], &vec![1.0; m], i)
+}
+
+/// Closed-form range of x_i on one row c·x = tau over the box lo ≤ x ≤ hi:
+/// the others' sum c_j x_j spans [Σ min(c_j lo_j, c_j hi_j), Σ max(...)].
+fn range_1row_box(c: &[f64], tau: f64, lo: &[f64], hi: &[f64], i: usize) -> (f64, f64) {
+    let others = |f: fn(f64, f64) -> f64| -> f64 {
+        (0..c.len())
+            .filter(|&j| j != i)
+            .map(|j| f(c[j] * lo[j], c[j] * hi[j]))
+            .sum()
+    };
+    let (others_max, others_min) = (others(f64::max), others(f64::min));
     let (a, b) = ((tau - others_max) / c[i], (tau - others_min) / c[i]);
-    let (lo, hi) = if c[i] > 0.0 { (a, b) } else { (b, a) };
-    (lo.max(0.0), hi.min(1.0))
+    let (l, h) = if c[i] > 0.0 { (a, b) } else { (b, a) };
+    (l.max(lo[i]), h.min(hi[i]))
 }
 
 #[test]
@@ -129,8 +135,15 @@ fn activation_radius_box_bounds_the_lp_ranges() {
         let a = s.activation[i];
         assert!((s.lo[i] - (a - 0.1).max(0.0)).abs() < 1e-15);
         assert!((s.hi[i] - (a + 0.1).min(1.0)).abs() < 1e-15);
-        assert!(s.range_min[i] >= s.lo[i] - 1e-12 && s.range_max[i] <= s.hi[i] + 1e-12);
-        assert!(s.range_max[i] - s.range_min[i] <= 0.2 + 1e-12);
+        // The LP range over the radius box equals its closed form (one row).
+        let c: Vec<f64> = [0.05, 0.03, 0.02].iter().map(|r| r * 1000.0).collect();
+        let (lo, hi) = range_1row_box(&c, 30.0, &s.lo[..3], &s.hi[..3], i);
+        assert!(
+            (s.range_min[i] - lo).abs() < 1e-7 && (s.range_max[i] - hi).abs() < 1e-7,
+            "muscle {i}: LP range [{}, {}] vs closed form [{lo}, {hi}]",
+            s.range_min[i],
+            s.range_max[i]
+        );
         assert!(
             s.range_max[i] - s.range_min[i] > 1e-3,
             "muscle {i} has room to move"

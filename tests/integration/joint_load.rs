@@ -151,7 +151,12 @@ fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
         // "out of reach"; the solution is at least as good as the midpoint
         // under Eq 5.1, and within 1 % of the target unless w2·R outweighs it.
         let obj = |v: &[f64]| musclespace::joint_load::j_fmatch_objective(spec, &map, target, v);
-        assert!(obj(&x) <= obj(&mid) * (1.0 + 1e-9), "frame {k}: objective {} above the midpoint's {}", obj(&x), obj(&mid));
+        assert!(
+            obj(&x) <= obj(&mid) * (1.0 + 1e-9),
+            "frame {k}: objective {} above the midpoint's {}",
+            obj(&x),
+            obj(&mid)
+        );
         match status {
             LoadStatus::Optimal => {
                 assert!((got - target).abs() <= 0.01 * target);
@@ -174,7 +179,10 @@ fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
         "J_Fmatch on {} frames: {reached} within 1 %, worst relative miss {worst:.2e}",
         spec.frames.len()
     );
-    assert!(2 * reached >= spec.frames.len(), "only {reached} frames within 1 %");
+    assert!(
+        2 * reached >= spec.frames.len(),
+        "only {reached} frames within 1 %"
+    );
 }
 
 /// Exported maps carry round-off (about 1e-13 N/N) for muscles that do not
@@ -215,7 +223,11 @@ fn round_off_in_the_reaction_map_does_not_make_a_muscle_span() {
         std::fs::write(dir.join("times.npy"), to_bytes(&[t], &times)).unwrap();
         std::fs::write(dir.join("B.npy"), to_bytes(&[t, 3, 3], &b)).unwrap();
         std::fs::write(dir.join("tau.npy"), to_bytes(&[t, 3], &tau)).unwrap();
-        std::fs::write(dir.join("Fmax.npy"), to_bytes(&[3], &[1000.0, 1000.0, 1000.0])).unwrap();
+        std::fs::write(
+            dir.join("Fmax.npy"),
+            to_bytes(&[3], &[1000.0, 1000.0, 1000.0]),
+        )
+        .unwrap();
         std::fs::write(dir.join("reaction_f0.npy"), to_bytes(&[t, 1, 6], &f0)).unwrap();
         std::fs::write(dir.join("reaction_G.npy"), to_bytes(&[t, 1, 6, 3], &g)).unwrap();
         let lc = config(
@@ -230,10 +242,17 @@ fn round_off_in_the_reaction_map_does_not_make_a_muscle_span() {
     let (spans_exact, x_exact) = solve_with(0.0);
     let (spans_noisy, x_noisy) = solve_with(1.3e-13);
     assert_eq!(spans_exact, [true, true, false]);
-    assert_eq!(spans_noisy, [true, true, false], "round-off made m2 span the knee");
+    assert_eq!(
+        spans_noisy,
+        [true, true, false],
+        "round-off made m2 span the knee"
+    );
     for (a, b) in x_exact.iter().zip(&x_noisy) {
         for (u, v) in a.iter().zip(b) {
-            assert!((u - v).abs() < 1e-7, "J_Fj moved by round-off: {a:?} vs {b:?}");
+            assert!(
+                (u - v).abs() < 1e-7,
+                "J_Fj moved by round-off: {a:?} vs {b:?}"
+            );
         }
     }
 }
@@ -257,10 +276,15 @@ fn j_fmatch_far_above_the_maximum_is_out_of_reach_by_its_bounds() {
         let fd = spec.frame(inputs, k);
         let (lo, hi) = musclespace::joint_load::force_bounds(spec, &fd, &map, &opts).unwrap();
         let f_act = map.magnitude(&out.solutions[k].activation);
-        assert!(lo <= f_act * (1.0 + 1e-6) && f_act <= hi * (1.0 + 1e-9), "frame {k}: J_act {f_act} outside [{lo}, {hi}]");
+        assert!(
+            lo <= f_act * (1.0 + 1e-6) && f_act <= hi * (1.0 + 1e-9),
+            "frame {k}: J_act {f_act} outside [{lo}, {hi}]"
+        );
         let (_, st) = j_fmatch(spec, &fd, &map, 3.0 * hi, &opts);
         match st {
-            LoadStatus::TargetOutOfReach { max_bound_n, .. } => assert!((max_bound_n - hi).abs() < 1e-6 * hi),
+            LoadStatus::TargetOutOfReach { max_bound_n, .. } => {
+                assert!((max_bound_n - hi).abs() < 1e-6 * hi)
+            }
             s => panic!("frame {k}: {s:?}"),
         }
     }
@@ -289,7 +313,14 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
             let fd = spec.frame(inputs, k);
             let tmap = joint_map(inputs, spec, k, target).unwrap();
             for (v, tb) in [musclespace::joint_load::TIE_BREAK, 0.0].iter().enumerate() {
-                let (x, _) = musclespace::joint_load::j_f_with(spec, &fd, &tmap, &out.solutions[k].activation, &opts, *tb);
+                let (x, _) = musclespace::joint_load::j_f_with(
+                    spec,
+                    &fd,
+                    &tmap,
+                    &out.solutions[k].activation,
+                    &opts,
+                    *tb,
+                );
                 for (j, name) in joints.iter().enumerate() {
                     let m = joint_map(inputs, spec, k, name).unwrap().magnitude(&x);
                     peaks[v][j] = peaks[v][j].max(m);
@@ -300,11 +331,28 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
             let rel = (peaks[0][j] - peaks[1][j]).abs() / peaks[1][j];
             let w = usize::from(*name != target);
             worst[w] = worst[w].max(rel);
-            eprintln!("J_F {target}: {name} peak {:.1} N with the tie-break, {:.1} N without ({:+.2} %)", peaks[0][j], peaks[1][j], 100.0 * (peaks[0][j] / peaks[1][j] - 1.0));
+            eprintln!(
+                "J_F {target}: {name} peak {:.1} N with the tie-break, {:.1} N without ({:+.2} %)",
+                peaks[0][j],
+                peaks[1][j],
+                100.0 * (peaks[0][j] / peaks[1][j] - 1.0)
+            );
         }
     }
-    eprintln!("tie-break: targeted peaks move by at most {:.2} %, non-targeted by {:.2} %", 100.0 * worst[0], 100.0 * worst[1]);
+    eprintln!(
+        "tie-break: targeted peaks move by at most {:.2} %, non-targeted by {:.2} %",
+        100.0 * worst[0],
+        100.0 * worst[1]
+    );
     // Stated bound (src/joint_load.rs TIE_BREAK): 0.1 % targeted, 1 % non-targeted.
-    assert!(worst[0] < 0.001, "targeted peaks move by {:.2} %", 100.0 * worst[0]);
-    assert!(worst[1] < 0.01, "non-targeted peaks move by {:.2} %", 100.0 * worst[1]);
+    assert!(
+        worst[0] < 0.001,
+        "targeted peaks move by {:.2} %",
+        100.0 * worst[0]
+    );
+    assert!(
+        worst[1] < 0.01,
+        "non-targeted peaks move by {:.2} %",
+        100.0 * worst[1]
+    );
 }

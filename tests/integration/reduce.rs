@@ -310,7 +310,7 @@ fn met_close_and_j_met_on_a_constructed_trajectory() {
 
     let csv = write::met_close_csv(&t);
     let rows: Vec<&str> = csv.lines().collect();
-    assert_eq!(rows[0], "time,frame,measured_n,tolerance,count,empty,m");
+    assert_eq!(rows[0], "time,frame,reference_n,tolerance,count,empty,m");
     assert_eq!(rows.len(), 4, "{csv}");
     assert!(rows[1].starts_with("0.0,0,500.0,0.05,3,0,"));
     assert_eq!(rows[2], "1.0,1,900.0,0.05,0,1,NaN");

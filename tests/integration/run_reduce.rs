@@ -109,9 +109,36 @@ fn measured_force_gives_met_close_and_fit_tables() {
         path: t.join("knee.csv"),
         unit: ForceUnit::Newton,
         joint: Some("knee_r".into()),
+        label: None,
     };
     let (tables, _) = reduce_files(&[t.join("run/samples.mcap")], Some(&m)).unwrap();
     write_tables(&tables, &t.join("red")).unwrap();
+    // A force is "measured" only where the user says so.
+    for f in [
+        "manifest.json",
+        "met_close.csv",
+        "j_met.csv",
+        "fit_metrics.csv",
+    ] {
+        let text = std::fs::read_to_string(t.join("red").join(f)).unwrap();
+        assert!(
+            !text.to_lowercase().contains("measured"),
+            "{f} calls the force measured:\n{text}"
+        );
+    }
+    let manifest = std::fs::read_to_string(t.join("red/manifest.json")).unwrap();
+    assert!(manifest.contains("reference force"), "{manifest}");
+    let labelled = MeasuredArg {
+        label: Some("implant".into()),
+        ..MeasuredArg {
+            path: t.join("knee.csv"),
+            unit: ForceUnit::Newton,
+            joint: Some("knee_r".into()),
+            label: None,
+        }
+    };
+    let (tl, _) = reduce_files(&[t.join("run/samples.mcap")], Some(&labelled)).unwrap();
+    assert_eq!(tl.reference_label, "implant");
     let files: Vec<String> = csv_files(&t.join("red")).into_iter().map(|x| x.0).collect();
     for f in ["met_close.csv", "j_met.csv", "fit_metrics.csv"] {
         assert!(files.contains(&f.to_string()), "{f} missing: {files:?}");

@@ -67,10 +67,11 @@ fn three_walks_agree_on_a_real_gait2392_frame() {
                 chain_idx: c,
                 problem: &p.problem,
                 basis: &p.basis,
-                start: &p.start,
+                start: &p.starts[c],
+                cfg: &cfg,
             })
             .collect();
-        let out = run_tasks(&tasks, &cfg, s.seed, |_, _| CollectSink::default());
+        let out = run_tasks(&tasks, s.seed, |_, _| CollectSink::default());
         let chains: Vec<Vec<f64>> = out.into_iter().map(|o| o.sink.samples).collect();
         for c in &chains {
             for x in c.chunks_exact(m) {
@@ -185,4 +186,59 @@ fn frame_without_interior_is_skipped_and_reported() {
             .any(|l| l.starts_with("1,") && l.contains("interior")),
         "{csv}"
     );
+}
+
+/// Dispersed starts give split-R-hat its power: a deliberately short run
+/// (no burn-in, 200 draws, no thinning) is flagged, and the defaults on the
+/// same frames converge by the stated targets.
+#[test]
+fn short_runs_are_flagged_and_the_defaults_converge() {
+    use musclespace::commands::run::{FrameRun, FrameVerdict, RHAT_MAX};
+    let base =
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstart_s = 1.0\nend_s = 1.1\n";
+    let tmp = tempfile::tempdir().unwrap();
+    let verdicts = |extra: &str| -> Vec<FrameVerdict> {
+        let lc = config(&format!("{base}[sampling]\nseed = 7\n{extra}"), tmp.path());
+        let out = run(&lc, ProgressMode::None).unwrap();
+        out.frames
+            .iter()
+            .map(|f| match f {
+                FrameRun::Sampled {
+                    diagnostics,
+                    reports,
+                    ..
+                } => FrameVerdict::of(diagnostics, reports),
+                FrameRun::Skipped(why) => panic!("skipped: {why}"),
+            })
+            .collect()
+    };
+    let short = verdicts("samples_per_frame = 200\nthin = 1\nburn_in = 0\n");
+    assert!(short.len() >= 3);
+    for v in &short {
+        assert!(
+            v.max_rhat > RHAT_MAX,
+            "a 200-draw run from dispersed starts passed: {v:?}"
+        );
+        assert!(!v.converged());
+    }
+    for v in verdicts("") {
+        assert!(v.converged(), "defaults did not converge: {v:?}");
+        assert_eq!(v.residual_failures, 0);
+        assert_eq!(v.max_bound_violation, 0.0);
+    }
+}
+
+/// The minimal config (`[inputs]` plus `[sampling] seed = 1`) runs.
+#[test]
+fn the_minimal_config_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let lc = config(
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.65\n[sampling]\nseed = 1\n",
+        tmp.path(),
+    );
+    let out = run(&lc, ProgressMode::None).unwrap();
+    assert!(matches!(
+        out.frames[0],
+        musclespace::commands::run::FrameRun::Sampled { .. }
+    ));
 }

@@ -86,9 +86,10 @@ pub fn sample(
             problem,
             basis: &basis,
             start: &x0,
+            cfg,
         })
         .collect();
-    let out = run_tasks(&tasks, cfg, seed, |_, _| CollectSink::default());
+    let out = run_tasks(&tasks, seed, |_, _| CollectSink::default());
     let mut all = Vec::new();
     let mut reps = Vec::new();
     for o in out {
