@@ -330,7 +330,10 @@ pub struct SamplingConfig {
     pub start_fraction: f64,
     #[serde(default = "start_nudge")]
     pub start_nudge: f64,
-    #[serde(default)]
+    /// Coordinate hit-and-run: directions on the burn-in covariance's
+    /// principal axes (default on: strongly coupled muscles, e.g. the
+    /// adductors, mix several times faster; the target stays uniform).
+    #[serde(default = "yes")]
     pub rounding: bool,
 }
 

@@ -428,7 +428,8 @@ fn coordinates_list_naming_a_dependent_coordinate_is_refused() {
     );
 }
 
-/// Right leg, r = 0.1, 1e4 samples, J_Fj of the walker knee: every frame sampled.
+/// Right leg, r = 0.1, 1e4 samples (half the default), J_Fj of the walker
+/// knee: every frame sampled.
 #[test]
 fn right_leg_run_and_walker_knee_joint_load() {
     let Some(dir) = fixture(RAJ) else { return };
@@ -440,7 +441,8 @@ fn right_leg_run_and_walker_knee_joint_load() {
     .replace(
         "../../shared/fixtures/rajagopal2016_gait2392motion",
         &dir.display().to_string(),
-    );
+    )
+    .replace("[sampling]\n", "[sampling]\nsamples_per_frame = 10000\n");
     let p = tmp.path().join("c.toml");
     std::fs::write(&p, cfg).unwrap();
     let out = bin()
