@@ -258,6 +258,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
             }
             let (frames, muscles) = run_frames_of(&files)?;
+            let _lock = musclespace::output::OutputLock::acquire(&out)?;
             write_tables_with(
                 &tables,
                 &out,
@@ -464,6 +465,8 @@ fn run_and_write(
     threads_set: bool,
 ) -> Result<ExitCode> {
     let started = std::time::Instant::now();
+    let _lock = musclespace::output::OutputLock::acquire(out)?;
+    announce(out, progress);
     let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
     let outcome = match threads {
         // The config's thread count applies unless --threads was given.
@@ -514,8 +517,17 @@ fn run_and_write(
     })
 }
 
+/// With progress on, says where the output goes (once its lock is held).
+fn announce(out: &Path, progress: ProgressMode) {
+    if progress != ProgressMode::None {
+        eprintln!("writing into {} (locked)", out.display());
+    }
+}
+
 fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Result<ExitCode> {
     let started = std::time::Instant::now();
+    let _lock = musclespace::output::OutputLock::acquire(out)?;
+    announce(out, progress);
     let outcome = solve::solve(lc, progress)?;
     solve::write(&outcome, lc, out)?;
     for n in &outcome.inputs.notes {

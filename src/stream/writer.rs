@@ -125,7 +125,7 @@ impl SampleWriter {
         ensure!(opts.chunk_size_bytes > 0, "chunk_size_bytes must be > 0");
         let partial_path = partial_path(path);
         let ctx = || format!("creating {}", partial_path.display());
-        let file = File::create(&partial_path).with_context(ctx)?;
+        let file = crate::output::create_fresh(&partial_path).with_context(ctx)?;
         let (compression, level) = match opts.compression {
             Compression::Zstd(level) => (Some(mcap::Compression::Zstd), level),
             Compression::Lz4 => (Some(mcap::Compression::Lz4), 0),

@@ -11,6 +11,7 @@ mod exporter;
 mod fixtures;
 mod joint_load;
 mod reduce;
+mod reliability;
 mod run_reduce;
 mod sampling;
 mod solve_fixtures;
