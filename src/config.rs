@@ -337,6 +337,10 @@ pub struct SamplingConfig {
     pub rounding: bool,
 }
 
+/// Largest `sampling.chains_per_frame` accepted (each chain keeps its own
+/// state and diagnostics copy in memory).
+pub const MAX_CHAINS_PER_FRAME: u32 = 4096;
+
 /// Default burn-in, in sweeps of d steps.
 pub const BURN_IN_SWEEPS: u64 = 1000;
 
@@ -452,6 +456,120 @@ impl LoadedConfig {
         }
     }
 
+    /// Every numeric key against its valid range (exit 2, key and range named).
+    fn validate_ranges(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let bad = |k: &str, v: String, range: &str| ConfigError::Key {
+            path: self.path.clone(),
+            key: k.into(),
+            msg: format!("{v} is outside its valid range: {range}"),
+        };
+        let positive = |k: &str, v: Option<f64>| match v {
+            Some(x) if !(x.is_finite() && x > 0.0) => {
+                Err(bad(k, x.to_string(), "a finite number > 0"))
+            }
+            _ => Ok(()),
+        };
+        let non_negative = |k: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(k, v.to_string(), "a finite number >= 0"))
+            }
+        };
+        positive("inputs.body_mass_kg", c.inputs.body_mass_kg)?;
+        for (k, v) in [
+            ("frames.start_s", c.frames.start_s),
+            ("frames.end_s", c.frames.end_s),
+        ] {
+            if v.is_some_and(|x| !x.is_finite()) {
+                return Err(bad(k, format!("{v:?}"), "a finite time in s"));
+            }
+        }
+        non_negative(
+            "problem.crossing_threshold_m",
+            c.problem.crossing_threshold_m,
+        )?;
+        positive(
+            "actuators.reserve_optimal_force",
+            c.actuators.reserve_optimal_force,
+        )?;
+        positive("residuals.optimal_force", c.residuals.optimal_force)?;
+        let tol = c.solver.tolerance;
+        if !(tol.is_finite() && tol > 0.0 && tol < 1.0) {
+            return Err(bad(
+                "solver.tolerance",
+                tol.to_string(),
+                "0 < tolerance < 1",
+            ));
+        }
+        if c.solver.max_iterations == 0 {
+            return Err(bad("solver.max_iterations", "0".into(), "at least 1"));
+        }
+        let r = &c.reduce;
+        non_negative("reduce.met_tolerance", r.met_tolerance)?;
+        non_negative("reduce.convergence_threshold", r.convergence_threshold)?;
+        positive("reduce.force_max_bw", Some(r.force_max_bw))?;
+        if r.force_bins == 0 {
+            return Err(bad("reduce.force_bins", "0".into(), "at least 1"));
+        }
+        if let Some(cp) = &r.checkpoints {
+            if cp.is_empty() || cp.contains(&0) || !cp.windows(2).all(|w| w[0] < w[1]) {
+                return Err(bad(
+                    "reduce.checkpoints",
+                    format!("{cp:?}"),
+                    "a non-empty, strictly ascending list of sample sizes >= 1",
+                ));
+            }
+        }
+        if r.reference_label.trim().is_empty() || r.reference_label.contains([',', '"', '\n']) {
+            return Err(bad(
+                "reduce.reference_label",
+                format!("{:?}", r.reference_label),
+                "a non-empty name without commas, quotes or newlines",
+            ));
+        }
+        if let Some(s) = &c.sampling {
+            positive("sampling.step_size", s.step_size)?;
+            let ta = s.target_acceptance;
+            if !(ta > 0.0 && ta < 1.0) {
+                return Err(bad(
+                    "sampling.target_acceptance",
+                    ta.to_string(),
+                    "0 < target_acceptance < 1",
+                ));
+            }
+            positive("sampling.start_nudge", Some(s.start_nudge))?;
+            if s.chains_per_frame > MAX_CHAINS_PER_FRAME {
+                return Err(bad(
+                    "sampling.chains_per_frame",
+                    s.chains_per_frame.to_string(),
+                    &format!("1..={MAX_CHAINS_PER_FRAME}"),
+                ));
+            }
+            if s.samples_per_frame < s.chains_per_frame as u64 {
+                return Err(bad(
+                    "sampling.samples_per_frame",
+                    s.samples_per_frame.to_string(),
+                    &format!(
+                        "at least sampling.chains_per_frame ({}), one draw per chain",
+                        s.chains_per_frame
+                    ),
+                ));
+            }
+            if let Some([lo, hi]) = c.actuators.muscle_bounds {
+                if lo == hi {
+                    return Err(bad(
+                        "actuators.muscle_bounds",
+                        format!("[{lo}, {hi}]"),
+                        "lo < hi when sampling (equal bounds leave no interior)",
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn validate(&self) -> Result<(), ConfigError> {
         let c = &self.config;
         let key = |k: &str, msg: String| ConfigError::Key {
@@ -518,6 +636,13 @@ impl LoadedConfig {
                 "must contain 0".into(),
             ));
         }
+        if rlo == rhi {
+            return Err(key(
+                "actuators.reserve_control_bounds",
+                format!("[{rlo}, {rhi}] fixes every reserve at 0; to drop reserves set actuators.reserves = \"none\""),
+            ));
+        }
+        self.validate_ranges()?;
         if let Some(j) = &c.joint_load {
             if j.measured.is_some() != j.match_joint.is_some() {
                 return Err(key(

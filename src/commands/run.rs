@@ -393,6 +393,10 @@ pub struct FrameVerdict {
     pub max_residual: f64,
     pub max_bound_violation: f64,
     pub residual_failures: u64,
+    /// Chains that proposed moves after burn-in but never moved (e.g. a
+    /// random-walk step far too large): their draws are one point, so their
+    /// ESS and R̂ mean nothing.
+    pub stuck_chains: usize,
 }
 
 impl FrameVerdict {
@@ -411,18 +415,27 @@ impl FrameVerdict {
                 .map(|r| r.max_bound_violation)
                 .fold(0.0, f64::max),
             residual_failures: reports.iter().map(|r| r.residual_failures).sum(),
+            stuck_chains: reports
+                .iter()
+                .filter(|r| r.proposed > 0 && r.accepted == 0)
+                .count(),
         }
     }
     /// R̂ ≤ [`RHAT_MAX`] and bulk and tail ESS ≥ [`ESS_MIN`] for every actuator.
     /// NaN (too few draws) is not converged.
     pub fn converged(&self) -> bool {
-        self.max_rhat <= RHAT_MAX && self.min_ess_bulk >= ESS_MIN && self.min_ess_tail >= ESS_MIN
+        self.stuck_chains == 0
+            && self.max_rhat <= RHAT_MAX
+            && self.min_ess_bulk >= ESS_MIN
+            && self.min_ess_tail >= ESS_MIN
     }
     /// `sampled`, `not_converged`, or `residual_exceeded` (draws beyond the
     /// equality tolerance even after re-projection).
     pub fn status(&self) -> &'static str {
         if self.residual_failures > 0 {
             "residual_exceeded"
+        } else if self.stuck_chains > 0 {
+            "stuck"
         } else if self.converged() {
             "sampled"
         } else {
@@ -452,16 +465,18 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
                     / reports.len().max(1) as f64;
                 let v = FrameVerdict::of(d, reports);
+                // A chain that never moved has no effective draws to count.
+                let stat = |x: f64| if v.stuck_chains > 0 { f64::NAN } else { x };
                 for (i, n) in names.iter().enumerate() {
                     s.push_str(&format!(
                         "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{}\n",
                         d.mean[i],
-                        d.mcse_mean[i],
+                        stat(d.mcse_mean[i]),
                         d.min[i],
                         d.max[i],
-                        d.ess_bulk[i],
-                        d.ess_tail[i],
-                        d.rhat[i],
+                        stat(d.ess_bulk[i]),
+                        stat(d.ess_tail[i]),
+                        stat(d.rhat[i]),
                         d.thin_stride,
                         v.max_residual,
                         v.max_bound_violation,

@@ -91,3 +91,138 @@ fn temporary_files_never_write_through_an_existing_symlink() {
         assert!(m.file_type().is_file(), "{name} is not a regular file");
     }
 }
+
+/// Every numeric key with a bad value is a config error up front (exit 2),
+/// naming the key and its valid range; `config check` says so too.
+#[test]
+fn every_bad_numeric_value_is_a_config_error_naming_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: &[(&str, &str, &str)] = &[
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = 0.0\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = -0.1\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = nan\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\ntarget_acceptance = 2.0\n",
+            "",
+            "sampling.target_acceptance",
+        ),
+        (
+            "[sampling]\nseed = 1\nstart_nudge = -1.0\n",
+            "",
+            "sampling.start_nudge",
+        ),
+        (
+            "[sampling]\nseed = 1\nchains_per_frame = 100000000\nsamples_per_frame = 100000000\n",
+            "",
+            "sampling.chains_per_frame",
+        ),
+        (
+            "[sampling]\nseed = 1\nchains_per_frame = 8\nsamples_per_frame = 4\n",
+            "",
+            "sampling.samples_per_frame",
+        ),
+        (
+            "[problem]\ncrossing_threshold_m = -1.0\n",
+            "",
+            "problem.crossing_threshold_m",
+        ),
+        (
+            "[actuators]\nreserve_optimal_force = -1.0\n",
+            "",
+            "actuators.reserve_optimal_force",
+        ),
+        (
+            "[actuators]\nreserve_control_bounds = [0.0, 0.0]\n",
+            "",
+            "actuators.reserve_control_bounds",
+        ),
+        ("[solver]\ntolerance = -1.0\n", "", "solver.tolerance"),
+        (
+            "[solver]\nmax_iterations = 0\n",
+            "",
+            "solver.max_iterations",
+        ),
+        (
+            "[residuals]\noptimal_force = 0.0\n",
+            "",
+            "residuals.optimal_force",
+        ),
+        ("[reduce]\nforce_bins = 0\n", "", "reduce.force_bins"),
+        ("[reduce]\nforce_max_bw = -1.0\n", "", "reduce.force_max_bw"),
+        ("[reduce]\ncheckpoints = [0]\n", "", "reduce.checkpoints"),
+        (
+            "[reduce]\nmet_tolerance = -0.5\n",
+            "",
+            "reduce.met_tolerance",
+        ),
+        ("", "body_mass_kg = 0.0\n", "inputs.body_mass_kg"),
+        ("", "body_mass_kg = -70.0\n", "inputs.body_mass_kg"),
+    ];
+    for (k, (tables, input_keys, key)) in cases.iter().enumerate() {
+        let p = tmp.path().join(format!("c{k}.toml"));
+        std::fs::write(
+            &p,
+            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n{input_keys}{tables}"),
+        )
+        .unwrap();
+        let out = bin().args(["config", "check"]).arg(&p).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "case {k} ({key}) exit {:?}: {err}",
+            out.status.code()
+        );
+        assert!(
+            err.contains(key),
+            "case {k}: the message does not name {key}: {err}"
+        );
+        assert!(!err.contains("panicked"), "case {k}: {err}");
+    }
+}
+
+/// A chain that never moves (a random-walk step far larger than the
+/// polytope) is a status with no ESS, never "ESS = N, converged".
+#[test]
+fn a_chain_that_never_moves_is_stuck_not_converged() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("c.toml");
+    std::fs::write(
+        &p,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.65\n[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = 1000.0\nsamples_per_frame = 400\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["run", "--progress", "none", "--out"])
+        .arg(tmp.path().join("o"))
+        .arg(&p)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let diag = std::fs::read_to_string(tmp.path().join("o/diagnostics.csv")).unwrap();
+    for line in diag.lines().skip(1) {
+        assert!(line.ends_with(",stuck"), "{line}");
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(
+            (f[7], f[8], f[9]),
+            ("NaN", "NaN", "NaN"),
+            "ESS/R-hat of a stuck frame: {line}"
+        );
+    }
+    assert!(
+        stdout.lines().last().unwrap().starts_with("NOT converged"),
+        "{stdout}"
+    );
+}
