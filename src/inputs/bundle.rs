@@ -75,11 +75,17 @@ impl BundleSource<'_> {
         }
         if let Some(i) = arr.data.iter().position(|v| !v.is_finite()) {
             let idx = unravel(i, shape);
+            // Fmax.npy is per muscle; every other array starts with frames.
+            let which = if name == "Fmax.npy" {
+                format!("muscle {}", idx[0])
+            } else {
+                format!("frame {}", idx[0])
+            };
             return Err(InputError::format(
                 self.path(name),
                 format!(
-                    "non-finite value {} at index {:?} (frame {})",
-                    arr.data[i], idx, idx[0]
+                    "non-finite value {} at index {:?} ({which})",
+                    arr.data[i], idx
                 ),
             ));
         }
@@ -118,6 +124,31 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
     let classes = strings(&meta, "muscle_class", &meta_path)
         .unwrap_or_else(|_| vec![String::new(); muscle_names.len()]);
     let (n, m) = (coord_names.len(), muscle_names.len());
+    for (key, names) in [
+        ("muscle_names", &muscle_names),
+        ("coord_names", &coord_names),
+    ] {
+        for (i, a) in names.iter().enumerate() {
+            if let Some(j) = names[..i].iter().position(|b| b == a) {
+                return Err(InputError::format(
+                    &meta_path,
+                    format!("key '{key}': '{a}' appears twice (entries {j} and {i})"),
+                ));
+            }
+        }
+    }
+    let body_mass_kg = match meta.get("body_mass_kg") {
+        None | Some(Value::Null) => None,
+        Some(v) => match v.as_f64() {
+            Some(x) if x.is_finite() && x > 0.0 => Some(x),
+            _ => {
+                return Err(InputError::format(
+                    &meta_path,
+                    format!("key 'body_mass_kg': {v} is not a positive mass in kg"),
+                ))
+            }
+        },
+    };
     let coord_is_root: Vec<bool> = match meta.get("coord_is_root").and_then(Value::as_array) {
         Some(a) if a.len() == n => a.iter().map(|v| v.as_bool().unwrap_or(false)).collect(),
         _ => {
@@ -137,6 +168,25 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         ));
     }
     let t = times.shape[0];
+    for (i, w) in times.data.windows(2).enumerate() {
+        if !(w[1] > w[0]) {
+            return Err(InputError::format(
+                src.path("times.npy"),
+                format!(
+                    "frame times must be finite and strictly increasing: frame {} is {} s after {} s",
+                    i + 1,
+                    w[1],
+                    w[0]
+                ),
+            ));
+        }
+    }
+    if let Some(i) = times.data.iter().position(|v| !v.is_finite()) {
+        return Err(InputError::format(
+            src.path("times.npy"),
+            format!("frame {i}: time {} is not finite", times.data[i]),
+        ));
+    }
     let moment_arms_m = src.array("B.npy", "moment arms", &[t, n, m])?;
     let tau = src.array("tau.npy", "generalized forces", &[t, n])?;
     // Fmax.npy, or a `max_isometric_force_n` list in meta.json (built-in example).
@@ -273,7 +323,7 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         reserves,
         moment_arms_m,
         tau,
-        body_mass_kg: meta.get("body_mass_kg").and_then(Value::as_f64),
+        body_mass_kg,
         joints,
         reference_activation,
         notes,

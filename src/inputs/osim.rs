@@ -191,6 +191,11 @@ impl OsimModel {
                     min_control: child_num(obj, "min_control").unwrap_or(f64::NEG_INFINITY),
                     max_control: child_num(obj, "max_control").unwrap_or(f64::INFINITY),
                 });
+            } else if is_force_object(obj) && obj.tag_name().name().ends_with("Muscle") {
+                return Err(err(format!(
+                    "muscle '{oname}' ({}) has no <max_isometric_force>",
+                    obj.tag_name().name()
+                )));
             } else if is_force_object(obj) {
                 let class = obj.tag_name().name();
                 if OTHER_ACTUATORS.contains(&class) {

@@ -226,3 +226,113 @@ fn a_chain_that_never_moves_is_stuck_not_converged() {
         "{stdout}"
     );
 }
+
+/// A copy of the built-in example's bundle (data/gait10dof18musc_walk) with
+/// one edit; returns the loader's error text.
+fn bundle_error(edit: impl Fn(&std::path::Path)) -> String {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/gait10dof18musc_walk");
+    let b = tmp.path().join("bundle");
+    std::fs::create_dir_all(&b).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
+    }
+    edit(&b);
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(&cfg, format!("[inputs]\nbundle = \"{}\"\n", b.display())).unwrap();
+    let out = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn edit_meta(b: &std::path::Path, f: impl Fn(&mut serde_json::Value)) {
+    let p = b.join("meta.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, v.to_string()).unwrap();
+}
+
+fn edit_times(b: &std::path::Path, f: impl Fn(&mut Vec<f64>)) {
+    let p = b.join("times.npy");
+    let a = musclespace::inputs::npy::parse(&std::fs::read(&p).unwrap(), &p).unwrap();
+    let mut t = a.data;
+    f(&mut t);
+    std::fs::write(&p, musclespace::inputs::npy::to_bytes(&[t.len()], &t)).unwrap();
+}
+
+#[test]
+fn bad_bundles_are_input_errors_naming_file_and_element() {
+    let e = bundle_error(|b| edit_times(b, |t| t[3] = f64::NAN));
+    assert!(e.contains("times.npy") && e.contains("frame 3"), "{e}");
+    let e = bundle_error(|b| edit_times(b, |t| t[5] = t[4]));
+    assert!(
+        e.contains("times.npy") && e.contains("strictly increasing") && e.contains("frame 5"),
+        "{e}"
+    );
+    let e = bundle_error(|b| {
+        edit_meta(b, |m| {
+            let first = m["muscle_names"][0].clone();
+            m["muscle_names"][1] = first;
+        })
+    });
+    assert!(
+        e.contains("meta.json") && e.contains("muscle_names") && e.contains("twice"),
+        "{e}"
+    );
+    let e = bundle_error(|b| edit_meta(b, |m| m["body_mass_kg"] = serde_json::json!(-72.6)));
+    assert!(e.contains("meta.json") && e.contains("body_mass_kg"), "{e}");
+    let e = bundle_error(|b| edit_meta(b, |m| m["body_mass_kg"] = serde_json::json!("heavy")));
+    assert!(e.contains("meta.json") && e.contains("body_mass_kg"), "{e}");
+}
+
+#[test]
+fn a_muscle_without_max_isometric_force_is_an_error_not_dropped() {
+    let xml = r#"<OpenSimDocument Version="40000"><Model name="m">
+      <ForceSet><objects>
+        <Thelen2003Muscle name="ok"><max_isometric_force>100</max_isometric_force></Thelen2003Muscle>
+        <Millard2012EquilibriumMuscle name="no_fmax"><min_control>0</min_control></Millard2012EquilibriumMuscle>
+      </objects></ForceSet></Model></OpenSimDocument>"#;
+    let e = musclespace::inputs::osim::OsimModel::parse(xml, std::path::Path::new("m.osim"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("m.osim") && e.contains("no_fmax") && e.contains("max_isometric_force"),
+        "{e}"
+    );
+}
+
+/// Fmax.npy is indexed by muscle, so its message says "muscle", not "frame".
+#[test]
+fn a_nan_max_force_names_the_muscle_index() {
+    let Some(dir) = crate::fixtures::fixture("gait10dof18musc_walk") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let b = tmp.path().join("bundle");
+    std::fs::create_dir_all(&b).unwrap();
+    for e in std::fs::read_dir(dir.join("bundle")).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
+    }
+    let p = b.join("Fmax.npy");
+    let mut a = musclespace::inputs::npy::parse(&std::fs::read(&p).unwrap(), &p)
+        .unwrap()
+        .data;
+    a[2] = f64::NAN;
+    std::fs::write(&p, musclespace::inputs::npy::to_bytes(&[a.len()], &a)).unwrap();
+    let lc = crate::fixtures::config(&format!("[inputs]\nbundle = \"{}\"\n", b.display()), &b);
+    let e = musclespace::load::inputs(&lc)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("Fmax.npy") && e.contains("muscle 2") && !e.contains("frame"),
+        "{e}"
+    );
+}
