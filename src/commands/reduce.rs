@@ -281,7 +281,18 @@ pub fn reduce_files(
     use crate::stream::SampleReader;
     let mut notes = Vec::new();
     let mut readers = Vec::new();
+    let mut seen_paths: Vec<(std::path::PathBuf, &std::path::PathBuf)> = Vec::new();
     for p in paths {
+        // The same file twice would count its draws twice.
+        let canon = std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        if let Some((_, q)) = seen_paths.iter().find(|(c, _)| *c == canon) {
+            bail!(
+                "{} and {} are the same file: each shard may be given once",
+                q.display(),
+                p.display()
+            );
+        }
+        seen_paths.push((canon, p));
         let r = SampleReader::open(p)?;
         if !r.is_complete() {
             notes.push(format!(
@@ -318,6 +329,15 @@ pub fn reduce_files(
                 r.path().display(),
                 first.metadata().inputs_hash,
                 r.metadata().inputs_hash
+            );
+        }
+        if r.metadata().seed != first.metadata().seed {
+            bail!(
+                "{} (seed {}) and {} (seed {}) are not shards of one run",
+                first.path().display(),
+                first.metadata().seed,
+                r.path().display(),
+                r.metadata().seed
             );
         }
         let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
@@ -372,9 +392,22 @@ pub fn reduce_files(
             .unwrap_or_else(crate::reduce::default_reference_label);
     }
     let mut reduction = Reduction::new(cfg, contexts.into_values())?;
-    for r in &readers {
+    // Shards must be disjoint in (frame, chain): overlapping files would count draws twice.
+    let mut owner: std::collections::HashMap<(usize, usize), usize> = Default::default();
+    for (ri, r) in readers.iter().enumerate() {
         for f in r.frames() {
             let batches = r.frame_batches(f)?;
+            for b in &batches {
+                let o = *owner.entry((f, b.chain_idx)).or_insert(ri);
+                if o != ri {
+                    bail!(
+                        "frame {f} chain {} is in both {} and {}: reduce merges disjoint shards of one run",
+                        b.chain_idx,
+                        readers[o].path().display(),
+                        r.path().display()
+                    );
+                }
+            }
             let mut chain = None;
             let mut sink = None;
             for b in batches {

@@ -336,3 +336,58 @@ fn a_nan_max_force_names_the_muscle_index() {
         "{e}"
     );
 }
+
+/// `reduce` merges disjoint shards of one run: the same file twice, two
+/// copies of one run, or runs with different seeds are refused.
+#[test]
+fn reduce_refuses_duplicates_and_files_of_different_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, seed: u32| {
+        let cfg = tmp.path().join(format!("{name}.toml"));
+        std::fs::write(
+            &cfg,
+            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = {seed}\nsamples_per_frame = 400\n"),
+        )
+        .unwrap();
+        let out = bin()
+            .args(["run", "--progress", "none", "--out"])
+            .arg(tmp.path().join(name))
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        tmp.path().join(name).join("samples.mcap")
+    };
+    let (a, a2, b) = (run("a", 1), run("a2", 1), run("b", 2));
+    let reduce = |files: &[&std::path::Path]| {
+        let out = bin()
+            .arg("reduce")
+            .args(files)
+            .arg("--out")
+            .arg(tmp.path().join("red"))
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, err) = reduce(&[&a, &a]);
+    assert!(!ok && err.contains("same file"), "{err}");
+    let (ok, err) = reduce(&[&a, &a2]);
+    assert!(
+        !ok && err.contains("in both") && err.contains("disjoint"),
+        "{err}"
+    );
+    let (ok, err) = reduce(&[&a, &b]);
+    assert!(
+        !ok && err.contains("seed 1") && err.contains("seed 2"),
+        "{err}"
+    );
+    let (ok, err) = reduce(&[&a]);
+    assert!(ok, "{err}");
+}
