@@ -547,16 +547,6 @@ impl LoadedConfig {
                     &format!("1..={MAX_CHAINS_PER_FRAME}"),
                 ));
             }
-            if s.samples_per_frame < s.chains_per_frame as u64 {
-                return Err(bad(
-                    "sampling.samples_per_frame",
-                    s.samples_per_frame.to_string(),
-                    &format!(
-                        "at least sampling.chains_per_frame ({}), one draw per chain",
-                        s.chains_per_frame
-                    ),
-                ));
-            }
             if let Some([lo, hi]) = c.actuators.muscle_bounds {
                 if lo == hi {
                     return Err(bad(

@@ -247,7 +247,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 label: reference_label,
             });
             let (tables, notes) = reduce_files(&files, m.as_ref())?;
-            for n in notes {
+            for n in &notes {
                 eprintln!("warning: {n}");
             }
             let mut supplied = Vec::new();
@@ -274,7 +274,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 files.len(),
                 out.display()
             );
-            Ok(ExitCode::SUCCESS)
+            // An incomplete file or frames short of their draws: partial (exit 4).
+            let partial = !notes.is_empty();
+            Ok(if partial {
+                ExitCode::from(4)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {

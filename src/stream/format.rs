@@ -18,6 +18,9 @@ pub(crate) const DTYPE_F64: u8 = 2;
 /// Keys of the [`super::RUN_METADATA_NAME`] record.
 pub(crate) const KEY_SCHEMA_VERSION: &str = "schema_version";
 pub(crate) const KEY_RUN_JSON: &str = "run_json";
+/// CRC-32 (hex) of `run_json`: metadata records, unlike chunks, carry no CRC
+/// of their own, and a changed byte there would change every reduction.
+pub(crate) const KEY_RUN_JSON_CRC32: &str = "run_json_crc32";
 
 /// JSON Schema of the `/reference` messages, so generic MCAP tools (Foxglove)
 /// can show and plot them.
@@ -123,6 +126,10 @@ pub(crate) fn encode_run_metadata(meta: &RunMetadata) -> anyhow::Result<BTreeMap
             KEY_SCHEMA_VERSION.to_string(),
             meta.schema_version.to_string(),
         ),
+        (
+            KEY_RUN_JSON_CRC32.to_string(),
+            format!("{:08x}", crc32fast::hash(json.as_bytes())),
+        ),
         (KEY_RUN_JSON.to_string(), json),
     ]))
 }
@@ -134,12 +141,20 @@ pub(crate) fn decode_run_metadata(map: &BTreeMap<String, String>) -> anyhow::Res
         .parse()
         .context("run metadata schema_version is not an integer")?;
     ensure!(
-        version <= SCHEMA_VERSION,
-        "file has schema_version {version}; this build reads up to {SCHEMA_VERSION}"
+        (1..=SCHEMA_VERSION).contains(&version),
+        "file has schema_version {version}; this build reads 1 to {SCHEMA_VERSION}"
     );
     let json = map
         .get(KEY_RUN_JSON)
         .context("run metadata has no run_json")?;
+    let want = map.get(KEY_RUN_JSON_CRC32).context(
+        "run metadata has no run_json_crc32: the file is corrupt, or was written before sample files carried checksums",
+    )?;
+    let got = format!("{:08x}", crc32fast::hash(json.as_bytes()));
+    ensure!(
+        *want == got,
+        "run metadata checksum mismatch (stored {want}, computed {got}): the metadata record is corrupt"
+    );
     let meta: RunMetadata = serde_json::from_str(json).context("parsing run metadata JSON")?;
     ensure!(
         meta.schema_version == version,

@@ -29,12 +29,14 @@ pub(super) const RECORD_PREFIX: u64 = 9;
 /// writer caps a batch at [`super::writer::MAX_BATCH_BYTES`], well below.
 const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
 
-/// Checks a chunk header's sizes, then iterates its records (decompressing
-/// and CRC-checking on the way).
-pub(super) fn chunk_records<'a>(
+/// Checks a chunk header's sizes, decompresses it into a buffer of exactly
+/// the claimed size, checks its CRC, and parses its records with every
+/// record length checked against the bytes left, so a corrupt length is an
+/// error, never an allocation of what it claims.
+pub(super) fn chunk_records(
     header: ChunkHeader,
-    data: &'a [u8],
-) -> anyhow::Result<mcap::read::ChunkReader<'a>> {
+    data: &[u8],
+) -> anyhow::Result<Vec<Record<'static>>> {
     ensure!(
         header.uncompressed_size <= MAX_CHUNK_UNCOMPRESSED,
         "chunk claims {} uncompressed bytes (limit {MAX_CHUNK_UNCOMPRESSED})",
@@ -45,7 +47,64 @@ pub(super) fn chunk_records<'a>(
             && (!header.compression.is_empty() || header.uncompressed_size == data.len() as u64),
         "chunk sizes disagree with its data"
     );
-    Ok(mcap::read::ChunkReader::new(header, data)?)
+    let size = header.uncompressed_size as usize;
+    let plain: std::borrow::Cow<[u8]> = match header.compression.as_str() {
+        "" => std::borrow::Cow::Borrowed(data),
+        "zstd" => {
+            let v = zstd::bulk::decompress(data, size)
+                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
+            ensure!(
+                v.len() == size,
+                "chunk decompresses to {} bytes, its header says {size}",
+                v.len()
+            );
+            std::borrow::Cow::Owned(v)
+        }
+        "lz4" => {
+            use std::io::Read;
+            let mut v = Vec::with_capacity(size);
+            lz4::Decoder::new(data)
+                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut v))
+                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
+            ensure!(
+                v.len() == size,
+                "chunk decompresses to {} bytes or more, its header says {size}",
+                v.len()
+            );
+            std::borrow::Cow::Owned(v)
+        }
+        other => bail!("chunk compression '{other}' is not supported (zstd, lz4 or none)"),
+    };
+    // A CRC of 0 means "not computed" in MCAP.
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(&plain);
+        ensure!(
+            crc == header.uncompressed_crc,
+            "chunk CRC {crc:08x} does not match its header's {:08x}",
+            header.uncompressed_crc
+        );
+    }
+    let mut out = Vec::new();
+    let mut rest: &[u8] = &plain;
+    while !rest.is_empty() {
+        ensure!(
+            rest.len() >= RECORD_PREFIX as usize,
+            "chunk ends inside a record header"
+        );
+        let opcode = rest[0];
+        let len = u64::from_le_bytes(rest[1..9].try_into().expect("8 bytes"));
+        let body_end = (len as usize).checked_add(RECORD_PREFIX as usize);
+        let body_end = match body_end {
+            Some(e) if len <= rest.len() as u64 && e <= rest.len() => e,
+            _ => bail!(
+                "chunk record claims {len} bytes but only {} remain",
+                rest.len() - RECORD_PREFIX as usize
+            ),
+        };
+        out.push(mcap::parse_record(opcode, &rest[RECORD_PREFIX as usize..body_end])?.into_owned());
+        rest = &rest[body_end..];
+    }
+    Ok(out)
 }
 
 /// An open sample file. See [`SampleReader::open`] for which files open.
@@ -230,7 +289,7 @@ impl SampleReader {
             bail!("chunk index points at a record that is not a chunk");
         };
         for record in chunk_records(header, &data)? {
-            if let Record::Message { header, data } = record? {
+            if let Record::Message { header, data } = record {
                 if header.channel_id == channel && log_time.is_none_or(|t| header.log_time == t) {
                     f(&data)?;
                 }

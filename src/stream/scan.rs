@@ -124,7 +124,7 @@ fn scan_record(
             let mut contents = BTreeSet::new();
             let mut new_channels = Vec::new();
             for record in chunk_records(header.clone(), &data)? {
-                match record? {
+                match record {
                     Record::Channel(c) => new_channels.push((c.id, (c.topic, c.message_encoding))),
                     Record::Message { header, .. } => {
                         contents.insert((header.channel_id, header.log_time));

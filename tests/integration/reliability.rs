@@ -129,11 +129,6 @@ fn every_bad_numeric_value_is_a_config_error_naming_the_key() {
             "sampling.chains_per_frame",
         ),
         (
-            "[sampling]\nseed = 1\nchains_per_frame = 8\nsamples_per_frame = 4\n",
-            "",
-            "sampling.samples_per_frame",
-        ),
-        (
             "[problem]\ncrossing_threshold_m = -1.0\n",
             "",
             "problem.crossing_threshold_m",
@@ -390,4 +385,72 @@ fn reduce_refuses_duplicates_and_files_of_different_runs() {
     );
     let (ok, err) = reduce(&[&a]);
     assert!(ok, "{err}");
+}
+
+mod corruption {
+    use musclespace::commands::reduce::reduce_files;
+    use proptest::prelude::*;
+    use std::sync::OnceLock;
+
+    /// A small valid run's sample file and its reduction, made once.
+    fn valid() -> &'static (tempfile::TempDir, Vec<u8>, String) {
+        static V: OnceLock<(tempfile::TempDir, Vec<u8>, String)> = OnceLock::new();
+        V.get_or_init(|| {
+            let tmp = tempfile::tempdir().unwrap();
+            let cfg = tmp.path().join("c.toml");
+            std::fs::write(
+                &cfg,
+                "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 3\nsamples_per_frame = 400\n",
+            )
+            .unwrap();
+            let out = super::bin()
+                .args(["run", "--progress", "none", "--out"])
+                .arg(tmp.path().join("r"))
+                .arg(&cfg)
+                .output()
+                .unwrap();
+            assert!(out.status.success());
+            let p = tmp.path().join("r/samples.mcap");
+            let (t, notes) = reduce_files(&[p.clone()], None).unwrap();
+            assert!(notes.is_empty());
+            let bytes = std::fs::read(&p).unwrap();
+            (tmp, bytes, format!("{t:?}"))
+        })
+    }
+
+    proptest! {
+        // A fixed seed: the same 128 corruptions in every run.
+        #![proptest_config(ProptestConfig {
+            cases: 128,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(2026),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+        /// Any single corruption (a flipped bit, an overwritten byte, a cut)
+        /// gives a clean error or a flagged partial reduction (notes, exit 4),
+        /// never an abort and never different tables reported as complete.
+        #[test]
+        fn corrupted_sample_files_fail_cleanly_or_say_they_are_partial(
+            pos in 0.0f64..1.0, kind in 0u8..3, val in any::<u8>(), case in any::<u32>()
+        ) {
+            let (tmp, bytes, want) = valid();
+            let mut b = bytes.clone();
+            let i = ((b.len() - 1) as f64 * pos) as usize;
+            match kind {
+                0 => b[i] ^= 1 << (val % 8),
+                1 => b[i] = val,
+                _ => b.truncate(i),
+            }
+            let p = tmp.path().join(format!("x{case}.mcap"));
+            std::fs::write(&p, &b).unwrap();
+            let r = reduce_files(&[p.clone()], None);
+            std::fs::remove_file(&p).ok();
+            if let Ok((t, notes)) = r {
+                prop_assert!(
+                    !notes.is_empty() || format!("{t:?}") == *want,
+                    "corruption kind {kind} at byte {i} changed the tables without a note"
+                );
+            }
+        }
+    }
 }
