@@ -384,9 +384,18 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     text: &str,
     path: &Path,
 ) -> Result<T, ConfigError> {
-    let de = toml::de::Deserializer::parse(text).map_err(|e| ConfigError::Invalid {
-        path: path.to_path_buf(),
-        msg: format!("TOML syntax: {}", e.message()),
+    let de = toml::de::Deserializer::parse(text).map_err(|e| {
+        // Line and column (1-based) of the error's span, when it has one.
+        let at = e.span().map_or(String::new(), |s| {
+            let before = &text[..s.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+            format!(" at line {line}, column {col}")
+        });
+        ConfigError::Invalid {
+            path: path.to_path_buf(),
+            msg: format!("TOML syntax{at}: {}", e.message()),
+        }
     })?;
     serde_path_to_error::deserialize(de).map_err(|e| {
         let key = e.path().to_string();

@@ -45,6 +45,9 @@ pub enum InputError {
     },
     #[error("{0}")]
     Selection(String),
+    /// A malformed glob pattern in the config: a config error (exit 2).
+    #[error("{0}")]
+    BadPattern(String),
 }
 
 impl InputError {

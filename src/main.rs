@@ -169,7 +169,11 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = if e.downcast_ref::<ConfigError>().is_some() {
+            let code = if e.downcast_ref::<ConfigError>().is_some()
+                || matches!(
+                    e.downcast_ref::<InputError>(),
+                    Some(InputError::BadPattern(_))
+                ) {
                 2
             } else if e.downcast_ref::<InputError>().is_some() {
                 3
@@ -451,7 +455,13 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                     }
                 }
             }
-            Ok(ExitCode::SUCCESS)
+            // Failed shards make the status a partial result (exit 4), for scripts.
+            let failed = st.iter().any(|s| matches!(s, shard::ShardState::Failed(_)));
+            Ok(if failed {
+                ExitCode::from(4)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
     }
 }

@@ -65,6 +65,16 @@ impl OutputLock {
 
     /// Creates `dir` if needed and locks it, or says who holds it.
     pub fn acquire(dir: &Path) -> Result<OutputLock> {
+        if let Ok(m) = std::fs::symlink_metadata(dir) {
+            if m.file_type().is_symlink() && !dir.exists() {
+                let target = std::fs::read_link(dir).unwrap_or_default();
+                anyhow::bail!(
+                    "--out {} is a symlink to {}, which does not exist; create it or choose another folder",
+                    dir.display(),
+                    target.display()
+                );
+            }
+        }
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(Self::FILE);
         if std::fs::symlink_metadata(&path).is_ok_and(|m| m.file_type().is_symlink()) {

@@ -316,8 +316,11 @@ fn compile(pats: &[String], key: &str) -> Result<Vec<(glob::Pattern, String)>, I
             glob::Pattern::new(p)
                 .map(|g| (g, format!("{key}[{i}]")))
                 .map_err(|e| {
-                    InputError::Selection(format!(
-                        "config key '{key}[{i}]': bad pattern '{p}': {e}"
+                    // Echo at most 80 characters of a pattern.
+                    let shown: String = p.chars().take(80).collect();
+                    let more = if p.chars().count() > 80 { "…" } else { "" };
+                    InputError::BadPattern(format!(
+                        "config key '{key}[{i}]': bad pattern '{shown}{more}': {e}"
                     ))
                 })
         })

@@ -232,6 +232,7 @@ fn injected_failure_blocks_merge_and_only_that_shard_is_retried() {
         .arg(&dir)
         .output()
         .unwrap();
+    assert_eq!(status.status.code(), Some(4), "failed shards: exit 4");
     let status = String::from_utf8_lossy(&status.stdout).to_string();
     assert!(status.contains("3 done, 1 failed"), "{status}");
 

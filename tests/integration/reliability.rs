@@ -454,3 +454,54 @@ mod corruption {
         }
     }
 }
+
+/// Small things a careful user meets: a TOML syntax error names the line,
+/// a bad glob is a config error (exit 2) that does not echo a huge pattern,
+/// and a dangling `--out` symlink says what it points at.
+#[test]
+fn syntax_errors_bad_patterns_and_dangling_out_say_where() {
+    let tmp = tempfile::tempdir().unwrap();
+    let check = |name: &str, text: &str| {
+        let p = tmp.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let out = bin().args(["config", "check"]).arg(&p).output().unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, err) = check(
+        "s.toml",
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling\nseed = 1\n",
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("line 3"), "{err}");
+    let huge = format!("[{}", "a".repeat(1 << 20));
+    let (code, err) = check(
+        "g.toml",
+        &format!(
+            "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[problem]\nmuscles = [\"{huge}\"]\n"
+        ),
+    );
+    assert_eq!(code, Some(2), "{}", &err[..err.len().min(300)]);
+    assert!(
+        err.contains("problem.muscles[0]") && err.len() < 1000,
+        "{} bytes",
+        err.len()
+    );
+    let link = tmp.path().join("out");
+    std::os::unix::fs::symlink(tmp.path().join("missing"), &link).unwrap();
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(&cfg, "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n").unwrap();
+    let out = bin()
+        .args(["solve", "--progress", "none", "--out"])
+        .arg(&link)
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("symlink") && err.contains("missing"),
+        "{err}"
+    );
+}
