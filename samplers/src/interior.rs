@@ -277,10 +277,12 @@ pub fn dispersed_start(
             *vi += ni * uj;
         }
     }
-    // Largest t with lo ≤ centre ± t v ≤ hi, for either sign.
+    // Largest t with lo ≤ centre ± t v ≤ hi, for either sign. Components at
+    // round-off level (relative to the largest) do not limit the chord.
+    let v_scale = v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
     let reach = |sign: f64| -> f64 {
         (0..m)
-            .filter(|&i| basis.is_free(i) && v[i] != 0.0)
+            .filter(|&i| basis.is_free(i) && v[i].abs() > 1e-12 * v_scale)
             .map(|i| {
                 let s = sign * v[i];
                 if s > 0.0 {
