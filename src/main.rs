@@ -28,6 +28,9 @@ struct Cli {
     /// Progress display: a bar on a terminal, log lines otherwise.
     #[arg(long, global = true, value_enum, default_value = "auto")]
     progress: ProgressMode,
+    /// Replace an --out folder that holds another config's output.
+    #[arg(long, global = true)]
+    force: bool,
 }
 
 #[derive(Subcommand)]
@@ -224,7 +227,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Solve { config, out } => {
             let lc = LoadedConfig::load(&config)?;
             let out = out.unwrap_or_else(|| default_out(&config));
-            solve_and_write(&lc, &out, cli.progress)
+            solve_and_write(&lc, &out, cli.progress, cli.force)
         }
         Command::Reduce {
             files,
@@ -306,6 +309,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             &out,
             cli.progress,
             cli.threads.is_some(),
+            cli.force,
         ),
         Command::Run { config: None, out } => {
             let out = out.unwrap_or_else(|| PathBuf::from("out/example"));
@@ -314,6 +318,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 &out,
                 cli.progress,
                 cli.threads.is_some(),
+                cli.force,
             )
         }
         Command::Run {
@@ -322,7 +327,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             let lc = LoadedConfig::load(&config)?;
             let out = out.unwrap_or_else(|| default_out(&config));
-            run_and_write(&lc, &out, cli.progress, cli.threads.is_some())
+            run_and_write(&lc, &out, cli.progress, cli.threads.is_some(), cli.force)
         }
     }
 }
@@ -479,9 +484,14 @@ fn run_and_write(
     out: &Path,
     progress: ProgressMode,
     threads_set: bool,
+    force: bool,
 ) -> Result<ExitCode> {
     let started = std::time::Instant::now();
     let _lock = musclespace::output::OutputLock::acquire(out)?;
+    // Bad inputs are input errors (exit 3) before the folder is touched.
+    musclespace::load::problem(lc)?;
+    let seed = lc.config.sampling.as_ref().map(|s| s.seed);
+    musclespace::output::claim_output(out, "run", &lc.text, seed, force)?;
     announce(out, progress);
     let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
     let outcome = match threads {
@@ -526,6 +536,7 @@ fn run_and_write(
         _ => false,
     });
     println!("{}", musclespace::commands::run::convergence_line(&outcome));
+    musclespace::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
     Ok(if skipped == 0 && !drifted {
         ExitCode::SUCCESS
     } else {
@@ -540,11 +551,17 @@ fn announce(out: &Path, progress: ProgressMode) {
     }
 }
 
-fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Result<ExitCode> {
+fn solve_and_write(
+    lc: &LoadedConfig,
+    out: &Path,
+    progress: ProgressMode,
+    force: bool,
+) -> Result<ExitCode> {
     let started = std::time::Instant::now();
     let _lock = musclespace::output::OutputLock::acquire(out)?;
     announce(out, progress);
     let outcome = solve::solve(lc, progress)?;
+    musclespace::output::claim_output(out, "solve", &lc.text, None, force)?;
     solve::write(&outcome, lc, out)?;
     for n in &outcome.inputs.notes {
         eprintln!("note: {n}");
@@ -553,6 +570,7 @@ fn solve_and_write(lc: &LoadedConfig, out: &Path, progress: ProgressMode) -> Res
         eprintln!("warning: {line}");
     }
     let bad = outcome.n_not_optimal();
+    musclespace::output::finish_output(out, "solve", &lc.text, None, bad == 0)?;
     println!(
         "solved {} frames ({} muscles, {} coordinates) in {:.2} s: {} optimal, {} not; results in {}",
         outcome.solutions.len(),

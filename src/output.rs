@@ -103,6 +103,107 @@ impl OutputLock {
     }
 }
 
+/// `run.json`: which command and config a folder holds, and whether it finished.
+pub const RUN_MANIFEST: &str = "run.json";
+
+/// FNV-1a 64 of the config text (identifies "the same config").
+pub fn config_hash(text: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// Makes `dir` this command's own output folder, before anything is written:
+/// an empty folder is taken; a previous run of the same command and config
+/// (its `run.json`) is replaced whole, so no stale file survives; another
+/// musclespace output is replaced only with `force`; a folder with files
+/// musclespace did not write (no `run.json`) is refused. Writes `run.json`
+/// with status `partial`; [`finish_output`] marks it `complete`.
+pub fn claim_output(
+    dir: &Path,
+    command: &str,
+    config_text: &str,
+    seed: Option<u64>,
+    force: bool,
+) -> Result<()> {
+    let entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().is_some_and(|n| n != OutputLock::FILE))
+        .collect();
+    let hash = config_hash(config_text);
+    if !entries.is_empty() {
+        let manifest: Option<serde_json::Value> = std::fs::read(dir.join(RUN_MANIFEST))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        let Some(m) = manifest else {
+            let names: Vec<String> = entries
+                .iter()
+                .take(5)
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                .collect();
+            anyhow::bail!(
+                "{} is not empty ({}{}) and holds no {RUN_MANIFEST}, so musclespace did not write it; \
+                 choose an empty or new folder",
+                dir.display(),
+                names.join(", "),
+                if entries.len() > 5 { ", …" } else { "" }
+            );
+        };
+        let same = m["command"] == command && m["config_hash"] == hash.as_str();
+        if !same && !force {
+            anyhow::bail!(
+                "{} holds the output of another config or command ({} of config {}); \
+                 choose another folder, or pass --force to replace it whole",
+                dir.display(),
+                m["command"].as_str().unwrap_or("?"),
+                m["config_hash"].as_str().unwrap_or("?")
+            );
+        }
+        for p in entries {
+            let res = match std::fs::symlink_metadata(&p) {
+                Ok(md) if md.is_dir() => std::fs::remove_dir_all(&p),
+                _ => std::fs::remove_file(&p),
+            };
+            res.with_context(|| format!("removing the previous {}", p.display()))?;
+        }
+    }
+    write_manifest(dir, command, &hash, seed, "partial")
+}
+
+fn write_manifest(
+    dir: &Path,
+    command: &str,
+    hash: &str,
+    seed: Option<u64>,
+    status: &str,
+) -> Result<()> {
+    write_json(
+        &dir.join(RUN_MANIFEST),
+        &serde_json::json!({
+            "command": command,
+            "config_hash": hash,
+            "seed": seed,
+            "version": env!("CARGO_PKG_VERSION"),
+            "status": status,
+        }),
+    )
+}
+
+/// Marks the folder's `run.json` `complete` (or `partial`, e.g. skipped frames).
+pub fn finish_output(
+    dir: &Path,
+    command: &str,
+    config_text: &str,
+    seed: Option<u64>,
+    complete: bool,
+) -> Result<()> {
+    let status = if complete { "complete" } else { "partial" };
+    write_manifest(dir, command, &config_hash(config_text), seed, status)
+}
+
 /// CSV with header `time,<names...>`, one row per frame. Values use Rust's
 /// shortest round-trip formatting; NaN marks a value that was not solved.
 pub fn frame_table(times: &[f64], names: &[String], rows: &[Vec<f64>]) -> String {

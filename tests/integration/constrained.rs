@@ -150,7 +150,7 @@ fn solve_cli(cfg_text: &str, tmp: &Path) -> (i32, String) {
     let cfg = tmp.join("c.toml");
     std::fs::write(&cfg, cfg_text).unwrap();
     let out = bin()
-        .args(["solve", "--progress", "none", "--out"])
+        .args(["solve", "--progress", "none", "--force", "--out"])
         .arg(tmp.join("out"))
         .arg(&cfg)
         .output()

@@ -55,6 +55,10 @@ fn a_second_writer_into_one_output_folder_is_refused() {
     // B wrote nothing: the solve outputs there are A's (seed 1's J_act equals seed 2's,
     // so check that B left no sample file and no diagnostics of its own).
     assert!(!out.join("diagnostics.csv").exists(), "B wrote diagnostics");
+    // A was killed: its folder says the run is partial.
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(m["status"], "partial");
 }
 
 /// Stale `.partial` entries that are symlinks are replaced, never followed.
@@ -62,7 +66,20 @@ fn a_second_writer_into_one_output_folder_is_refused() {
 fn temporary_files_never_write_through_an_existing_symlink() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("o");
-    std::fs::create_dir_all(&out).unwrap();
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 400\n",
+    )
+    .unwrap();
+    // A first run makes the folder a run's own; the symlinks are planted after it.
+    let first = bin()
+        .args(["run", "--progress", "none", "--out"])
+        .arg(&out)
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(first.status.success());
     let precious = tmp.path().join("precious.txt");
     std::fs::write(&precious, "keep me").unwrap();
     for name in [
@@ -72,12 +89,6 @@ fn temporary_files_never_write_through_an_existing_symlink() {
     ] {
         std::os::unix::fs::symlink(&precious, out.join(name)).unwrap();
     }
-    let cfg = tmp.path().join("c.toml");
-    std::fs::write(
-        &cfg,
-        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 400\n",
-    )
-    .unwrap();
     let r = bin()
         .args(["run", "--progress", "none", "--out"])
         .arg(&out)
@@ -503,5 +514,70 @@ fn syntax_errors_bad_patterns_and_dangling_out_say_where() {
     assert!(
         !out.status.success() && err.contains("symlink") && err.contains("missing"),
         "{err}"
+    );
+}
+
+/// A run owns its folder: a re-run of the same config replaces it whole (no
+/// stale files), another config needs --force, and a folder musclespace did
+/// not write is refused even with --force; run.json says complete or partial.
+#[test]
+fn a_run_owns_its_output_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("o");
+    let cfg = |name: &str, extra: &str| {
+        let p = tmp.path().join(name);
+        std::fs::write(
+            &p,
+            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 400\n{extra}"),
+        )
+        .unwrap();
+        p
+    };
+    let run = |c: &std::path::Path, force: bool| {
+        let mut cmd = bin();
+        cmd.args(["run", "--progress", "none"]);
+        if force {
+            cmd.arg("--force");
+        }
+        cmd.arg("--out").arg(&out).arg(c).output().unwrap()
+    };
+    let manifest = || -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap()
+    };
+    let a = cfg("a.toml", "");
+    assert!(run(&a, false).status.success());
+    assert_eq!(manifest()["status"], "complete");
+    assert!(out.join("samples.mcap").exists());
+    // The same config without stored samples: the old sample file does not survive.
+    let a_same = std::fs::read_to_string(&a).unwrap() + "[output]\nstore_samples = false\n";
+    std::fs::write(&a, a_same).unwrap();
+    let r = run(&a, false);
+    assert!(!r.status.success(), "a changed config is another config");
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--force"));
+    assert!(
+        out.join("samples.mcap").exists(),
+        "a refused run removed nothing"
+    );
+    assert!(run(&a, true).status.success());
+    assert!(
+        !out.join("samples.mcap").exists(),
+        "stale samples.mcap survived a replacing run"
+    );
+    assert_eq!(manifest()["status"], "complete");
+    // A folder with files musclespace did not write: refused, even with --force.
+    let foreign = tmp.path().join("mine");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("thesis.tex"), "precious").unwrap();
+    let r = bin()
+        .args(["run", "--progress", "none", "--force", "--out"])
+        .arg(&foreign)
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("thesis.tex"));
+    assert_eq!(
+        std::fs::read_to_string(foreign.join("thesis.tex")).unwrap(),
+        "precious"
     );
 }
