@@ -303,6 +303,19 @@ pub fn reduce_files(
                     .unwrap_or_default()
             ));
         }
+        // The run's own manifest beside the file: a run that did not complete.
+        let manifest = p.parent().map(|d| d.join(crate::output::RUN_MANIFEST));
+        if let Some(m) = manifest.and_then(|m| std::fs::read(&m).ok()) {
+            let v: serde_json::Value = serde_json::from_slice(&m).unwrap_or_default();
+            if v["status"] != "complete" {
+                notes.push(format!(
+                    "{}: the run that wrote it is not complete ({} says status {})",
+                    p.display(),
+                    crate::output::RUN_MANIFEST,
+                    v["status"]
+                ));
+            }
+        }
         readers.push(r);
     }
     let Some(first) = readers.first() else {
