@@ -108,15 +108,24 @@ impl Function {
             }
             "GCVSpline" => {
                 let (x, y) = knots()?;
-                let half = nums("half_order")?;
-                let m = half.first().copied().unwrap_or(f64::NAN);
-                if !(m >= 1.0 && m <= 4.0 && m.fract() == 0.0) {
-                    return Err(format!(
-                        "GCVSpline: half_order {m} is not 1..4 (degree 1, 3, 5, 7)"
-                    ));
-                }
-                let m = m as usize;
+                // An integer key: parsed as one, not compared as a float.
+                let text = node
+                    .children()
+                    .find(|c| c.has_tag_name("half_order"))
+                    .and_then(|c| c.text())
+                    .unwrap_or("")
+                    .trim();
+                let m: usize = match text.parse() {
+                    Ok(m @ 1..=4) => m,
+                    _ => {
+                        return Err(format!(
+                            "GCVSpline: half_order '{text}' is not 1..4 (degree 1, 3, 5, 7)"
+                        ))
+                    }
+                };
                 let ev = nums("error_variance").map(|v| v[0]).unwrap_or(0.0);
+                // Exactly 0 is OpenSim's interpolating case (what it writes);
+                // any other value is a smoothing spline.
                 if ev != 0.0 {
                     return Err(format!(
                         "GCVSpline: error_variance {ev} (a smoothing spline) is not supported; only 0, the interpolating spline"
@@ -457,12 +466,10 @@ fn solve_dense(mut m: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
         }
         for i in col + 1..n {
             let f = m[i * n + col] / m[col * n + col];
-            if f != 0.0 {
-                for j in col..n {
-                    m[i * n + j] -= f * m[col * n + j];
-                }
-                b[i] -= f * b[col];
+            for j in col..n {
+                m[i * n + j] -= f * m[col * n + j];
             }
+            b[i] -= f * b[col];
         }
     }
     let mut x = vec![0.0; n];

@@ -302,11 +302,7 @@ fn reserves_on_locked_or_dependent_coordinates_are_ignored_with_a_note() {
 /// A copy of the fixture bundle with meta.json edited by `edit`.
 fn edited_bundle(dir: &Path, tmp: &Path, edit: impl Fn(&mut serde_json::Value)) -> PathBuf {
     let b = tmp.join("bundle");
-    std::fs::create_dir_all(&b).unwrap();
-    for e in std::fs::read_dir(dir.join("bundle")).unwrap() {
-        let p = e.unwrap().path();
-        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
-    }
+    crate::fixtures::copy_dir(&dir.join("bundle"), &b, |_| true);
     let mut meta: serde_json::Value =
         serde_json::from_slice(&std::fs::read(b.join("meta.json")).unwrap()).unwrap();
     edit(&mut meta);
@@ -530,13 +526,9 @@ fn missing_moment_arm_file_of_a_spanned_coordinate_names_the_muscles() {
     let Some(dir) = fixture(RAJ) else { return };
     let tmp = tempfile::tempdir().unwrap();
     let ma = tmp.path().join("ma");
-    std::fs::create_dir_all(&ma).unwrap();
-    for e in std::fs::read_dir(dir.join("opensim/muscle_analysis")).unwrap() {
-        let p = e.unwrap().path();
-        if !p.to_string_lossy().ends_with("_MomentArm_knee_angle_r.sto") {
-            std::fs::copy(&p, ma.join(p.file_name().unwrap())).unwrap();
-        }
-    }
+    crate::fixtures::copy_dir(&dir.join("opensim/muscle_analysis"), &ma, |p| {
+        !p.to_string_lossy().ends_with("_MomentArm_knee_angle_r.sto")
+    });
     let o = dir.join("opensim");
     let text = files_config(&dir, &o.join("so_model.osim"), None).replace(
         &o.join("muscle_analysis").display().to_string(),

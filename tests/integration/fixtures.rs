@@ -25,6 +25,17 @@ pub fn fixture(name: &str) -> Option<PathBuf> {
     }
 }
 
+/// Copies the files of `src` into a new folder `dst` (test copies of bundles).
+pub fn copy_dir(src: &Path, dst: &Path, keep: impl Fn(&Path) -> bool) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let p = e.unwrap().path();
+        if keep(&p) {
+            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+}
+
 /// A config parsed from text, with relative paths resolved against `base`.
 pub fn config(text: &str, base: &Path) -> LoadedConfig {
     LoadedConfig::from_str(text, &base.join("test.toml"), base).expect("valid test config")

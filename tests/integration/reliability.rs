@@ -239,11 +239,7 @@ fn bundle_error(edit: impl Fn(&std::path::Path)) -> String {
     let tmp = tempfile::tempdir().unwrap();
     let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/gait10dof18musc_walk");
     let b = tmp.path().join("bundle");
-    std::fs::create_dir_all(&b).unwrap();
-    for e in std::fs::read_dir(&src).unwrap() {
-        let p = e.unwrap().path();
-        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
-    }
+    crate::fixtures::copy_dir(&src, &b, |_| true);
     edit(&b);
     let cfg = tmp.path().join("c.toml");
     std::fs::write(&cfg, format!("[inputs]\nbundle = \"{}\"\n", b.display())).unwrap();
@@ -321,11 +317,7 @@ fn a_nan_max_force_names_the_muscle_index() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let b = tmp.path().join("bundle");
-    std::fs::create_dir_all(&b).unwrap();
-    for e in std::fs::read_dir(dir.join("bundle")).unwrap() {
-        let p = e.unwrap().path();
-        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
-    }
+    crate::fixtures::copy_dir(&dir.join("bundle"), &b, |_| true);
     let p = b.join("Fmax.npy");
     let mut a = musclespace::inputs::npy::parse(&std::fs::read(&p).unwrap(), &p)
         .unwrap()
