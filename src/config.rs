@@ -107,6 +107,9 @@ pub struct OutputConfig {
     pub store_samples: bool,
     #[serde(default)]
     pub precision: crate::stream::Precision,
+    /// Memory a run may plan to use, MiB (default: what the machine has
+    /// available); a run whose plan is larger is refused before it starts.
+    pub max_memory_mib: Option<f64>,
 }
 
 impl Default for OutputConfig {
@@ -114,6 +117,7 @@ impl Default for OutputConfig {
         OutputConfig {
             store_samples: true,
             precision: Default::default(),
+            max_memory_mib: None,
         }
     }
 }
@@ -487,6 +491,7 @@ impl LoadedConfig {
             }
         };
         positive("inputs.body_mass_kg", c.inputs.body_mass_kg)?;
+        positive("output.max_memory_mib", c.output.max_memory_mib)?;
         for (k, v) in [
             ("frames.start_s", c.frames.start_s),
             ("frames.end_s", c.frames.end_s),

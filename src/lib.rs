@@ -16,5 +16,6 @@ pub mod plot;
 pub mod problem;
 pub mod progress;
 pub mod reduce;
+pub mod resources;
 pub mod solve;
 pub mod stream;

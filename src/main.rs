@@ -153,8 +153,15 @@ enum ShardAction {
 enum ConfigAction {
     /// Prints the commented default config.
     Template,
-    /// Validates a config and the inputs it points at.
-    Check { config: PathBuf },
+    /// Validates a config and the inputs it points at, and prints the
+    /// planned memory and disk use (refused when it cannot fit).
+    Check {
+        config: PathBuf,
+        /// Output folder whose file system the disk plan is checked against
+        /// (default: the one `run` would use).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -202,10 +209,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Config {
-            action: ConfigAction::Check { config },
+            action: ConfigAction::Check { config, out },
         } => {
             let lc = LoadedConfig::load(&config)?;
             let (inputs, spec) = musclespace::load::problem(&lc)?;
+            let out = out.unwrap_or_else(|| default_out(&config));
+            let plan = resource_plan(&lc, &inputs, &spec, cli.threads);
             println!(
                 "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
                 config.display(),
@@ -222,6 +231,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             for n in &inputs.notes {
                 println!("note: {n}");
             }
+            for line in plan.lines() {
+                println!("{line}");
+            }
+            musclespace::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Solve { config, out } => {
@@ -487,13 +500,22 @@ fn run_and_write(
     force: bool,
 ) -> Result<ExitCode> {
     let started = std::time::Instant::now();
+    // Bad inputs are input errors (exit 3), and a plan that cannot fit a
+    // config error (exit 2), before the folder is created or touched.
+    let (inputs, spec) = musclespace::load::problem(lc)?;
+    let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
+    let plan = resource_plan(lc, &inputs, &spec, if threads_set { None } else { threads });
+    drop((inputs, spec));
+    musclespace::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
     let _lock = musclespace::output::OutputLock::acquire(out)?;
-    // Bad inputs are input errors (exit 3) before the folder is touched.
-    musclespace::load::problem(lc)?;
     let seed = lc.config.sampling.as_ref().map(|s| s.seed);
     musclespace::output::claim_output(out, "run", &lc.text, seed, force)?;
     announce(out, progress);
-    let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
+    if progress != ProgressMode::None {
+        for line in plan.lines() {
+            eprintln!("{line}");
+        }
+    }
     let outcome = match threads {
         // The config's thread count applies unless --threads was given.
         Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
@@ -535,6 +557,13 @@ fn run_and_write(
         }
         _ => false,
     });
+    if let Some(peak) = musclespace::resources::peak_rss() {
+        eprintln!(
+            "peak memory: {:.1} MiB (planned at most {:.1} MiB)",
+            peak as f64 / 1048576.0,
+            plan.memory_bytes() as f64 / 1048576.0
+        );
+    }
     println!("{}", musclespace::commands::run::convergence_line(&outcome));
     musclespace::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
     Ok(if skipped == 0 && !drifted {
@@ -542,6 +571,18 @@ fn run_and_write(
     } else {
         ExitCode::from(4)
     })
+}
+
+/// The plan of a run of `lc` with `threads` (None: the global pool's).
+fn resource_plan(
+    lc: &LoadedConfig,
+    inputs: &musclespace::inputs::Inputs,
+    spec: &musclespace::problem::ProblemSpec,
+    threads: Option<usize>,
+) -> musclespace::resources::Plan {
+    let size = musclespace::resources::ProblemSize::of(inputs, spec);
+    let threads = threads.unwrap_or_else(rayon::current_num_threads);
+    musclespace::resources::plan(&lc.config, size, threads)
 }
 
 /// With progress on, says where the output goes (once its lock is held).

@@ -31,7 +31,7 @@ pub use interior::{
     chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, InteriorError, Start,
     NO_INTERIOR_RTOL,
 };
-pub use parallel::{run_tasks, Task, TaskOutput};
+pub use parallel::{run_tasks, run_tasks_ordered, Task, TaskOutput, STREAM_QUEUE, STREAM_WIDTH};
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};

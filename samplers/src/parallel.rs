@@ -29,6 +29,27 @@ pub struct Task<'a> {
     pub cfg: &'a ChainConfig,
 }
 
+impl Task<'_> {
+    /// Runs the chain on its own stream `stream(seed, frame_idx, chain_idx)`.
+    fn run<S: SampleSink>(
+        &self,
+        seed: u64,
+        sink: &mut S,
+    ) -> Result<ChainReport, ChainError<S::Error>> {
+        let mut rng = stream(seed, self.frame_idx as u64, self.chain_idx as u64);
+        run_chain(
+            self.problem,
+            self.basis,
+            self.start,
+            self.cfg,
+            &mut rng,
+            self.frame_idx,
+            self.chain_idx,
+            sink,
+        )
+    }
+}
+
 /// Result of one task.
 #[derive(Debug)]
 pub struct TaskOutput<S: SampleSink> {
@@ -54,18 +75,8 @@ where
         .par_iter()
         .with_max_len(1)
         .map(|t| {
-            let mut rng = stream(seed, t.frame_idx as u64, t.chain_idx as u64);
             let mut sink = make_sink(t.frame_idx, t.chain_idx);
-            let report = run_chain(
-                t.problem,
-                t.basis,
-                t.start,
-                t.cfg,
-                &mut rng,
-                t.frame_idx,
-                t.chain_idx,
-                &mut sink,
-            );
+            let report = t.run(seed, &mut sink);
             TaskOutput {
                 frame_idx: t.frame_idx,
                 chain_idx: t.chain_idx,
@@ -76,4 +87,168 @@ where
         .collect();
     out.sort_by_key(|o| (o.frame_idx, o.chain_idx));
     out
+}
+
+/// Most tasks interleaved in one ordered stream by [`run_tasks_ordered`].
+/// Fixed (never the thread count), so the stream order, and a file written
+/// from it, is the same for any number of threads.
+pub const STREAM_WIDTH: usize = 32;
+
+/// Batches a task may have queued for the writer before it waits.
+pub const STREAM_QUEUE: usize = 2;
+
+/// Counting semaphore: at most `threads` tasks compute at once; a task
+/// waiting for the writer gives its permit back.
+struct Gate {
+    free: std::sync::Mutex<usize>,
+    cv: std::sync::Condvar,
+}
+
+impl Gate {
+    fn acquire(&self) {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        while *free == 0 {
+            free = self.cv.wait(free).unwrap_or_else(|e| e.into_inner());
+        }
+        *free -= 1;
+    }
+    fn release(&self) {
+        *self.free.lock().unwrap_or_else(|e| e.into_inner()) += 1;
+        self.cv.notify_one();
+    }
+}
+
+/// A task's permit, given back on drop (also when the task panics, so the
+/// other tasks never wait for it).
+struct Permit<'g>(&'g Gate);
+
+impl<'g> Permit<'g> {
+    fn take(gate: &'g Gate) -> Self {
+        gate.acquire();
+        Permit(gate)
+    }
+}
+
+impl Drop for Permit<'_> {
+    fn drop(&mut self) {
+        self.0.release();
+    }
+}
+
+/// Passes each batch to the task's own sink, then queues a copy for the
+/// writer (blocking when the queue is full: back-pressure).
+struct Forward<'g, S> {
+    inner: S,
+    tx: Option<std::sync::mpsc::SyncSender<(u64, Vec<f64>)>>,
+    gate: &'g Gate,
+}
+
+impl<S: SampleSink> SampleSink for Forward<'_, S> {
+    type Error = S::Error;
+    fn batch(&mut self, f: usize, c: usize, first: u64, samples: &[f64]) -> Result<bool, S::Error> {
+        use std::sync::mpsc::TrySendError;
+        let go_on = self.inner.batch(f, c, first, samples)?;
+        let Some(tx) = &self.tx else { return Ok(false) };
+        let sent = match tx.try_send((first, samples.to_vec())) {
+            Ok(()) => true,
+            Err(TrySendError::Full(msg)) => {
+                self.gate.release();
+                let r = tx.send(msg).is_ok();
+                self.gate.acquire();
+                r
+            }
+            // The writer stopped (an error): end the chain.
+            Err(TrySendError::Disconnected(_)) => false,
+        };
+        Ok(go_on && sent)
+    }
+}
+
+/// Runs `tasks` (at most [`STREAM_WIDTH`]) with at most `threads` of them
+/// computing at once, and hands every batch to `write` in a fixed order:
+/// round-robin over the tasks in the given order, one batch each, skipping
+/// finished tasks. The order depends only on the tasks and their configs,
+/// so `write` sees the same sequence for any `threads`. Memory is bounded:
+/// each task holds at most [`STREAM_QUEUE`] batches for the writer, plus the
+/// one it is filling. An error from `write` stops every chain and is
+/// returned. Outputs are in task order.
+pub fn run_tasks_ordered<S, F, W, E>(
+    tasks: &[Task<'_>],
+    seed: u64,
+    threads: usize,
+    make_sink: F,
+    mut write: W,
+) -> Result<Vec<TaskOutput<S>>, E>
+where
+    S: SampleSink + Send,
+    S::Error: Send,
+    F: Fn(usize, usize) -> S + Sync,
+    W: FnMut(&Task<'_>, u64, &[f64]) -> Result<(), E>,
+{
+    assert!(
+        tasks.len() <= STREAM_WIDTH,
+        "at most STREAM_WIDTH tasks per call"
+    );
+    let gate = Gate {
+        free: std::sync::Mutex::new(threads.max(1)),
+        cv: std::sync::Condvar::new(),
+    };
+    std::thread::scope(|scope| {
+        let mut rxs = Vec::with_capacity(tasks.len());
+        let mut handles = Vec::with_capacity(tasks.len());
+        for t in tasks {
+            let (tx, rx) = std::sync::mpsc::sync_channel(STREAM_QUEUE);
+            rxs.push(rx);
+            let (gate, make_sink) = (&gate, &make_sink);
+            handles.push(scope.spawn(move || {
+                let permit = Permit::take(gate);
+                let mut sink = Forward {
+                    inner: make_sink(t.frame_idx, t.chain_idx),
+                    tx: Some(tx),
+                    gate,
+                };
+                let report = t.run(seed, &mut sink);
+                // Closing the queue tells the writer this task is done.
+                drop(sink.tx.take());
+                drop(permit);
+                TaskOutput {
+                    frame_idx: t.frame_idx,
+                    chain_idx: t.chain_idx,
+                    sink: sink.inner,
+                    report,
+                }
+            }));
+        }
+        let mut failed = None;
+        let mut live: Vec<usize> = (0..tasks.len()).collect();
+        while !live.is_empty() && failed.is_none() {
+            live.retain(|&i| {
+                if failed.is_some() {
+                    return true;
+                }
+                match rxs[i].recv() {
+                    Ok((first, rows)) => {
+                        if let Err(e) = write(&tasks[i], first, &rows) {
+                            failed = Some(e);
+                        }
+                        true
+                    }
+                    Err(_) => false,
+                }
+            });
+        }
+        // Unblocks chains waiting on a full queue after an error.
+        rxs.clear();
+        let mut out = Vec::with_capacity(handles.len());
+        for h in handles {
+            match h.join() {
+                Ok(o) => out.push(o),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        match failed {
+            Some(e) => Err(e),
+            None => Ok(out),
+        }
+    })
 }

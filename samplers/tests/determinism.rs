@@ -92,3 +92,94 @@ fn thread_count_and_sharding_do_not_change_draws() {
         assert!(one.windows(2).all(|w| (w[0].0, w[0].1) < (w[1].0, w[1].1)));
     }
 }
+
+/// The ordered stream: the same write sequence for 1, 2 and 5 threads; each
+/// task's batches equal its `run_tasks` draws; round-robin, so at any point
+/// the live tasks' batch counts differ by at most one; a write error stops
+/// every chain and is returned.
+#[test]
+fn ordered_stream_is_thread_independent_round_robin_and_stoppable() {
+    let fr = frames();
+    let cfg = ChainConfig {
+        batch: 37,
+        ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 300, 2, 100)
+    };
+    // Unequal lengths: the short task ends first and is skipped from then on.
+    let short = ChainConfig::new(Walk::HitAndRun, 50, 1, 10);
+    let mut ts = tasks(&fr, 0..4, &cfg);
+    ts[5].cfg = &short;
+    let stream_of = |threads: usize| {
+        let mut seq: Vec<(usize, usize, u64, Vec<u64>)> = Vec::new();
+        let out = run_tasks_ordered(
+            &ts,
+            42,
+            threads,
+            |_, _| CollectSink::default(),
+            |t, first, rows| -> Result<(), ()> {
+                seq.push((
+                    t.frame_idx,
+                    t.chain_idx,
+                    first,
+                    rows.iter().map(|x| x.to_bits()).collect(),
+                ));
+                Ok(())
+            },
+        )
+        .unwrap();
+        (seq, out)
+    };
+    let (one, out1) = stream_of(1);
+    for threads in [2, 5] {
+        assert_eq!(one, stream_of(threads).0, "{threads} threads");
+    }
+    // Every task's streamed rows are its own sink's draws, in order.
+    let free = run_tasks(&ts, 42, |_, _| CollectSink::default());
+    for (o, f) in out1.iter().zip(&free) {
+        assert_eq!((o.frame_idx, o.chain_idx), (f.frame_idx, f.chain_idx));
+        assert_eq!(o.sink.samples, f.sink.samples);
+        let streamed: Vec<u64> = one
+            .iter()
+            .filter(|s| (s.0, s.1) == (o.frame_idx, o.chain_idx))
+            .flat_map(|s| s.3.iter().copied())
+            .collect();
+        let own: Vec<u64> = f.sink.samples.iter().map(|x| x.to_bits()).collect();
+        assert_eq!(streamed, own);
+    }
+    // Round-robin: counts of tasks that still have batches differ by ≤ 1.
+    let total = |k: usize| {
+        one.iter()
+            .filter(|s| (s.0, s.1) == (ts[k].frame_idx, ts[k].chain_idx))
+            .count()
+    };
+    let mut seen = vec![0usize; ts.len()];
+    for s in &one {
+        let k = ts
+            .iter()
+            .position(|t| (t.frame_idx, t.chain_idx) == (s.0, s.1))
+            .unwrap();
+        seen[k] += 1;
+        let live: Vec<usize> = (0..ts.len()).filter(|&j| seen[j] < total(j)).collect();
+        let lo = live.iter().map(|&j| seen[j]).min().unwrap_or(0);
+        let hi = live.iter().map(|&j| seen[j]).max().unwrap_or(0);
+        assert!(hi - lo <= 1, "not round-robin at {s:?}: {seen:?}");
+    }
+    assert!(total(5) < total(0), "the short task has fewer batches");
+    // A writer error after 10 batches ends all chains and comes back.
+    let mut n = 0;
+    let r = run_tasks_ordered(
+        &ts,
+        42,
+        2,
+        |_, _| CollectSink::default(),
+        |_, _, _| {
+            n += 1;
+            if n == 10 {
+                Err("disk full")
+            } else {
+                Ok(())
+            }
+        },
+    );
+    assert_eq!(r.err(), Some("disk full"));
+    assert_eq!(n, 10);
+}

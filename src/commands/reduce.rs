@@ -5,7 +5,9 @@ use crate::commands::solve::SolveOutcome;
 use crate::config::{LoadedConfig, ReduceTomlConfig};
 use crate::inputs::measured::Measured;
 use crate::joint_load::G_BW;
-use crate::reduce::{ForceBins, FrameContext, JointMap, ReduceConfig, Reduction, Tables};
+use crate::reduce::{
+    ForceBins, FrameContext, FrameReducer, JointMap, ReduceConfig, Reduction, Tables,
+};
 use anyhow::{bail, Result};
 use std::path::Path;
 
@@ -405,12 +407,16 @@ pub fn reduce_files(
             .unwrap_or_else(crate::reduce::default_reference_label);
     }
     let mut reduction = Reduction::new(cfg, contexts.into_values())?;
-    // Shards must be disjoint in (frame, chain): overlapping files would count draws twice.
+    // Shards must be disjoint in (frame, chain): overlapping files would count
+    // draws twice. One pass per frame, one chunk in memory at a time; a
+    // chain's reducer is merged when its frame ends, in chain order.
     let mut owner: std::collections::HashMap<(usize, usize), usize> = Default::default();
+    let mut draws: std::collections::BTreeMap<usize, u64> = Default::default();
     for (ri, r) in readers.iter().enumerate() {
         for f in r.frames() {
-            let batches = r.frame_batches(f)?;
-            for b in &batches {
+            let mut sinks: std::collections::BTreeMap<usize, Option<FrameReducer>> =
+                Default::default();
+            r.for_each_frame_batch(f, |b| {
                 let o = *owner.entry((f, b.chain_idx)).or_insert(ri);
                 if o != ri {
                     bail!(
@@ -420,24 +426,16 @@ pub fn reduce_files(
                         r.path().display()
                     );
                 }
-            }
-            let mut chain = None;
-            let mut sink = None;
-            for b in batches {
-                if chain != Some(b.chain_idx) {
-                    if let Some(s) = sink.take() {
-                        reduction.add(&s);
-                    }
-                    chain = Some(b.chain_idx);
-                    sink = reduction.sink(f);
-                }
+                *draws.entry(f).or_default() += b.n_rows() as u64;
+                let sink = sinks.entry(b.chain_idx).or_insert_with(|| reduction.sink(f));
                 if let Some(s) = sink.as_mut() {
                     use musclespace_samplers::SampleSink;
                     let _ = s.batch(f, b.chain_idx, b.first_step, &b.samples);
                 }
-            }
-            if let Some(s) = sink.take() {
-                reduction.add(&s);
+                Ok(())
+            })?;
+            for s in sinks.values().flatten() {
+                reduction.add(s);
             }
         }
     }
@@ -449,13 +447,6 @@ pub fn reduce_files(
     .ok()
     .and_then(|c| c.sampling.map(|s| s.samples_per_frame));
     if let Some(expected) = expected {
-        let mut draws: std::collections::BTreeMap<usize, u64> = Default::default();
-        for r in &readers {
-            for f in r.frames() {
-                let n: u64 = r.frame_batches(f)?.iter().map(|b| b.n_rows() as u64).sum();
-                *draws.entry(f).or_default() += n;
-            }
-        }
         let short: Vec<String> = draws
             .iter()
             .filter(|(_, &n)| n < expected)

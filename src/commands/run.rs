@@ -14,9 +14,9 @@ use crate::solve::FrameStatus;
 use crate::stream::{FrameReference, Precision, RunMetadata, SampleWriter, WriterOptions};
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{
-    chebyshev_centre, dispersed_start, resolve_start, run_tasks, start_stream, Basis, ChainConfig,
-    ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink, Start, StepSize,
-    Task, Walk,
+    chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
+    Basis, ChainConfig, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink,
+    Start, StepSize, Task, Walk, STREAM_WIDTH,
 };
 use std::path::Path;
 
@@ -176,13 +176,11 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
     })
 }
 
-/// Per-chain sink of a run: diagnostics, the online reducers, and (when
-/// samples are stored) the chain's batches until the group is written in
-/// (frame, chain) order. Memory is bounded by one frame group.
+/// Per-chain sink of a run: diagnostics and the online reducers. Stored
+/// draws go to the writer through the ordered stream, never buffered here.
 pub struct RunSink {
     pub diag: DiagnosticsSink,
     pub reducer: Option<FrameReducer>,
-    pub batches: Option<Vec<(u64, Vec<f64>)>>,
     pub round_f32: bool,
 }
 
@@ -203,9 +201,6 @@ impl SampleSink for RunSink {
             } else {
                 r.batch(f, c, first_step, samples)?;
             }
-        }
-        if let Some(b) = &mut self.batches {
-            b.push((first_step, samples.to_vec()));
         }
         Ok(true)
     }
@@ -271,11 +266,19 @@ pub fn sample_chains(
     };
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
-    // About two tasks per thread per group: enough to balance the pool, and
-    // stored samples are buffered for one group only.
     let n_chains =
         (chains.end.min(s.chains_per_frame) - chains.start.min(s.chains_per_frame)).max(1) as usize;
-    let group = (2 * rayon::current_num_threads()).div_ceil(n_chains).max(1);
+    let threads = rayon::current_num_threads();
+    // Stored draws are streamed in a fixed interleaved order over the tasks
+    // of a group, so a storing group is a fixed STREAM_WIDTH tasks (never
+    // the thread count: the file must not depend on it). Without storage,
+    // about two tasks per thread balance the pool.
+    let store = targets.writer.is_some();
+    let group = if store {
+        (STREAM_WIDTH / n_chains).max(1)
+    } else {
+        (2 * threads).div_ceil(n_chains).max(1)
+    };
     let mut frames = Vec::with_capacity(n_frames);
     for start in (0..n_frames).step_by(group) {
         let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
@@ -319,22 +322,32 @@ pub fn sample_chains(
             })
             .collect();
         let reduction = targets.reduction.as_deref();
-        let store = targets.writer.is_some();
-        let mut outputs = run_tasks(&tasks, s.seed, |f, _| RunSink {
+        let make_sink = |f, _| RunSink {
             diag: DiagnosticsSink::new(m),
             reducer: reduction.and_then(|r| r.sink(f)),
-            batches: store.then(Vec::new),
             round_f32: targets.precision == Precision::F32,
-        });
-        outputs.sort_by_key(|o| (o.frame_idx, o.chain_idx));
-        for o in &outputs {
-            if let (Some(red), Some(r)) = (targets.reduction.as_deref_mut(), &o.sink.reducer) {
-                red.add(r);
-            }
-            if let (Some(w), Some(b)) = (targets.writer.as_deref_mut(), &o.sink.batches) {
-                for (first, rows) in b {
-                    w.write_batch(o.frame_idx, o.chain_idx, *first, rows)?;
+        };
+        let outputs = match targets.writer.as_deref_mut() {
+            // Tasks are in (frame, chain) order; a frame with more than
+            // STREAM_WIDTH chains is streamed in consecutive blocks of them.
+            Some(w) => {
+                let mut outs = Vec::with_capacity(tasks.len());
+                for block in tasks.chunks(STREAM_WIDTH) {
+                    outs.extend(run_tasks_ordered(
+                        block,
+                        s.seed,
+                        threads,
+                        &make_sink,
+                        |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
+                    )?);
                 }
+                outs
+            }
+            None => run_tasks(&tasks, s.seed, &make_sink),
+        };
+        if let Some(red) = targets.reduction.as_deref_mut() {
+            for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
+                red.add(r);
             }
         }
         // Per-frame diagnostics (R-hat, ESS) in parallel over the group's frames.

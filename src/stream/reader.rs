@@ -237,15 +237,32 @@ impl SampleReader {
     }
 
     /// All batches of one frame, sorted by (chain, first_step). Reads only
-    /// the chunks that the index lists for this frame.
+    /// the chunks that the index lists for this frame. Holds the whole frame
+    /// in memory; [`Self::for_each_frame_batch`] holds one chunk.
     pub fn frame_batches(&self, frame_idx: usize) -> anyhow::Result<Vec<Batch>> {
+        let mut out = Vec::new();
+        self.for_each_frame_batch(frame_idx, |b| {
+            out.push(b);
+            Ok(())
+        })?;
+        out.sort_by_key(|b| (b.chain_idx, b.first_step));
+        Ok(out)
+    }
+
+    /// Calls `f` with each batch of one frame in file order (a chain's
+    /// batches in step order, chains interleaved as the run streamed them),
+    /// decompressing one chunk at a time.
+    pub fn for_each_frame_batch(
+        &self,
+        frame_idx: usize,
+        mut f: impl FnMut(Batch) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
         let (Some(channel), Some(chunks)) =
             (self.samples_channel, self.frame_chunks.get(&frame_idx))
         else {
-            return Ok(Vec::new());
+            return Ok(());
         };
         let n_cols = self.meta.actuator_names.len();
-        let mut out = Vec::new();
         for &c in chunks {
             self.for_each_message(c, channel, Some(frame_idx as u64), |data| {
                 let batch = decode_samples(data)?;
@@ -255,13 +272,11 @@ impl SampleReader {
                     batch.frame_idx,
                     batch.n_cols
                 );
-                out.push(batch);
-                Ok(())
+                f(batch)
             })
             .with_context(|| format!("reading {} frame {frame_idx}", self.path.display()))?;
         }
-        out.sort_by_key(|b| (b.chain_idx, b.first_step));
-        Ok(out)
+        Ok(())
     }
 
     /// Calls `f` with the data of each message of `channel` (and `log_time`,

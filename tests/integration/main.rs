@@ -10,6 +10,7 @@ mod constrained;
 mod exporter;
 mod fixtures;
 mod joint_load;
+mod memory;
 mod reduce;
 mod reliability;
 mod run_reduce;
