@@ -278,7 +278,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
             }
             let (frames, muscles) = run_frames_of(&files)?;
+            // The folder is replaced whole, so it must not hold an input.
+            let out_abs = std::fs::canonicalize(&out).ok();
+            if let Some(f) = files.iter().find(|f| {
+                let f = std::fs::canonicalize(f).unwrap_or_else(|_| f.to_path_buf());
+                out_abs.as_ref().is_some_and(|o| f.starts_with(o))
+            }) {
+                anyhow::bail!(
+                    "--out {} holds the input {}; reduce into another folder",
+                    out.display(),
+                    f.display()
+                );
+            }
             let _lock = musclespace::output::OutputLock::acquire(&out)?;
+            // What identifies "the same reduction" for the folder's run.json.
+            let what = format!(
+                "reduce {files:?} measured={:?} trajectories={trajectories:?}",
+                m.as_ref().map(|m| (&m.path, m.unit, &m.joint, &m.label))
+            );
+            musclespace::output::claim_output(&out, "reduce", &what, None, cli.force)?;
             write_tables_with(
                 &tables,
                 &out,
@@ -296,6 +314,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             );
             // An incomplete file or frames short of their draws: partial (exit 4).
             let partial = !notes.is_empty();
+            musclespace::output::finish_output(&out, "reduce", &what, None, !partial)?;
             Ok(if partial {
                 ExitCode::from(4)
             } else {
@@ -449,7 +468,7 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                         )
                     }
                     shard::ShardState::Running(o) | shard::ShardState::Interrupted(o) => o.clone(),
-                    shard::ShardState::Failed(e) => e.clone(),
+                    shard::ShardState::Failed(e) | shard::ShardState::Damaged(e) => e.clone(),
                     shard::ShardState::Missing => String::new(),
                 };
                 println!(
@@ -473,8 +492,13 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                     }
                 }
             }
-            // Failed shards make the status a partial result (exit 4), for scripts.
-            let failed = st.iter().any(|s| matches!(s, shard::ShardState::Failed(_)));
+            // Failed or damaged shards make the status a partial result (exit 4), for scripts.
+            let failed = st.iter().any(|s| {
+                matches!(
+                    s,
+                    shard::ShardState::Failed(_) | shard::ShardState::Damaged(_)
+                )
+            });
             Ok(if failed {
                 ExitCode::from(4)
             } else {

@@ -90,25 +90,51 @@ pub fn merge(dir: &Path) -> Result<MergeOutcome> {
             not_done.join(", ")
         );
     }
-    let l = Layout::new(dir);
-    let res = l.results();
+    // Written into a staging folder and swapped in whole: a merge stopped
+    // part-way (a full disk) leaves the previous results, never a mix.
+    let res = Layout::new(dir).results();
+    let stage = res.with_file_name(format!(".results.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&stage);
+    let written = write_results(&m, dir, &st, &stage);
+    let (runs, summary_csv) = match written {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&stage);
+            return Err(e);
+        }
+    };
+    let old = res.with_file_name(format!(".results.old-{}", std::process::id()));
+    if res.exists() {
+        std::fs::rename(&res, &old)
+            .with_context(|| format!("moving the previous {} aside", res.display()))?;
+    }
+    std::fs::rename(&stage, &res)
+        .with_context(|| format!("renaming {} to {}", stage.display(), res.display()))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(MergeOutcome { runs, summary_csv })
+}
+
+type MergedRuns = (Vec<(String, Tables)>, String);
+
+/// Every run's tables and the campaign summaries, into `res`.
+fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Result<MergedRuns> {
     let mut runs = Vec::new();
     for (i, r) in m.runs.iter().enumerate() {
-        let tables = merge_run(&m, dir, i)?.finish();
+        let tables = merge_run(m, dir, i)?.finish();
         let out = res.join(&r.entry.id);
         crate::commands::reduce::write_tables(&tables, &out)?;
         write_atomic(&out.join("config.toml"), r.entry.config_toml.as_bytes())?;
         runs.push((r.entry.id.clone(), tables));
     }
-    let summary_csv = summary_csv(&m, &st);
+    let summary_csv = summary_csv(m, st);
     write_atomic(&res.join("summary.csv"), summary_csv.as_bytes())?;
-    crate::output::write_json(&res.join("summary.json"), &summary_json(&m, &st, dir))?;
-    write_atomic(&res.join("runs.csv"), runs_csv(&m).as_bytes())?;
+    crate::output::write_json(&res.join("summary.json"), &summary_json(m, st, dir))?;
+    write_atomic(&res.join("runs.csv"), runs_csv(m).as_bytes())?;
     write_atomic(
         &res.join("convergence.csv"),
-        convergence_csv(&m, &runs).as_bytes(),
+        convergence_csv(m, &runs).as_bytes(),
     )?;
-    Ok(MergeOutcome { runs, summary_csv })
+    Ok((runs, summary_csv))
 }
 
 fn csv_field(s: &str) -> String {

@@ -36,6 +36,92 @@ pub struct ShardRecord {
     pub core_s: f64,
     pub frames_sampled: usize,
     pub frames_skipped: usize,
+    /// `output::config_hash` of the run config the shard sampled; a shard
+    /// of another config (the campaign was re-planned) is not done.
+    #[serde(default)]
+    pub config_hash: String,
+    /// Size and CRC-32 of every file the shard wrote (in `DONE` only):
+    /// a damaged or truncated file makes the shard not done.
+    #[serde(default)]
+    pub files: std::collections::BTreeMap<String, FileCheck>,
+}
+
+/// What `DONE` records of one file of a shard.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileCheck {
+    pub bytes: u64,
+    /// CRC-32 as 8 hex digits; absent for `samples.mcap`, whose chunks
+    /// carry their own CRCs (a full pass over a large file would make
+    /// `campaign status` slow).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crc32: Option<String>,
+}
+
+/// Files of a shard folder checked by size only.
+const SIZE_ONLY: &[&str] = &["samples.mcap"];
+
+fn file_check(path: &Path, name: &str) -> Result<FileCheck> {
+    if SIZE_ONLY.contains(&name) {
+        let bytes = std::fs::metadata(path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .len();
+        return Ok(FileCheck { bytes, crc32: None });
+    }
+    let data = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(FileCheck {
+        bytes: data.len() as u64,
+        crc32: Some(format!("{:08x}", crc32fast::hash(&data))),
+    })
+}
+
+/// Checks of every file in a finished shard folder.
+fn file_checks(dir: &Path) -> Result<std::collections::BTreeMap<String, FileCheck>> {
+    let mut out = std::collections::BTreeMap::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let e = e?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name == "DONE" || !e.file_type()?.is_file() {
+            continue;
+        }
+        out.insert(name.clone(), file_check(&e.path(), &name)?);
+    }
+    Ok(out)
+}
+
+/// Why a `DONE` record does not describe the shard folder, if it does not.
+fn verify_done(rec: &ShardRecord, shard_dir: &Path, config_hash: &str) -> Option<String> {
+    if rec.files.is_empty() || rec.config_hash.is_empty() {
+        return Some("DONE has no file checks (an older version wrote it)".into());
+    }
+    if rec.config_hash != config_hash {
+        return Some(format!(
+            "DONE is for config {} but the campaign's run config is {config_hash} (re-planned)",
+            rec.config_hash
+        ));
+    }
+    for (name, want) in &rec.files {
+        let path = shard_dir.join(name);
+        match file_check(&path, name) {
+            Ok(have) if have == *want => {}
+            Ok(have) => {
+                return Some(format!(
+                    "{} is damaged: {} bytes{}, DONE recorded {} bytes{}",
+                    path.display(),
+                    have.bytes,
+                    have.crc32
+                        .map(|c| format!(" crc32 {c}"))
+                        .unwrap_or_default(),
+                    want.bytes,
+                    want.crc32
+                        .as_ref()
+                        .map(|c| format!(" crc32 {c}"))
+                        .unwrap_or_default()
+                ))
+            }
+            Err(e) => return Some(format!("{e:#}")),
+        }
+    }
+    None
 }
 
 /// What `run_shard` did.
@@ -94,9 +180,11 @@ pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOu
         );
     };
     let l = Layout::new(dir);
-    if l.done_marker(k).exists() {
+    if shard_state(&m, &l, k).is_done() {
         return Ok(ShardOutcome::AlreadyDone);
     }
+    // A DONE that does not match its folder (damaged, another config) goes too.
+    let _ = std::fs::remove_file(l.done_marker(k));
     remove_leftovers(&l, k)?;
     let tmp = l.shards_dir().join(format!(
         "{}{}-{}",
@@ -118,6 +206,10 @@ pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOu
         }
         std::fs::rename(&tmp, &fin)
             .with_context(|| format!("renaming {} to {}", tmp.display(), fin.display()))?;
+        let rec = ShardRecord {
+            files: file_checks(&fin)?,
+            ..rec
+        };
         let mut json = serde_json::to_string_pretty(&rec)?;
         json.push('\n');
         write_atomic(&l.done_marker(k), json.as_bytes())?;
@@ -247,6 +339,8 @@ fn compute(
         core_s: process_cpu_s() - cpu0,
         frames_sampled: out.frames.len() - skipped,
         frames_skipped: skipped,
+        config_hash: crate::output::config_hash(&run.entry.config_toml),
+        files: Default::default(),
     };
     let mut json = serde_json::to_string_pretty(&rec)?;
     json.push('\n');
@@ -263,6 +357,9 @@ pub enum ShardState {
     /// Left by a process that is gone (killed or preempted): redone on the next run.
     Interrupted(String),
     Failed(String),
+    /// `DONE` exists but does not match the folder (a truncated or changed
+    /// file, another config): redone on the next run.
+    Damaged(String),
     Missing,
 }
 
@@ -273,6 +370,7 @@ impl ShardState {
             ShardState::Running(_) => "running",
             ShardState::Interrupted(_) => "interrupted",
             ShardState::Failed(_) => "failed",
+            ShardState::Damaged(_) => "damaged",
             ShardState::Missing => "missing",
         }
     }
@@ -296,12 +394,27 @@ impl PartialEq for ShardRecord {
     }
 }
 
-/// The state of shard `k` from the files in `dir`.
-pub fn shard_state(l: &Layout, k: usize) -> ShardState {
+/// The state of shard `k` from the files in `dir`. A `DONE` marker counts
+/// only when it parses, names the campaign's run config and every file it
+/// lists has its recorded size (and CRC); otherwise the shard is damaged.
+pub fn shard_state(m: &Manifest, l: &Layout, k: usize) -> ShardState {
     if let Ok(text) = std::fs::read_to_string(l.done_marker(k)) {
-        if let Ok(rec) = serde_json::from_str::<ShardRecord>(&text) {
-            return ShardState::Done(Box::new(rec));
-        }
+        let why = match serde_json::from_str::<ShardRecord>(&text) {
+            Ok(rec) => {
+                let hash = m
+                    .shards
+                    .get(k)
+                    .and_then(|sh| m.runs.get(sh.run))
+                    .map(|r| crate::output::config_hash(&r.entry.config_toml))
+                    .unwrap_or_default();
+                match verify_done(&rec, &l.shard(k), &hash) {
+                    None => return ShardState::Done(Box::new(rec)),
+                    Some(why) => why,
+                }
+            }
+            Err(e) => format!("{} is not a valid record: {e}", l.done_marker(k).display()),
+        };
+        return ShardState::Damaged(why);
     }
     let me = host();
     for t in tmp_dirs(l, k) {
@@ -336,5 +449,5 @@ pub fn shard_state(l: &Layout, k: usize) -> ShardState {
 /// States of every shard of the manifest.
 pub fn states(m: &Manifest, dir: &Path) -> Vec<ShardState> {
     let l = Layout::new(dir);
-    (0..m.shards.len()).map(|k| shard_state(&l, k)).collect()
+    (0..m.shards.len()).map(|k| shard_state(m, &l, k)).collect()
 }

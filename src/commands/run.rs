@@ -662,7 +662,7 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
     } else {
         None
     };
-    let out = sample(
+    let sampled = sample(
         lc,
         solved,
         progress,
@@ -671,10 +671,20 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
             writer: writer.as_mut(),
             precision,
         },
-    )?;
-    if let Some(w) = writer {
-        w.finish()?;
-    }
+    )
+    .and_then(|out| {
+        writer.map_or(Ok(()), |w| w.finish())?;
+        Ok(out)
+    });
+    // A failed run (a full disk, most often) does not leave its incomplete
+    // sample file behind; a killed one does, for `reduce` to recover.
+    let out = sampled.map_err(|e| {
+        let partial = crate::stream::partial_path(&dir.join("samples.mcap"));
+        match std::fs::remove_file(&partial) {
+            Ok(()) => e.context(format!("removed the incomplete {}", partial.display())),
+            Err(_) => e,
+        }
+    })?;
     write_atomic(
         &dir.join("diagnostics.csv"),
         diagnostics_csv(&out).as_bytes(),

@@ -25,7 +25,7 @@ mod writer;
 use std::collections::BTreeMap;
 
 pub use reader::SampleReader;
-pub use writer::{Compression, SampleWriter, WriterOptions};
+pub use writer::{partial_path, Compression, SampleWriter, WriterOptions};
 
 /// Version of the file layout described in `docs/mcap.md`. Bump it on any
 /// change a v1 reader would misread; readers refuse newer versions.

@@ -219,7 +219,10 @@ fn injected_failure_blocks_merge_and_only_that_shard_is_retried() {
         "merge ran despite a failed shard"
     );
     let l = Layout::new(&dir);
-    assert!(matches!(shard_state(&l, 2), ShardState::Failed(_)));
+    assert!(matches!(
+        shard_state(&Manifest::load(&dir).unwrap(), &l, 2),
+        ShardState::Failed(_)
+    ));
     let merge = bin()
         .args(["campaign", "merge"])
         .arg(&dir)
@@ -297,17 +300,26 @@ fn shard_killed_mid_write_is_not_done_and_is_redone() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(matches!(shard_state(&l, 1), ShardState::Running(_)));
+    assert!(matches!(
+        shard_state(&Manifest::load(&dir).unwrap(), &l, 1),
+        ShardState::Running(_)
+    ));
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(tmp_dir.join("state.json").exists());
-    assert!(matches!(shard_state(&l, 1), ShardState::Interrupted(_)));
+    assert!(matches!(
+        shard_state(&Manifest::load(&dir).unwrap(), &l, 1),
+        ShardState::Interrupted(_)
+    ));
     assert!(!l.done_marker(1).exists());
 
     // Simulated: shard 3 renamed but killed before its DONE marker.
     std::fs::create_dir_all(l.shard(3)).unwrap();
     std::fs::write(l.shard(3).join("state.json"), "{ truncated").unwrap();
-    assert!(matches!(shard_state(&l, 3), ShardState::Interrupted(_)));
+    assert!(matches!(
+        shard_state(&Manifest::load(&dir).unwrap(), &l, 3),
+        ShardState::Interrupted(_)
+    ));
     assert!(musclespace::campaign::merge::merge(&dir).is_err());
 
     let o = run_all(&dir, ProgressMode::None, true).unwrap();
@@ -317,6 +329,88 @@ fn shard_killed_mid_write_is_not_done_and_is_redone() {
     );
     assert!(!tmp_dir.exists(), "leftover temporary folder");
     assert_same_tree(&dir.join("results"), &reference.join("results"));
+}
+
+/// A done shard whose `state.json` was cut, or whose `DONE` names another
+/// config, is "damaged": `campaign status` exits 4, merge refuses, and the
+/// next `campaign run` redoes exactly that shard, giving the same results.
+#[test]
+fn damaged_done_shards_are_not_done_and_are_redone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let dir = t.join("c");
+    small_campaign(t, &dir);
+    run_all(&dir, ProgressMode::None, true).unwrap();
+    let reference = tree(&dir.join("results"));
+    let l = Layout::new(&dir);
+    let m = Manifest::load(&dir).unwrap();
+    // Cut state.json to half (as a full disk or a bad copy would).
+    let state = l.shard(1).join("state.json");
+    let full = std::fs::read(&state).unwrap();
+    std::fs::write(&state, &full[..full.len() / 2]).unwrap();
+    let st = shard_state(&m, &l, 1);
+    assert!(
+        matches!(&st, ShardState::Damaged(why) if why.contains("state.json")),
+        "{st:?}"
+    );
+    // DONE of another config (the campaign was re-planned under it).
+    let done = std::fs::read_to_string(l.done_marker(2)).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&done).unwrap();
+    v["config_hash"] = "fnv1a64:0000000000000000".into();
+    std::fs::write(l.done_marker(2), v.to_string()).unwrap();
+    assert!(matches!(shard_state(&m, &l, 2), ShardState::Damaged(w) if w.contains("re-planned")));
+    let status = bin()
+        .args(["campaign", "status"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(status.status.code(), Some(4));
+    let text = String::from_utf8_lossy(&status.stdout).to_string();
+    assert!(text.contains("2 damaged"), "{text}");
+    assert!(musclespace::campaign::merge::merge(&dir).is_err());
+    let o = run_all(&dir, ProgressMode::None, true).unwrap();
+    assert_eq!(o.ran.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
+    assert_eq!(tree(&dir.join("results")).len(), reference.len());
+    assert_same_tree(&dir.join("results"), &{
+        let p = t.join("ref_results");
+        for (name, bytes) in &reference {
+            let f = p.join(name);
+            std::fs::create_dir_all(f.parent().unwrap()).unwrap();
+            std::fs::write(f, bytes).unwrap();
+        }
+        p
+    });
+}
+
+/// `campaign merge` on a full disk fails without leaving a mix: the
+/// previous results stay as they were and no staging folder remains; with
+/// space again the merge gives the same results. Needs a tmpfs mount
+/// (skipped, saying so, where the test cannot mount one).
+#[test]
+fn merge_on_a_full_disk_keeps_the_previous_results_whole() {
+    let Some(fs) = crate::disk::Tmpfs::mount(16 << 20) else {
+        return;
+    };
+    let dir = fs.path().join("c");
+    small_campaign(fs.path(), &dir);
+    run_all(&dir, ProgressMode::None, true).unwrap();
+    let before = tree(&dir.join("results"));
+    fs.fill_leaving(8 << 10);
+    let err = musclespace::campaign::merge::merge(&dir)
+        .err()
+        .expect("merge on a full disk failed");
+    let msg = format!("{err:#}");
+    assert!(msg.contains("No space left"), "{msg}");
+    assert_eq!(tree(&dir.join("results")), before, "results changed");
+    let leftovers: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".results"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    fs.unfill();
+    musclespace::campaign::merge::merge(&dir).unwrap();
+    assert_eq!(tree(&dir.join("results")), before);
 }
 
 /// Whether a Slurm cluster is reachable; `None` with the reason otherwise.
@@ -459,7 +553,7 @@ fn slurm_array_campaign_with_a_fault_equals_single_process() {
     let l = Layout::new(&dir);
     let m = Manifest::load(&dir).unwrap();
     for k in 0..m.shards.len() {
-        let st = shard_state(&l, k);
+        let st = shard_state(&m, &l, k);
         assert_eq!(
             st.name(),
             if k == 3 { "failed" } else { "done" },

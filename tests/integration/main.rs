@@ -7,6 +7,7 @@ mod cli;
 mod closed_form;
 mod configs;
 mod constrained;
+mod disk;
 mod exporter;
 mod fixtures;
 mod joint_load;

@@ -573,3 +573,117 @@ fn a_run_owns_its_output_folder() {
         "precious"
     );
 }
+
+/// `reduce` into a full file system fails with the OS's message, leaves no
+/// temporary file behind and its `run.json` says partial; with space again
+/// the same command completes. Needs a tmpfs (skipped where it cannot mount).
+#[test]
+fn reduce_on_a_full_disk_leaves_no_temporary_files() {
+    let Some(fs) = crate::disk::Tmpfs::mount(8 << 20) else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.8\n[sampling]\nseed = 1\nsamples_per_frame = 2000\n",
+    )
+    .unwrap();
+    let run = bin()
+        .args(["run", "--progress", "none", "--out"])
+        .arg(tmp.path().join("o"))
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let out = fs.path().join("r");
+    let reduce = || {
+        bin()
+            .args(["reduce", "--progress", "none"])
+            .arg(tmp.path().join("o/samples.mcap"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    fs.fill_leaving(24 << 10);
+    let r = reduce();
+    let err = String::from_utf8_lossy(&r.stderr).to_string();
+    assert!(!r.status.success());
+    assert!(err.contains("No space left"), "{err}");
+    let mut left = Vec::new();
+    for e in walk(&out) {
+        let name = e.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with('.') && name != ".musclespace.lock" || name.ends_with(".partial") {
+            left.push(name);
+        }
+    }
+    assert!(left.is_empty(), "temporary files left: {left:?}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(m["status"], "partial");
+    fs.unfill();
+    let r = reduce();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(out.join("reduced").exists() || out.join("manifest.json").exists());
+}
+
+fn walk(d: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(d).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            v.extend(walk(&p));
+        }
+        v.push(p);
+    }
+    v
+}
+
+/// The disk fills (another process) while `run` writes its samples: the run
+/// fails naming the cause, removes its incomplete `samples.mcap.partial`
+/// (the space is given back), and its `run.json` says partial.
+#[test]
+fn run_on_a_disk_that_fills_removes_its_partial_sample_file() {
+    let Some(fs) = crate::disk::Tmpfs::mount(96 << 20) else {
+        return;
+    };
+    let cfg = fs.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 150000\n",
+    )
+    .unwrap();
+    let out = fs.path().join("o");
+    let child = bin()
+        .args(["run", "--progress", "none", "--threads", "1", "--out"])
+        .arg(&out)
+        .arg(&cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = out.join("samples.mcap.partial");
+    for _ in 0..3000 {
+        if partial.exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert!(partial.exists(), "the run never started writing");
+    fs.fill_leaving(64 << 10);
+    let r = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&r.stderr).to_string();
+    assert!(!r.status.success(), "the run did not notice the full disk");
+    assert!(err.contains("No space left"), "{err}");
+    assert!(err.contains("removed the incomplete"), "{err}");
+    assert!(!partial.exists(), "the .partial file is still there");
+    assert!(!out.join("samples.mcap").exists());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(m["status"], "partial");
+}
