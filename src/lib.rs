@@ -3,15 +3,19 @@
 //! input readers, solver glue, outputs); the samplers live in
 //! `musclespace-samplers`.
 
+#![deny(dead_code)]
+
 pub mod campaign;
 pub mod commands;
 pub mod config;
 pub mod error;
 pub mod example;
+pub mod exit;
 pub mod inputs;
 pub mod joint_load;
 pub mod load;
 pub mod output;
+pub mod pipeline;
 pub mod plot;
 pub mod problem;
 pub mod progress;

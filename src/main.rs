@@ -4,11 +4,13 @@
 //! frames infeasible or in numerical trouble; their status is in the summary),
 //! 1 anything else.
 
+#![deny(dead_code)]
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use musclespace::commands::solve;
-use musclespace::config::{ConfigError, LoadedConfig, TEMPLATE};
-use musclespace::error::InputError;
+use musclespace::config::{LoadedConfig, TEMPLATE};
+use musclespace::exit::Exit;
 use musclespace::progress::ProgressMode;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -172,25 +174,14 @@ fn main() -> ExitCode {
             .build_global()
         {
             eprintln!("error: cannot set {n} threads: {e}");
-            return ExitCode::from(1);
+            return Exit::Other.into();
         }
     }
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = if e.downcast_ref::<ConfigError>().is_some()
-                || matches!(
-                    e.downcast_ref::<InputError>(),
-                    Some(InputError::BadPattern(_))
-                ) {
-                2
-            } else if e.downcast_ref::<InputError>().is_some() {
-                3
-            } else {
-                1
-            };
-            ExitCode::from(code)
+            Exit::of_error(&e).into()
         }
     }
 }
@@ -206,7 +197,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             action: ConfigAction::Template,
         } => {
             print!("{TEMPLATE}");
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         Command::Config {
             action: ConfigAction::Check { config, out },
@@ -235,7 +226,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 println!("{line}");
             }
             musclespace::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         Command::Solve { config, out } => {
             let lc = LoadedConfig::load(&config)?;
@@ -315,11 +306,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             // An incomplete file or frames short of their draws: partial (exit 4).
             let partial = !notes.is_empty();
             musclespace::output::finish_output(&out, "reduce", &what, None, !partial)?;
-            Ok(if partial {
-                ExitCode::from(4)
-            } else {
-                ExitCode::SUCCESS
-            })
+            Ok(Exit::partial_unless(!partial).into())
         }
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {
@@ -334,7 +321,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     r.frames_sampled, r.frames_skipped, r.wall_s, r.core_s
                 ),
             }
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         Command::Example { out } => run_and_write(
             &example_config()?,
@@ -391,7 +378,7 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                     e.calibration_steps
                 );
             }
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         CampaignAction::Run { dir, no_merge } => {
             let o = run_all(&dir, progress, !no_merge)?;
@@ -413,9 +400,9 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                 }
             );
             Ok(if o.failed.is_empty() {
-                ExitCode::SUCCESS
+                Exit::Success.into()
             } else {
-                ExitCode::from(1)
+                Exit::Other.into()
             })
         }
         CampaignAction::Submit {
@@ -442,7 +429,7 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                 ),
                 None => println!("every shard is done; submitted merge job {}", s.merge_job),
             }
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         CampaignAction::Merge { dir } => {
             let o = merge::merge(&dir)?;
@@ -451,7 +438,7 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                 o.runs.len(),
                 dir.join("results").display()
             );
-            Ok(ExitCode::SUCCESS)
+            Ok(Exit::Success.into())
         }
         CampaignAction::Status { dir } => {
             let m = plan::Manifest::load(&dir)?;
@@ -499,11 +486,7 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
                     shard::ShardState::Failed(_) | shard::ShardState::Damaged(_)
                 )
             });
-            Ok(if failed {
-                ExitCode::from(4)
-            } else {
-                ExitCode::SUCCESS
-            })
+            Ok(Exit::partial_unless(!failed).into())
         }
     }
 }
@@ -590,11 +573,7 @@ fn run_and_write(
     }
     println!("{}", musclespace::commands::run::convergence_line(&outcome));
     musclespace::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
-    Ok(if skipped == 0 && !drifted {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(4)
-    })
+    Ok(Exit::partial_unless(skipped == 0 && !drifted).into())
 }
 
 /// The plan of a run of `lc` with `threads` (None: the global pool's).
@@ -646,9 +625,5 @@ fn solve_and_write(
         bad,
         out.display()
     );
-    Ok(if bad == 0 {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(4)
-    })
+    Ok(Exit::partial_unless(bad == 0).into())
 }

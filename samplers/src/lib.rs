@@ -12,6 +12,8 @@
 //! `lo ≤ x ≤ hi` exactly and `‖A x − b‖∞ ≤ 1e-9 · max(1, ‖b‖∞)`; the draws of
 //! a (seed, frame, chain) do not depend on threads or sharding.
 
+#![deny(dead_code)]
+
 pub mod basis;
 pub mod chain;
 pub mod diagnostics;

@@ -143,19 +143,6 @@ pub fn contexts(
     Ok((ctx, met_joint))
 }
 
-pub fn new_reduction(
-    out: &SolveOutcome,
-    lc: &LoadedConfig,
-    sampled: &[usize],
-    n_chains: usize,
-) -> Result<Reduction> {
-    let (ctx, met_joint) = contexts(out, lc, sampled)?;
-    Ok(Reduction::new(
-        reduce_config(&lc.config.reduce, met_joint, n_chains),
-        ctx,
-    )?)
-}
-
 /// Writes the tables, plots and manifest of a finished reduction into `dir`.
 pub fn write_tables(t: &Tables, dir: &Path) -> Result<()> {
     write_tables_with(t, dir, None, &[])

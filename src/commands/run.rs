@@ -30,8 +30,40 @@ pub enum FrameRun {
         rank: usize,
         condition: f64,
     },
-    /// Not sampled: the reason (infeasible, no interior, ...).
-    Skipped(String),
+    /// Not sampled, and why.
+    Skipped(SkipReason),
+}
+
+/// Why a frame was not sampled. Displayed in `diagnostics.csv` and the
+/// run's frame lines.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SkipReason {
+    /// J_act is not optimal (its status name).
+    NotOptimal(String),
+    /// The frame's polytope is malformed.
+    BadPolytope(String),
+    /// No null-space basis.
+    Basis(String),
+    /// The polytope has no interior (a point, or empty at the tolerance).
+    NoInterior(String),
+    /// No feasible start point (for one chain, or for all).
+    Start { chain: Option<u64>, why: String },
+}
+
+impl std::fmt::Display for SkipReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SkipReason::NotOptimal(s) => write!(f, "not sampled: J_act is {s}"),
+            SkipReason::BadPolytope(e) => write!(f, "bad polytope: {e}"),
+            SkipReason::Basis(e) => write!(f, "null-space basis: {e}"),
+            SkipReason::NoInterior(e) => write!(f, "no interior: {e}"),
+            SkipReason::Start {
+                chain: Some(c),
+                why,
+            } => write!(f, "start point of chain {c}: {why}"),
+            SkipReason::Start { chain: None, why } => write!(f, "start point: {why}"),
+        }
+    }
 }
 
 pub struct RunOutcome {
@@ -116,12 +148,15 @@ pub fn solve_positions(
 }
 
 /// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
-pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Prepared, String> {
+pub fn prepare(
+    solved: &SolveOutcome,
+    s: &SamplingConfig,
+    k: usize,
+) -> Result<Prepared, SkipReason> {
     let sol = &solved.solutions[k];
     if sol.status != FrameStatus::Optimal {
-        return Err(format!(
-            "not sampled: J_act is {}",
-            solve::status_name(&sol.status)
+        return Err(SkipReason::NotOptimal(
+            solve::status_name(&sol.status).to_string(),
         ));
     }
     let fd = solved.spec.frame(&solved.inputs, k);
@@ -135,16 +170,19 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
     };
     problem
         .validate()
-        .map_err(|e| format!("bad polytope: {e}"))?;
-    let basis = Basis::new(&problem).map_err(|e| format!("null-space basis: {e}"))?;
-    let (cheb, _r) = chebyshev_centre(&problem, &basis).map_err(|e| format!("no interior: {e}"))?;
+        .map_err(|e| SkipReason::BadPolytope(e.to_string()))?;
+    let basis = Basis::new(&problem).map_err(|e| SkipReason::Basis(e.to_string()))?;
+    let (cheb, _r) =
+        chebyshev_centre(&problem, &basis).map_err(|e| SkipReason::NoInterior(e.to_string()))?;
     let frame_idx = solved.spec.frames[k] as u64;
     if s.start == StartKind::Dispersed {
         let starts = (0..s.chains_per_frame as u64)
             .map(|c| {
                 let mut rng = start_stream(s.seed, frame_idx, c);
-                dispersed_start(&problem, &basis, &cheb, &mut rng)
-                    .map_err(|e| format!("start point of chain {c}: {e}"))
+                dispersed_start(&problem, &basis, &cheb, &mut rng).map_err(|e| SkipReason::Start {
+                    chain: Some(c),
+                    why: e.to_string(),
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
         return Ok(Prepared {
@@ -166,8 +204,10 @@ pub fn prepare(solved: &SolveOutcome, s: &SamplingConfig, k: usize) -> Result<Pr
             nudge: s.start_nudge,
         },
     };
-    let start =
-        resolve_start(&problem, &basis, &cheb, &start).map_err(|e| format!("start point: {e}"))?;
+    let start = resolve_start(&problem, &basis, &cheb, &start).map_err(|e| SkipReason::Start {
+        chain: None,
+        why: e.to_string(),
+    })?;
     Ok(Prepared {
         k,
         problem,
@@ -282,7 +322,7 @@ pub fn sample_chains(
     let mut frames = Vec::with_capacity(n_frames);
     for start in (0..n_frames).step_by(group) {
         let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
-        let prepared: Vec<Result<Prepared, String>> = {
+        let prepared: Vec<Result<Prepared, SkipReason>> = {
             use rayon::prelude::*;
             ks.par_iter().map(|&k| prepare(&solved, &s, k)).collect()
         };
@@ -501,7 +541,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 for n in &names {
                     s.push_str(&format!(
                         "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\"\n",
-                        why.replace('"', "'")
+                        why.to_string().replace('"', "'")
                     ));
                 }
             }
@@ -578,15 +618,6 @@ pub fn convergence_line(out: &RunOutcome) -> String {
             verdicts.len()
         )
     }
-}
-
-pub fn write(out: &RunOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    solve::write(&out.solved, lc, dir)?;
-    write_atomic(
-        &dir.join("diagnostics.csv"),
-        diagnostics_csv(out).as_bytes(),
-    )
 }
 
 /// FNV-1a over the problem every chain sees (names, times, A, b, bounds):

@@ -1,58 +1,13 @@
 //! `musclespace solve`: J_act, forces, residuals and LP ranges per frame.
 
 use crate::config::LoadedConfig;
-use crate::inputs::Inputs;
 use crate::output::{write_frame_table, write_json};
-use crate::problem::ProblemSpec;
-use crate::progress::{Progress, ProgressMode};
-use crate::solve::{solve_all, FrameSolution, FrameStatus, SolveOptions};
+use crate::solve::FrameStatus;
+
+pub use crate::pipeline::{options, solve, SolveOutcome};
 use anyhow::{Context, Result};
 use serde_json::json;
 use std::path::Path;
-
-pub struct SolveOutcome {
-    pub inputs: Inputs,
-    pub spec: ProblemSpec,
-    pub solutions: Vec<FrameSolution>,
-    /// J_Fj / J_Fmatch when the config has a [joint_load] table.
-    pub joint_load: Option<crate::commands::joint_load::JointLoadOutcome>,
-}
-
-impl SolveOutcome {
-    pub fn n_not_optimal(&self) -> usize {
-        self.solutions
-            .iter()
-            .filter(|s| s.status != FrameStatus::Optimal)
-            .count()
-    }
-}
-
-pub fn options(lc: &LoadedConfig) -> SolveOptions {
-    SolveOptions {
-        tolerance: lc.config.solver.tolerance,
-        max_iterations: lc.config.solver.max_iterations,
-        radius: lc.config.sampling.as_ref().and_then(|s| s.radius),
-        ranges: true,
-    }
-}
-
-pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> {
-    let (inputs, spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
-    let opts = options(lc);
-    let p = Progress::new(progress, "solve", spec.frames.len() as u64);
-    let solutions = solve_all(&spec, &inputs, &opts, &|| p.tick());
-    p.finish();
-    let mut out = SolveOutcome {
-        inputs,
-        spec,
-        solutions,
-        joint_load: None,
-    };
-    if let Some(jl) = &lc.config.joint_load {
-        out.joint_load = Some(crate::commands::joint_load::compute(&out, lc, jl, &opts)?);
-    }
-    Ok(out)
-}
 
 pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

@@ -45,7 +45,7 @@ impl Function {
                 .ok_or_else(|| format!("{tag}: element <{t}> is missing"))?;
             text.split_whitespace()
                 .map(|s| {
-                    super::osim::parse_num(s)
+                    parse_num(s)
                         .filter(|v| v.is_finite())
                         .ok_or_else(|| format!("{tag}: <{t}> value '{s}' is not a finite number"))
                 })
@@ -478,6 +478,15 @@ fn solve_dense(mut m: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
         x[i] = (b[i] - s) / m[i * n + i];
     }
     Some(x)
+}
+
+/// An OpenSim XML number (also `Inf`, `-Infinity`, ...).
+pub(crate) fn parse_num(s: &str) -> Option<f64> {
+    match s.trim() {
+        "Inf" | "inf" | "+Inf" | "Infinity" => Some(f64::INFINITY),
+        "-Inf" | "-inf" | "-Infinity" => Some(f64::NEG_INFINITY),
+        t => t.parse().ok(),
+    }
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 //! locked, motion type), the enforced CoordinateCouplerConstraints, and the
 //! body tree with each muscle's path bodies (to tell which joints it spans).
 
-use super::functions::Function;
+use super::functions::{parse_num, Function};
 use crate::error::InputError;
 use roxmltree::{Document, Node};
 use std::collections::{HashMap, HashSet};
@@ -538,12 +538,4 @@ fn child_text<'a>(n: Node<'a, 'a>, tag: &str) -> Option<&'a str> {
 
 fn child_num(n: Node, tag: &str) -> Option<f64> {
     child_text(n, tag).and_then(parse_num)
-}
-
-pub(crate) fn parse_num(s: &str) -> Option<f64> {
-    match s.trim() {
-        "Inf" | "inf" | "+Inf" | "Infinity" => Some(f64::INFINITY),
-        "-Inf" | "-inf" | "-Infinity" => Some(f64::NEG_INFINITY),
-        t => t.parse().ok(),
-    }
 }

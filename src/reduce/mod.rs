@@ -23,6 +23,7 @@ mod context;
 mod fit;
 mod frame;
 mod hist;
+mod reduction;
 mod state;
 mod summary;
 pub mod write;
@@ -34,8 +35,8 @@ pub use context::{
 pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
 pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};
 pub use hist::{FixedSum, Histogram};
+pub use reduction::Reduction;
 pub use state::STATE_SCHEMA_VERSION;
 pub use summary::{
-    CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict, Reduction,
-    Tables,
+    CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict, Tables,
 };

@@ -7,7 +7,7 @@
 
 use super::context::{FrameContext, ReduceConfig, ReduceError};
 use super::frame::{Best, FrameReducer};
-use super::summary::Reduction;
+use super::reduction::Reduction;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 

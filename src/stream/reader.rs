@@ -11,101 +11,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context};
-use mcap::records::{op, ChunkHeader, ChunkIndex, Record};
+use mcap::records::{op, ChunkIndex, Record};
 use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
 use super::format::{decode_run_metadata, decode_samples};
+use super::records::{channel_ids, chunk_records, Index, RECORD_PREFIX};
 use super::scan::scan;
 use super::writer::partial_path;
 use super::{
-    Batch, FrameReference, RunMetadata, END_METADATA_NAME, REFERENCE_TOPIC, RUN_METADATA_NAME,
-    SAMPLES_ENCODING, SAMPLES_TOPIC,
+    Batch, FrameReference, RunMetadata, StreamError, END_METADATA_NAME, RUN_METADATA_NAME,
 };
-
-/// Opcode + u64 length that precede every record body.
-pub(super) const RECORD_PREFIX: u64 = 9;
-/// Largest uncompressed chunk accepted. mcap reserves a chunk's claimed
-/// size up front, so a corrupt size must be refused before decoding; the
-/// writer caps a batch at [`super::writer::MAX_BATCH_BYTES`], well below.
-const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
-
-/// Checks a chunk header's sizes, decompresses it into a buffer of exactly
-/// the claimed size, checks its CRC, and parses its records with every
-/// record length checked against the bytes left, so a corrupt length is an
-/// error, never an allocation of what it claims.
-pub(super) fn chunk_records(
-    header: ChunkHeader,
-    data: &[u8],
-) -> anyhow::Result<Vec<Record<'static>>> {
-    ensure!(
-        header.uncompressed_size <= MAX_CHUNK_UNCOMPRESSED,
-        "chunk claims {} uncompressed bytes (limit {MAX_CHUNK_UNCOMPRESSED})",
-        header.uncompressed_size
-    );
-    ensure!(
-        header.compressed_size == data.len() as u64
-            && (!header.compression.is_empty() || header.uncompressed_size == data.len() as u64),
-        "chunk sizes disagree with its data"
-    );
-    let size = header.uncompressed_size as usize;
-    let plain: std::borrow::Cow<[u8]> = match header.compression.as_str() {
-        "" => std::borrow::Cow::Borrowed(data),
-        "zstd" => {
-            let v = zstd::bulk::decompress(data, size)
-                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
-            ensure!(
-                v.len() == size,
-                "chunk decompresses to {} bytes, its header says {size}",
-                v.len()
-            );
-            std::borrow::Cow::Owned(v)
-        }
-        "lz4" => {
-            use std::io::Read;
-            let mut v = Vec::with_capacity(size);
-            lz4::Decoder::new(data)
-                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut v))
-                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
-            ensure!(
-                v.len() == size,
-                "chunk decompresses to {} bytes or more, its header says {size}",
-                v.len()
-            );
-            std::borrow::Cow::Owned(v)
-        }
-        other => bail!("chunk compression '{other}' is not supported (zstd, lz4 or none)"),
-    };
-    // A CRC of 0 means "not computed" in MCAP.
-    if header.uncompressed_crc != 0 {
-        let crc = crc32fast::hash(&plain);
-        ensure!(
-            crc == header.uncompressed_crc,
-            "chunk CRC {crc:08x} does not match its header's {:08x}",
-            header.uncompressed_crc
-        );
-    }
-    let mut out = Vec::new();
-    let mut rest: &[u8] = &plain;
-    while !rest.is_empty() {
-        ensure!(
-            rest.len() >= RECORD_PREFIX as usize,
-            "chunk ends inside a record header"
-        );
-        let opcode = rest[0];
-        let len = u64::from_le_bytes(rest[1..9].try_into().expect("8 bytes"));
-        let body_end = (len as usize).checked_add(RECORD_PREFIX as usize);
-        let body_end = match body_end {
-            Some(e) if len <= rest.len() as u64 && e <= rest.len() => e,
-            _ => bail!(
-                "chunk record claims {len} bytes but only {} remain",
-                rest.len() - RECORD_PREFIX as usize
-            ),
-        };
-        out.push(mcap::parse_record(opcode, &rest[RECORD_PREFIX as usize..body_end])?.into_owned());
-        rest = &rest[body_end..];
-    }
-    Ok(out)
-}
 
 /// An open sample file. See [`SampleReader::open`] for which files open.
 pub struct SampleReader {
@@ -124,17 +39,6 @@ pub struct SampleReader {
     chunk_bytes_read: AtomicU64,
 }
 
-/// What either index source yields.
-pub(super) struct Index {
-    pub(super) meta: RunMetadata,
-    pub(super) ended: bool,
-    pub(super) chunks: Vec<ChunkIndex>,
-    pub(super) samples_channel: Option<u16>,
-    pub(super) reference_channel: Option<u16>,
-    pub(super) frame_chunks: BTreeMap<usize, Vec<usize>>,
-    pub(super) reference_chunks: Vec<usize>,
-}
-
 impl SampleReader {
     /// Opens `path`, or `<path>.partial` when `path` does not exist.
     ///
@@ -145,20 +49,23 @@ impl SampleReader {
     /// recovered, and the rest ignored ([`Self::recovery_note`] says where
     /// it stopped). Files that are not musclespace sample files, or lack the
     /// run metadata record, are errors naming the file.
-    pub fn open(path: &Path) -> anyhow::Result<Self> {
+    pub fn open(path: &Path) -> Result<Self, StreamError> {
         let path = if path.exists() {
             path.to_path_buf()
         } else {
             let partial = partial_path(path);
-            ensure!(
-                partial.exists(),
-                "{}: no such file (nor {})",
-                path.display(),
-                partial.display()
-            );
+            if !partial.exists() {
+                return Err(StreamError(anyhow::anyhow!(
+                    "{}: no such file (nor {})",
+                    path.display(),
+                    partial.display()
+                )));
+            }
             partial
         };
-        Self::open_exact(&path).with_context(|| format!("reading {}", path.display()))
+        Self::open_exact(&path)
+            .with_context(|| format!("reading {}", path.display()))
+            .map_err(StreamError)
     }
 
     fn open_exact(path: &Path) -> anyhow::Result<Self> {
@@ -217,7 +124,7 @@ impl SampleReader {
     }
 
     /// All references in file order (reads only the reference chunks).
-    pub fn references(&self) -> anyhow::Result<Vec<FrameReference>> {
+    pub fn references(&self) -> Result<Vec<FrameReference>, StreamError> {
         let Some(channel) = self.reference_channel else {
             return Ok(Vec::new());
         };
@@ -226,7 +133,9 @@ impl SampleReader {
             self.for_each_message(c, channel, None, |data| {
                 out.push(serde_json::from_slice(data).context("parsing a /reference message")?);
                 Ok(())
-            })?;
+            })
+            .with_context(|| format!("reading {} references", self.path.display()))
+            .map_err(StreamError)?;
         }
         Ok(out)
     }
@@ -239,7 +148,7 @@ impl SampleReader {
     /// All batches of one frame, sorted by (chain, first_step). Reads only
     /// the chunks that the index lists for this frame. Holds the whole frame
     /// in memory; [`Self::for_each_frame_batch`] holds one chunk.
-    pub fn frame_batches(&self, frame_idx: usize) -> anyhow::Result<Vec<Batch>> {
+    pub fn frame_batches(&self, frame_idx: usize) -> Result<Vec<Batch>, StreamError> {
         let mut out = Vec::new();
         self.for_each_frame_batch(frame_idx, |b| {
             out.push(b);
@@ -256,7 +165,7 @@ impl SampleReader {
         &self,
         frame_idx: usize,
         mut f: impl FnMut(Batch) -> anyhow::Result<()>,
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), StreamError> {
         let (Some(channel), Some(chunks)) =
             (self.samples_channel, self.frame_chunks.get(&frame_idx))
         else {
@@ -274,7 +183,8 @@ impl SampleReader {
                 );
                 f(batch)
             })
-            .with_context(|| format!("reading {} frame {frame_idx}", self.path.display()))?;
+            .with_context(|| format!("reading {} frame {frame_idx}", self.path.display()))
+            .map_err(StreamError)?;
         }
         Ok(())
     }
@@ -359,24 +269,6 @@ fn read_record(file: &mut File, file_len: u64, offset: u64, opcode: u8) -> anyho
     let mut body = vec![0u8; len as usize];
     file.read_exact(&mut body)?;
     Ok(body)
-}
-
-pub(super) fn channel_ids<'a>(
-    channels: impl Iterator<Item = (u16, &'a str, &'a str)>,
-) -> anyhow::Result<(Option<u16>, Option<u16>)> {
-    let (mut samples, mut reference) = (None, None);
-    for (id, topic, encoding) in channels {
-        if topic == SAMPLES_TOPIC {
-            ensure!(
-                encoding == SAMPLES_ENCODING,
-                "{SAMPLES_TOPIC} has message encoding {encoding:?}; this build reads {SAMPLES_ENCODING:?}"
-            );
-            samples = Some(id);
-        } else if topic == REFERENCE_TOPIC {
-            reference = Some(id);
-        }
-    }
-    Ok((samples, reference))
 }
 
 fn index_from_summary(

@@ -10,7 +10,7 @@ use anyhow::{bail, Context};
 use mcap::records::{op, ChunkIndex, Record};
 
 use super::format::decode_run_metadata;
-use super::reader::{channel_ids, chunk_records, Index, RECORD_PREFIX};
+use super::records::{channel_ids, chunk_records, Index, RECORD_PREFIX};
 use super::{END_METADATA_NAME, RUN_METADATA_NAME};
 
 /// One pass over the data section, building the same index the summary

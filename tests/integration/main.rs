@@ -1,6 +1,7 @@
 //! One integration binary (fast to link). Tests that need the shared OpenSim
 //! fixtures skip with a message when `../shared` is absent.
 
+mod architecture;
 mod bad_input;
 mod campaign;
 mod cli;

@@ -176,7 +176,10 @@ fn frame_without_interior_is_skipped_and_reported() {
     ));
     match &out.frames[1] {
         musclespace::commands::run::FrameRun::Skipped(why) => {
-            assert!(why.contains("interior"), "{why}")
+            assert!(
+                matches!(why, musclespace::commands::run::SkipReason::NoInterior(_)),
+                "{why}"
+            )
         }
         other => panic!("expected a skipped frame, got {other:?}"),
     }

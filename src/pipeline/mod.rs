@@ -1,0 +1,8 @@
+//! The computation, one direction: inputs → problem → per-frame
+//! references (this module's `solve`) → sampling → reductions. Commands
+//! call it and write what it returns; nothing here prints or writes files.
+
+pub mod joint_load;
+mod solve;
+
+pub use solve::{options, solve, SolveOutcome};

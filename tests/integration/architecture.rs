@@ -1,0 +1,331 @@
+//! The code's shape, kept by tests: no import cycles between modules, and
+//! committed results regenerate byte for byte.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            rs_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// `src/a/b.rs` and `src/a/b/mod.rs` → `a::b`; `lib.rs`/`main.rs` → "".
+fn module_of(src: &Path, file: &Path) -> String {
+    let rel = file.strip_prefix(src).unwrap().with_extension("");
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    if matches!(
+        parts.last().map(String::as_str),
+        Some("mod" | "lib" | "main")
+    ) {
+        parts.pop();
+    }
+    parts.join("::")
+}
+
+fn join(parent: &str, child: &str) -> String {
+    if parent.is_empty() {
+        child.to_string()
+    } else {
+        format!("{parent}::{child}")
+    }
+}
+
+fn parent_of(m: &str) -> String {
+    m.rsplit_once("::").map_or(String::new(), |(p, _)| p.into())
+}
+
+/// Identifier paths (`a::b::C`) starting at `from` in `text`.
+fn paths_after<'a>(text: &'a str, from: &str) -> Vec<&'a str> {
+    let mut out = Vec::new();
+    let mut rest = text;
+    while let Some(i) = rest.find(from) {
+        let before = rest[..i].chars().last();
+        let tail = &rest[i + from.len()..];
+        rest = tail;
+        if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == ':') {
+            continue;
+        }
+        let end = tail
+            .find(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':'))
+            .unwrap_or(tail.len());
+        out.push(tail[..end].trim_end_matches(':'));
+        // `super::{a, b}` groups: each name is a path.
+        if tail[end..].starts_with('{') {
+            if let Some(close) = tail[end..].find('}') {
+                for name in tail[end + 1..end + close].split(',') {
+                    let name = name.trim().split("::").next().unwrap_or("").trim();
+                    if !name.is_empty() {
+                        out.push(name);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Module graph of a crate: an edge a → b when a's code (tests excluded)
+/// names an item of b (`crate::`, `super::` or a child's relative path;
+/// items a parent re-exports with `pub use child::…` resolve to the child).
+/// Edges from a module to its own ancestors are lexical scope, not
+/// dependencies, and are left out; every other cycle is a design error.
+fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
+    let mut files = Vec::new();
+    rs_files(src, &mut files);
+    let texts: BTreeMap<String, String> = files
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).unwrap();
+            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            let code: String = code
+                .lines()
+                .map(|l| l.split("//").next().unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join("\n");
+            (module_of(src, f), code)
+        })
+        .collect();
+    let mut reexports: BTreeMap<String, String> = BTreeMap::new();
+    for (m, code) in &texts {
+        for p in paths_after(code, "pub use ") {
+            let mut it = p.splitn(2, "::");
+            let (Some(child), Some(_)) = (it.next(), it.next()) else {
+                continue;
+            };
+            let child = join(m, child);
+            if texts.contains_key(&child) {
+                let line = code[code.find(&format!("pub use {p}")).unwrap_or(0)..]
+                    .split(';')
+                    .next()
+                    .unwrap_or("");
+                for name in line
+                    .split(|c: char| !(c.is_alphanumeric() || c == '_'))
+                    .filter(|n| n.chars().next().is_some_and(|c| c.is_alphabetic()))
+                {
+                    reexports.entry(join(m, name)).or_insert(child.clone());
+                }
+            }
+        }
+    }
+    let resolve = |path: &str| -> Option<String> {
+        let parts: Vec<&str> = path.split("::").filter(|s| !s.is_empty()).collect();
+        for i in (0..=parts.len()).rev() {
+            let m = parts[..i].join("::");
+            if texts.contains_key(&m) {
+                if let Some(next) = parts.get(i) {
+                    if let Some(c) = reexports.get(&join(&m, next)) {
+                        return Some(c.clone());
+                    }
+                }
+                return Some(m);
+            }
+        }
+        None
+    };
+    let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for (me, code) in &texts {
+        let parent = parent_of(me);
+        let mut targets: Vec<String> = paths_after(code, "crate::")
+            .into_iter()
+            .filter_map(|p| resolve(p))
+            .collect();
+        targets.extend(
+            paths_after(code, "super::")
+                .into_iter()
+                .filter_map(|p| resolve(&join(&parent, p))),
+        );
+        for child in texts
+            .keys()
+            .filter(|k| parent_of(k) == *me && !k.is_empty())
+        {
+            let name = child.rsplit("::").next().unwrap();
+            if !paths_after(code, &format!("{name}::")).is_empty() {
+                targets.push(child.clone());
+            }
+        }
+        let edges = g.entry(me.clone()).or_default();
+        for t in targets {
+            let ancestor = me == &t || me.starts_with(&format!("{t}::")) || t.is_empty();
+            if !ancestor {
+                edges.insert(t);
+            }
+        }
+    }
+    g
+}
+
+/// Strongly connected components with more than one module.
+fn cycles(g: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
+    // Reachability closure is enough at this size (~60 modules).
+    let reach = |from: &str| -> BTreeSet<String> {
+        let mut seen = BTreeSet::new();
+        let mut todo = vec![from.to_string()];
+        while let Some(v) = todo.pop() {
+            for w in g.get(&v).into_iter().flatten() {
+                if seen.insert(w.clone()) {
+                    todo.push(w.clone());
+                }
+            }
+        }
+        seen
+    };
+    let closure: BTreeMap<&String, BTreeSet<String>> = g.keys().map(|k| (k, reach(k))).collect();
+    let mut out: Vec<Vec<String>> = Vec::new();
+    for (a, ra) in &closure {
+        let comp: Vec<String> = ra
+            .iter()
+            .filter(|b| *b != *a && closure.get(b).is_some_and(|rb| rb.contains(*a)))
+            .cloned()
+            .chain(std::iter::once((*a).clone()))
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        if comp.len() > 1 && !out.contains(&comp) {
+            out.push(comp);
+        }
+    }
+    out
+}
+
+#[test]
+fn no_import_cycles_between_modules() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for src in [root.join("src"), root.join("samplers/src")] {
+        let g = module_graph(&src);
+        assert!(
+            g.len() > 10,
+            "{}: only {} modules found",
+            src.display(),
+            g.len()
+        );
+        let c = cycles(&g);
+        assert!(c.is_empty(), "{}: import cycles {c:?}", src.display());
+    }
+    // The check sees cycles: a planted one is found.
+    let mut g = module_graph(&root.join("src"));
+    g.entry("stream::scan".into())
+        .or_default()
+        .insert("stream::reader".into());
+    g.entry("stream::reader".into())
+        .or_default()
+        .insert("stream::scan".into());
+    assert!(!cycles(&g).is_empty());
+}
+
+/// Every file in `dir` except the run's own bookkeeping.
+fn output_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut v = Vec::new();
+    fn walk(d: &Path, v: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, v)
+            } else {
+                v.push(p)
+            }
+        }
+    }
+    walk(dir, &mut v);
+    v.into_iter()
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n != "run.json" && n != ".musclespace.lock" && n != "README.md"
+        })
+        .map(|p| {
+            (
+                p.strip_prefix(dir).unwrap().display().to_string(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// `results/joint_load/{right,left}` regenerate byte for byte (tables,
+/// plots, summaries) from their configs and the shared fixtures.
+#[test]
+fn committed_joint_load_results_regenerate_byte_identical() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    if !root.join("../shared/fixtures").exists() {
+        panic!("../shared/fixtures is missing");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    for side in ["right", "left"] {
+        let out = tmp.path().join(side);
+        // From the repository root with a relative config path, as the
+        // results' README says (solve_summary.json names the inputs).
+        let r = std::process::Command::new(env!("CARGO_BIN_EXE_musclespace"))
+            .current_dir(root)
+            .args(["--progress", "none", "solve"])
+            .arg(format!("configs/gait2392_joint_load_{side}.toml"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let want = output_files(&root.join(format!("results/joint_load/{side}")));
+        let have = output_files(&out);
+        assert_eq!(
+            want.keys().collect::<Vec<_>>(),
+            have.keys().collect::<Vec<_>>(),
+            "{side}: file list"
+        );
+        for (name, bytes) in &want {
+            assert!(
+                have[name] == *bytes,
+                "{side}/{name} differs from the committed result"
+            );
+        }
+    }
+}
+
+/// Errors carry their class to the exit code (`musclespace::exit::Exit`):
+/// a bad config key 2, a bad input or sample file 3 (a damaged or missing
+/// `.mcap` was 1 before sample-file errors were typed).
+#[test]
+fn error_types_give_their_exit_codes() {
+    use musclespace::exit::Exit;
+    let tmp = tempfile::tempdir().unwrap();
+    let code = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_musclespace"))
+            .args(args)
+            .output()
+            .unwrap()
+            .status
+            .code()
+    };
+    let bad_cfg = tmp.path().join("c.toml");
+    std::fs::write(
+        &bad_cfg,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[solver]\ntolerance = -1\n",
+    )
+    .unwrap();
+    assert_eq!(
+        code(&["config".as_ref(), "check".as_ref(), bad_cfg.as_os_str()]),
+        Some(Exit::Config as i32)
+    );
+    let junk = tmp.path().join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    let out = tmp.path().join("r");
+    for file in [junk.clone(), tmp.path().join("missing.mcap")] {
+        assert_eq!(
+            code(&[
+                "reduce".as_ref(),
+                file.as_os_str(),
+                "--out".as_ref(),
+                out.as_os_str()
+            ]),
+            Some(Exit::Input as i32),
+            "{}",
+            file.display()
+        );
+    }
+}
