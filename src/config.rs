@@ -126,6 +126,37 @@ fn yes() -> bool {
     true
 }
 
+/// Where the inputs come from: exactly one of `[inputs]`'s kinds.
+#[derive(Debug, Clone, Copy)]
+pub enum InputSource<'a> {
+    Builtin(&'a str),
+    Bundle(&'a Path),
+    OpenSim {
+        model: &'a Path,
+        inverse_dynamics: &'a Path,
+        moment_arms: &'a Path,
+        kinematics: Option<&'a Path>,
+    },
+}
+
+impl InputsConfig {
+    /// The one source the table names (None when it names none or several,
+    /// or an OpenSim model without its result files; `validate` says which).
+    pub fn source(&self) -> Option<InputSource<'_>> {
+        match (&self.builtin, &self.bundle, &self.model) {
+            (Some(b), None, None) => Some(InputSource::Builtin(b)),
+            (None, Some(d), None) => Some(InputSource::Bundle(d)),
+            (None, None, Some(m)) => Some(InputSource::OpenSim {
+                model: m,
+                inverse_dynamics: self.inverse_dynamics.as_deref()?,
+                moment_arms: self.moment_arms.as_deref()?,
+                kinematics: self.kinematics.as_deref(),
+            }),
+            _ => None,
+        }
+    }
+}
+
 /// Joint-load solutions (J_Fj, J_Fmatch) and contact forces.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -427,6 +458,27 @@ pub enum ConfigError {
     },
     #[error("{path}: {msg}")]
     Invalid { path: PathBuf, msg: String },
+}
+
+/// A config that samples: built once per command, the one place a missing
+/// `[sampling]` table is an error; everything downstream takes it.
+#[derive(Debug, Clone, Copy)]
+pub struct RunSpec<'a> {
+    pub lc: &'a LoadedConfig,
+    pub sampling: &'a SamplingConfig,
+}
+
+impl<'a> RunSpec<'a> {
+    pub fn new(lc: &'a LoadedConfig) -> Result<Self, ConfigError> {
+        match &lc.config.sampling {
+            Some(sampling) => Ok(RunSpec { lc, sampling }),
+            None => Err(ConfigError::Key {
+                path: lc.path.clone(),
+                key: "sampling".into(),
+                msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
+            }),
+        }
+    }
 }
 
 /// A parsed config plus the folder its relative paths resolve against.

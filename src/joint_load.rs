@@ -60,26 +60,21 @@ pub fn norm3(f: [f64; 3]) -> f64 {
 /// The map of joint `name` at problem frame `k`, or None without reaction maps.
 pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> Option<JointMap> {
     let jm = inputs.joints.as_ref()?;
-    let j = jm.names.iter().position(|n| n == name)?;
-    let (nj, m_all) = (jm.names.len(), inputs.n_muscles());
+    let j = jm.joint(name)?;
+    let m_all = inputs.n_muscles();
     let f = spec.frames[k];
-    let base = (f * nj + j) * 6;
+    let g6 = jm.g_block(f, j, m_all);
     let na = spec.n_actuators();
     let mut g = vec![0.0; 3 * na];
     for r in 0..3 {
         for (c, &mi) in spec.muscle_idx.iter().enumerate() {
-            g[r * na + c] = jm.g[(base + r) * m_all + mi] * inputs.muscles[mi].max_force_n;
+            g[r * na + c] = g6[r * m_all + mi] * inputs.muscles[mi].max_force_n;
         }
     }
-    let spans = spanning(
-        &jm.g[base * m_all..(base + 6) * m_all],
-        m_all,
-        &spec.muscle_idx,
-        na,
-    );
+    let spans = spanning(g6, m_all, &spec.muscle_idx, na);
     Some(JointMap {
         name: name.to_string(),
-        f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]],
+        f0: jm.f0_force(f, j),
         g,
         spans,
     })

@@ -4,7 +4,7 @@
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
 use crate::commands::run::{chain_samples, prepare, solve_positions, walk_of};
-use crate::config::LoadedConfig;
+use crate::config::{LoadedConfig, RunSpec};
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{run_tasks, ChainConfig, DiagnosticsSink, Task};
 use serde::{Deserialize, Serialize};
@@ -155,7 +155,7 @@ pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome>
     for e in entries {
         let lc = LoadedConfig::from_str(&e.config_toml, campaign, &base_dir)?;
         let (_, spec) = crate::load::problem(&lc).map_err(anyhow::Error::from)?;
-        let s = lc.config.sampling.as_ref().expect("campaign runs sample");
+        let s = RunSpec::new(&lc)?.sampling;
         runs.push(PlannedRun {
             n_frames: spec.frames.len(),
             chains_per_frame: s.chains_per_frame,
@@ -221,7 +221,7 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
     for (i, r) in m.runs.iter().enumerate() {
         let key = format!("{}|{}|{:?}", r.entry.input, r.entry.walk, r.entry.radius);
         let lc = m.run_config(dir, i)?;
-        let s = lc.config.sampling.clone().expect("campaign runs sample");
+        let s = RunSpec::new(&lc)?.sampling.clone();
         let [load_s, solve_s, step_s, dim] = match cache.iter().find(|c| c.0 == key) {
             Some(c) => c.1,
             None => {
@@ -263,7 +263,7 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
 /// [load seconds, solve seconds per frame, seconds per chain step, null-space
 /// dimension] on the middle frame (the dimension sets default thin and burn-in).
 fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
-    let s = lc.config.sampling.clone().expect("campaign runs sample");
+    let s = RunSpec::new(lc)?.sampling.clone();
     let t = Instant::now();
     crate::load::problem(lc).map_err(anyhow::Error::from)?;
     let load_s = t.elapsed().as_secs_f64();

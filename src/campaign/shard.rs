@@ -8,14 +8,10 @@
 
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
-use crate::commands::reduce::{contexts, reduce_config};
-use crate::commands::run::{
-    create_writer, diagnostics_csv, sample_chains, solve_positions, RunTargets,
-};
+use crate::commands::run::{diagnostics_csv, sample_into, solve_positions, Sampled};
+use crate::config::RunSpec;
 use crate::output::write_atomic;
 use crate::progress::ProgressMode;
-use crate::reduce::Reduction;
-use crate::solve::FrameStatus;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -274,41 +270,21 @@ fn compute(
     std::fs::create_dir_all(tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let run = &m.runs[sh.run];
     let lc = m.run_config(dir, sh.run)?;
-    let s = lc.config.sampling.clone().expect("campaign runs sample");
+    let spec = RunSpec::new(&lc)?;
     let solved = solve_positions(&lc, sh.frames[0]..sh.frames[1])?;
-    let sampled: Vec<usize> = (0..solved.solutions.len())
-        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
-        .collect();
-    let (ctx, met_joint) = contexts(&solved, &lc, &sampled)?;
-    // n_chains is the run's chains per frame, not the shard's: checkpoint
-    // prefixes (ceil(N / C) draws per chain) stay those of the whole run.
-    let rcfg = reduce_config(&lc.config.reduce, met_joint, s.chains_per_frame as usize);
-    let mut reduction = Reduction::new(rcfg.clone(), ctx.clone())?;
-    let mut writer = if run.store_samples {
-        Some(create_writer(
-            &lc,
-            &solved,
-            &ctx,
-            &rcfg,
-            &tmp.join("samples.mcap"),
-        )?)
-    } else {
-        None
-    };
-    let out = sample_chains(
-        &lc,
+    let samples = tmp.join("samples.mcap");
+    let Sampled {
+        out,
+        reduction,
+        contexts: ctx,
+        rcfg,
+    } = sample_into(
+        &spec,
         solved,
-        progress,
-        RunTargets {
-            reduction: Some(&mut reduction),
-            writer: writer.as_mut(),
-            precision: lc.config.output.precision,
-        },
         sh.chains[0]..sh.chains[1],
+        run.store_samples.then_some(samples.as_path()),
+        progress,
     )?;
-    if let Some(w) = writer {
-        w.finish()?;
-    }
     write_atomic(&tmp.join("state.json"), reduction.state_json().as_bytes())?;
     write_atomic(
         &tmp.join("contexts.json"),

@@ -4,7 +4,7 @@
 use crate::commands::solve::SolveOutcome;
 use crate::config::{LoadedConfig, ReduceTomlConfig};
 use crate::inputs::measured::Measured;
-use crate::joint_load::G_BW;
+use crate::joint_load::{spanning, G_BW};
 use crate::reduce::{
     ForceBins, FrameContext, FrameReducer, JointMap, ReduceConfig, Reduction, Tables,
 };
@@ -51,14 +51,12 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
         }
         return Ok(list.clone());
     }
-    let (nj, m_all) = (maps.names.len(), out.inputs.n_muscles());
-    Ok((0..nj)
+    // "Crosses" is the one spanning rule (round-off in exported maps does not count).
+    let (m_all, na) = (out.inputs.n_muscles(), out.spec.n_actuators());
+    Ok((0..maps.names.len())
         .filter(|&j| {
             out.spec.frames.iter().any(|&f| {
-                out.spec
-                    .muscle_idx
-                    .iter()
-                    .any(|&mi| (0..3).any(|r| maps.g[((f * nj + j) * 6 + r) * m_all + mi] != 0.0))
+                spanning(maps.g_block(f, j, m_all), m_all, &out.spec.muscle_idx, na).contains(&true)
             })
         })
         .map(|j| maps.names[j].clone())
@@ -105,18 +103,18 @@ pub fn contexts(
                 .iter()
                 .map(|name| {
                     let jm = inputs.joints.as_ref().expect("joints imply maps");
-                    let (nj, m_all) = (jm.names.len(), inputs.n_muscles());
-                    let j = jm.names.iter().position(|n| n == name).expect("checked");
-                    let base = (f * nj + j) * 6;
+                    let m_all = inputs.n_muscles();
+                    let j = jm.joint(name).expect("checked");
+                    let g6 = jm.g_block(f, j, m_all);
                     let mut g = vec![0.0; 3 * m];
                     for r in 0..3 {
                         for (c, &mi) in spec.muscle_idx.iter().enumerate() {
-                            g[r * m + c] = jm.g[(base + r) * m_all + mi];
+                            g[r * m + c] = g6[r * m_all + mi];
                         }
                     }
                     JointMap {
                         name: name.clone(),
-                        f0: [jm.f0[base], jm.f0[base + 1], jm.f0[base + 2]],
+                        f0: jm.f0_force(f, j),
                         g,
                     }
                 })

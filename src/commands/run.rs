@@ -6,7 +6,7 @@
 //! is identical for any thread count.
 
 use crate::commands::solve::{self, SolveOutcome};
-use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
+use crate::config::{LoadedConfig, RunSpec, SamplingConfig, StartKind, WalkKind};
 use crate::output::write_atomic;
 use crate::progress::{Progress, ProgressMode};
 use crate::reduce::{FrameReducer, Reduction};
@@ -257,9 +257,10 @@ pub struct RunTargets<'a> {
 
 /// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
+    let spec = RunSpec::new(lc)?;
     let solved = solve::solve(lc, ProgressMode::None)?;
     sample(
-        lc,
+        &spec,
         solved,
         progress,
         RunTargets {
@@ -272,17 +273,13 @@ pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
 
 /// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
 pub fn sample(
-    lc: &LoadedConfig,
+    spec: &RunSpec,
     solved: SolveOutcome,
     progress: ProgressMode,
     targets: RunTargets,
 ) -> Result<RunOutcome> {
-    let n_chains = lc
-        .config
-        .sampling
-        .as_ref()
-        .map_or(0, |s| s.chains_per_frame);
-    sample_chains(lc, solved, progress, targets, 0..n_chains)
+    let n_chains = spec.sampling.chains_per_frame;
+    sample_chains(spec, solved, progress, targets, 0..n_chains)
 }
 
 /// [`sample`] restricted to the chains `chains` of every frame (a campaign
@@ -290,20 +287,13 @@ pub fn sample(
 /// `chain_samples(samples_per_frame, chains_per_frame, c)`, so the chains of
 /// any split are those of the whole run. Diagnostics cover these chains only.
 pub fn sample_chains(
-    lc: &LoadedConfig,
+    spec: &RunSpec,
     solved: SolveOutcome,
     progress: ProgressMode,
     mut targets: RunTargets,
     chains: std::ops::Range<u32>,
 ) -> Result<RunOutcome> {
-    let Some(s) = lc.config.sampling.clone() else {
-        return Err(crate::config::ConfigError::Key {
-            path: lc.path.clone(),
-            key: "sampling".into(),
-            msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
-        }
-        .into());
-    };
+    let s = spec.sampling;
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let n_chains =
@@ -657,65 +647,21 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
 /// `samples.mcap` (unless `output.store_samples = false`) and the online
 /// reductions in `reduced/` (tables, plots, manifest).
 pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
-    let Some(s) = lc.config.sampling.clone() else {
-        return Err(crate::config::ConfigError::Key {
-            path: lc.path.clone(),
-            key: "sampling".into(),
-            msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
-        }
-        .into());
-    };
+    let spec = RunSpec::new(lc)?;
     let solved = solve::solve(lc, ProgressMode::None)?;
-    refuse_unbounded(lc, &solved.spec, s.radius)?;
+    refuse_unbounded(lc, &solved.spec, spec.sampling.radius)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // The deterministic results go to disk before sampling starts, so a
     // killed run keeps them.
     solve::write(&solved, lc, dir)?;
-    let sampled: Vec<usize> = (0..solved.solutions.len())
-        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
-        .collect();
-    let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, lc, &sampled)?;
-    let rcfg = crate::commands::reduce::reduce_config(
-        &lc.config.reduce,
-        met_joint,
-        s.chains_per_frame as usize,
-    );
-    let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
-    let precision = lc.config.output.precision;
-    let mut writer = if lc.config.output.store_samples {
-        Some(create_writer(
-            lc,
-            &solved,
-            &contexts,
-            &rcfg,
-            &dir.join("samples.mcap"),
-        )?)
-    } else {
-        None
-    };
-    let sampled = sample(
-        lc,
+    let samples = dir.join("samples.mcap");
+    let Sampled { out, reduction, .. } = sample_into(
+        &spec,
         solved,
+        0..spec.sampling.chains_per_frame,
+        lc.config.output.store_samples.then_some(samples.as_path()),
         progress,
-        RunTargets {
-            reduction: Some(&mut reduction),
-            writer: writer.as_mut(),
-            precision,
-        },
-    )
-    .and_then(|out| {
-        writer.map_or(Ok(()), |w| w.finish())?;
-        Ok(out)
-    });
-    // A failed run (a full disk, most often) does not leave its incomplete
-    // sample file behind; a killed one does, for `reduce` to recover.
-    let out = sampled.map_err(|e| {
-        let partial = crate::stream::partial_path(&dir.join("samples.mcap"));
-        match std::fs::remove_file(&partial) {
-            Ok(()) => e.context(format!("removed the incomplete {}", partial.display())),
-            Err(_) => e,
-        }
-    })?;
+    )?;
     write_atomic(
         &dir.join("diagnostics.csv"),
         diagnostics_csv(&out).as_bytes(),
@@ -741,18 +687,77 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
     Ok(out)
 }
 
+/// What sampling gives: the frames' outcome, the reducers, and the contexts
+/// and settings they were built with (a shard saves them beside its state).
+pub struct Sampled {
+    pub out: RunOutcome,
+    pub reduction: Reduction,
+    pub contexts: Vec<crate::reduce::FrameContext>,
+    pub rcfg: crate::reduce::ReduceConfig,
+}
+
+/// Samples the chains `chains` of every frame of `solved` into the online
+/// reducers and, with `samples`, a sample file at that path (its
+/// `.partial` removed when sampling fails: a full disk gets its space
+/// back). The one sampling path of `run` and of campaign shards.
+pub fn sample_into(
+    spec: &RunSpec,
+    solved: SolveOutcome,
+    chains: std::ops::Range<u32>,
+    samples: Option<&Path>,
+    progress: ProgressMode,
+) -> Result<Sampled> {
+    let lc = spec.lc;
+    let sampled: Vec<usize> = (0..solved.solutions.len())
+        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
+        .collect();
+    let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, lc, &sampled)?;
+    // n_chains is the run's chains per frame, not a shard's: checkpoint
+    // prefixes (ceil(N / C) draws per chain) stay those of the whole run.
+    let rcfg = crate::commands::reduce::reduce_config(
+        &lc.config.reduce,
+        met_joint,
+        spec.sampling.chains_per_frame as usize,
+    );
+    let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
+    let mut writer = samples
+        .map(|p| create_writer(spec, &solved, &contexts, &rcfg, p))
+        .transpose()?;
+    let targets = RunTargets {
+        reduction: Some(&mut reduction),
+        writer: writer.as_mut(),
+        precision: lc.config.output.precision,
+    };
+    let result = sample_chains(spec, solved, progress, targets, chains).and_then(|out| {
+        writer.map_or(Ok(()), |w| w.finish())?;
+        Ok(out)
+    });
+    // A killed run keeps its .partial, for `reduce` to recover.
+    let out = result.map_err(|e| {
+        let partial = samples.map(crate::stream::partial_path);
+        match partial.map(|p| (std::fs::remove_file(&p), p)) {
+            Some((Ok(()), p)) => e.context(format!("removed the incomplete {}", p.display())),
+            _ => e,
+        }
+    })?;
+    Ok(Sampled {
+        out,
+        reduction,
+        contexts,
+        rcfg,
+    })
+}
+
 /// Creates `path` (a sample file) with the run's metadata and the frame
 /// references of `solved`'s frames.
 pub fn create_writer(
-    lc: &LoadedConfig,
+    spec: &RunSpec,
     solved: &SolveOutcome,
     contexts: &[crate::reduce::FrameContext],
     rcfg: &crate::reduce::ReduceConfig,
     path: &Path,
 ) -> Result<SampleWriter> {
-    let Some(s) = lc.config.sampling.clone() else {
-        bail!("{}: no [sampling] table", lc.path.display());
-    };
+    let (lc, s) = (spec.lc, spec.sampling);
     let precision = lc.config.output.precision;
     let spec = &solved.spec;
     let meta = RunMetadata {

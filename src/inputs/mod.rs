@@ -41,6 +41,24 @@ pub struct JointMaps {
     pub g: Vec<f64>,
 }
 
+impl JointMaps {
+    /// Index of joint `name`.
+    pub fn joint(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+    /// The 6 × m block of joint `j` at input frame `f` (row-major: Fx, Fy,
+    /// Fz, Mx, My, Mz rows, one column per input muscle; m = `n_muscles`).
+    pub fn g_block(&self, f: usize, j: usize, n_muscles: usize) -> &[f64] {
+        let base = (f * self.names.len() + j) * 6;
+        &self.g[base * n_muscles..(base + 6) * n_muscles]
+    }
+    /// The force at zero muscle force of joint `j` at input frame `f`, N.
+    pub fn f0_force(&self, f: usize, j: usize) -> [f64; 3] {
+        let base = (f * self.names.len() + j) * 6;
+        [self.f0[base], self.f0[base + 1], self.f0[base + 2]]
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Inputs {
     /// Human-readable origin (paths), for summaries and messages.

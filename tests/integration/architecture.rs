@@ -210,6 +210,35 @@ fn no_import_cycles_between_modules() {
         let c = cycles(&g);
         assert!(c.is_empty(), "{}: import cycles {c:?}", src.display());
     }
+    // Top-level layering (ARCHITECTURE.md): a module uses only its layer or
+    // layers before it.
+    const LAYERS: &[&[&str]] = &[
+        &["error", "output", "progress"],
+        &["inputs", "stream", "reduce"],
+        &["config"],
+        &["example", "problem", "load"],
+        &["solve"],
+        &["joint_load"],
+        &["pipeline"],
+        &["plot", "resources", "exit", "commands"],
+        &["campaign"],
+        &[""],
+    ];
+    let layer = |m: &str| {
+        let top = m.split("::").next().unwrap_or("");
+        LAYERS
+            .iter()
+            .position(|l| l.contains(&top))
+            .unwrap_or_else(|| panic!("module {m} is in no layer of ARCHITECTURE.md"))
+    };
+    for (from, tos) in module_graph(&root.join("src")) {
+        for to in tos {
+            assert!(
+                layer(&to) <= layer(&from),
+                "{from} uses {to}, a later layer (see ARCHITECTURE.md, Layering)"
+            );
+        }
+    }
     // The check sees cycles: a planted one is found.
     let mut g = module_graph(&root.join("src"));
     g.entry("stream::scan".into())
