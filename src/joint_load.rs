@@ -260,10 +260,76 @@ pub fn j_f_with(
     }
 }
 
-/// J_Fmatch for one frame: sequential convex programming from x = 0.
-/// Each step linearises ‖F(x)‖ at x_k and solves the convex QP
-/// w1·((F_exp − ‖F_k‖ − u_kᵀG'(x − x_k))/F_exp)² + w2·R(x) + ρ‖x − x_k‖²,
-/// with a proximal weight ρ that shrinks as the iterates settle.
+/// Settings of the J_Fmatch loop (sequential convex programming with a
+/// proximal weight ρ and step rejection). The defaults are the values the
+/// committed joint-load results were computed with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScpSettings {
+    /// Convex steps at most.
+    pub max_steps: usize,
+    /// Proximal weight of the first step.
+    pub rho_start: f64,
+    /// Factor on ρ after a rejected step; the loop stops above `rho_max`.
+    pub rho_grow: f64,
+    pub rho_max: f64,
+    /// Factor on ρ after an accepted step, floored at `rho_min`.
+    pub rho_shrink: f64,
+    pub rho_min: f64,
+    /// Converged: objective decrease ≤ `objective_rtol`·max(1, objective)
+    /// and the largest activation change < `step_tol`.
+    pub objective_rtol: f64,
+    pub step_tol: f64,
+    /// The target counts as reached within this fraction of it.
+    pub reach_rtol: f64,
+}
+
+impl Default for ScpSettings {
+    fn default() -> Self {
+        ScpSettings {
+            max_steps: 100,
+            rho_start: 1e-2,
+            rho_grow: 4.0,
+            rho_max: 1e8,
+            rho_shrink: 0.5,
+            rho_min: 1e-8,
+            objective_rtol: 1e-12,
+            step_tol: 1e-7,
+            reach_rtol: 0.01,
+        }
+    }
+}
+
+impl ScpSettings {
+    /// Why these settings cannot run the loop, if they cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = [
+            ("rho_start", self.rho_start),
+            ("rho_max", self.rho_max),
+            ("rho_min", self.rho_min),
+            ("objective_rtol", self.objective_rtol),
+            ("step_tol", self.step_tol),
+            ("reach_rtol", self.reach_rtol),
+        ];
+        if let Some((k, v)) = pos.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!("{k} = {v}: must be a finite number > 0"));
+        }
+        if self.max_steps == 0 {
+            return Err("max_steps must be ≥ 1".into());
+        }
+        if !(self.rho_grow > 1.0 && self.rho_shrink > 0.0 && self.rho_shrink < 1.0) {
+            return Err(format!(
+                "rho_grow = {} must be > 1 and rho_shrink = {} in (0, 1)",
+                self.rho_grow, self.rho_shrink
+            ));
+        }
+        if self.rho_min > self.rho_start || self.rho_start > self.rho_max {
+            return Err("need rho_min ≤ rho_start ≤ rho_max".into());
+        }
+        Ok(())
+    }
+}
+
+/// J_Fmatch for one frame with the default [`ScpSettings`].
 pub fn j_fmatch(
     spec: &ProblemSpec,
     fd: &FrameData,
@@ -271,36 +337,77 @@ pub fn j_fmatch(
     target_n: f64,
     opts: &SolveOptions,
 ) -> (Vec<f64>, LoadStatus) {
+    j_fmatch_with(spec, fd, map, target_n, opts, &ScpSettings::default())
+}
+
+/// J_Fmatch for one frame: sequential convex programming from x = 0, then
+/// the verdict (reached, out of reach, or not reached).
+pub fn j_fmatch_with(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    map: &JointMap,
+    target_n: f64,
+    opts: &SolveOptions,
+    scp: &ScpSettings,
+) -> (Vec<f64>, LoadStatus) {
+    if let Err(e) = scp.validate() {
+        return (
+            vec![0.0; fd.n_cols],
+            LoadStatus::Failed(format!("J_Fmatch settings: {e}")),
+        );
+    }
+    let x = match scp_descend(spec, fd, map, target_n, opts, scp) {
+        Ok(x) => x,
+        Err((x, e)) => return (x, LoadStatus::Failed(format!("J_Fmatch QP: {e}"))),
+    };
+    let achieved = map.magnitude(&x);
+    if (achieved - target_n).abs() <= scp.reach_rtol * target_n {
+        return (x, LoadStatus::Optimal);
+    }
+    let (min_n, max_bound_n) = match force_bounds(spec, fd, map, opts) {
+        Ok(b) => b,
+        Err(e) => return (x, LoadStatus::Failed(format!("J_Fmatch bounds: {e}"))),
+    };
+    // The same slack on either side as the reach criterion above.
+    let r = scp.reach_rtol;
+    let status = if target_n < (1.0 - r) * min_n || target_n > (1.0 + r) * max_bound_n {
+        LoadStatus::TargetOutOfReach {
+            achieved_n: achieved,
+            min_n,
+            max_bound_n,
+        }
+    } else {
+        LoadStatus::TargetNotReached {
+            achieved_n: achieved,
+        }
+    };
+    (x, status)
+}
+
+/// The SCP loop. Each step linearises ‖F(x)‖ at x_k and solves the convex QP
+/// w1·((F_exp − ‖F_k‖ − u_kᵀG'(x − x_k))/F_exp)² + w2·R(x) + ρ‖x − x_k‖²,
+/// with a proximal weight ρ that shrinks as the iterates settle. On a solver
+/// error, the last iterate and the error.
+fn scp_descend(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    map: &JointMap,
+    target_n: f64,
+    opts: &SolveOptions,
+    scp: &ScpSettings,
+) -> Result<Vec<f64>, (Vec<f64>, String)> {
     let k = fd.n_cols;
     let w = r_weights(map, spec.n_muscles(), TIE_BREAK);
     let mut x = vec![0.0; k];
-    let mut rho = 1e-2;
+    let mut rho = scp.rho_start;
     let objective = |x: &[f64]| j_fmatch_objective(spec, map, target_n, x);
     // x = 0 is off A x = b: the first step (onto the polytope) is always taken.
     let mut obj_x = f64::INFINITY;
-    for _ in 0..100 {
-        let f = map.force(&x);
-        let fm = norm3(f).max(1e-9);
-        let u = [f[0] / fm, f[1] / fm, f[2] / fm];
-        // c = u_kᵀG' (gradient of ‖F‖), residual e(x) = (F_exp − fm + cᵀx_k − cᵀx)/F_exp.
-        let c: Vec<f64> = (0..k)
-            .map(|i| (0..3).map(|r| u[r] * map.g[r * k + i]).sum())
-            .collect();
-        let e0 = (target_n - fm + c.iter().zip(&x).map(|(a, b)| a * b).sum::<f64>()) / target_n;
-        let s = 2.0 * W1 / (target_n * target_n);
-        let mut p = vec![0.0; k * k];
-        for i in 0..k {
-            for j in 0..k {
-                p[i * k + j] = s * c[i] * c[j];
-            }
-        }
-        let p_diag: Vec<f64> = w.iter().map(|wi| 2.0 * W2 * wi + 2.0 * rho).collect();
-        let q: Vec<f64> = (0..k)
-            .map(|i| -2.0 * W1 * e0 * c[i] / target_n - 2.0 * rho * x[i])
-            .collect();
+    for _ in 0..scp.max_steps {
+        let (p, q, p_diag) = scp_qp(map, &w, &x, target_n, rho);
         let next = match solve_qp_cone(fd, &spec.lo, &spec.hi, &p_diag, Some(&p), &q, None, opts) {
             Ok(v) => v,
-            Err(e) => return (x, LoadStatus::Failed(format!("J_Fmatch QP: {e}"))),
+            Err(e) => return Err((x, e.to_string())),
         };
         let obj = objective(&next);
         let step = next
@@ -311,46 +418,53 @@ pub fn j_fmatch(
         // Step rejection: a step that raises the objective is never taken;
         // the proximal weight grows until steps are short enough to descend.
         if obj > obj_x {
-            rho *= 4.0;
-            if rho > 1e8 {
+            rho *= scp.rho_grow;
+            if rho > scp.rho_max {
                 break;
             }
             continue;
         }
-        let converged = (obj_x - obj) <= 1e-12 * obj_x.max(1.0) && step < 1e-7;
+        let converged = (obj_x - obj) <= scp.objective_rtol * obj_x.max(1.0) && step < scp.step_tol;
         x = next;
         obj_x = obj;
         if converged {
             break;
         }
-        rho = (rho * 0.5).max(1e-8);
+        rho = (rho * scp.rho_shrink).max(scp.rho_min);
     }
-    let achieved = map.magnitude(&x);
-    if (achieved - target_n).abs() <= 0.01 * target_n {
-        return (x, LoadStatus::Optimal);
+    Ok(x)
+}
+
+/// The QP of one SCP step at `x`: dense P, linear term q and the diagonal
+/// (regulariser and proximal weights).
+fn scp_qp(
+    map: &JointMap,
+    w: &[f64],
+    x: &[f64],
+    target_n: f64,
+    rho: f64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let k = x.len();
+    let f = map.force(x);
+    let fm = norm3(f).max(1e-9);
+    let u = [f[0] / fm, f[1] / fm, f[2] / fm];
+    // c = u_kᵀG' (gradient of ‖F‖), residual e(x) = (F_exp − fm + cᵀx_k − cᵀx)/F_exp.
+    let c: Vec<f64> = (0..k)
+        .map(|i| (0..3).map(|r| u[r] * map.g[r * k + i]).sum())
+        .collect();
+    let e0 = (target_n - fm + c.iter().zip(x).map(|(a, b)| a * b).sum::<f64>()) / target_n;
+    let s = 2.0 * W1 / (target_n * target_n);
+    let mut p = vec![0.0; k * k];
+    for i in 0..k {
+        for j in 0..k {
+            p[i * k + j] = s * c[i] * c[j];
+        }
     }
-    let (min_n, max_bound_n) = match force_bounds(spec, fd, map, opts) {
-        Ok(b) => b,
-        Err(e) => return (x, LoadStatus::Failed(format!("J_Fmatch bounds: {e}"))),
-    };
-    // 1 % slack on either side, the same as the reach criterion above.
-    if target_n < 0.99 * min_n || target_n > 1.01 * max_bound_n {
-        (
-            x,
-            LoadStatus::TargetOutOfReach {
-                achieved_n: achieved,
-                min_n,
-                max_bound_n,
-            },
-        )
-    } else {
-        (
-            x,
-            LoadStatus::TargetNotReached {
-                achieved_n: achieved,
-            },
-        )
-    }
+    let p_diag: Vec<f64> = w.iter().map(|wi| 2.0 * W2 * wi + 2.0 * rho).collect();
+    let q: Vec<f64> = (0..k)
+        .map(|i| -2.0 * W1 * e0 * c[i] / target_n - 2.0 * rho * x[i])
+        .collect();
+    (p, q, p_diag)
 }
 
 /// The J_Fmatch objective (Eq 5.1): w1·((F_exp − ‖F_j(x)‖)/F_exp)² + w2·R(x).

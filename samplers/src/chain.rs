@@ -44,6 +44,17 @@ impl ChainConfig {
             refresh_every: 1000,
         }
     }
+
+    /// Why the config cannot run a chain, if it cannot (`run_chain` checks).
+    pub fn validate(&self) -> Result<(), &'static str> {
+        if self.thin == 0 || self.batch == 0 || self.refresh_every == 0 {
+            return Err("thin, batch and refresh_every must be ≥ 1");
+        }
+        if let Walk::RandomWalk { step } = &self.walk {
+            step.validate()?;
+        }
+        Ok(())
+    }
 }
 
 /// Summary of one chain run.
@@ -122,11 +133,7 @@ pub fn run_chain<S: SampleSink>(
     chain_idx: usize,
     sink: &mut S,
 ) -> Result<ChainReport, ChainError<S::Error>> {
-    if cfg.thin == 0 || cfg.batch == 0 || cfg.refresh_every == 0 {
-        return Err(ChainError::Config(
-            "thin, batch and refresh_every must be ≥ 1",
-        ));
-    }
+    cfg.validate().map_err(ChainError::Config)?;
     if basis.dim == 0 {
         return Err(ChainError::ZeroDimensional);
     }

@@ -349,3 +349,70 @@ fn long_hit_and_run_and_random_walk_chains_stay_feasible() {
         );
     }
 }
+
+/// `ChainConfig::validate` refuses what cannot run, and `run_chain` says so
+/// instead of running a chain that never moves.
+#[test]
+fn chain_configs_that_cannot_run_are_refused() {
+    let (problem, _) = random_problem(7, 2, 6);
+    let basis = Basis::new(&problem).unwrap();
+    let start = chebyshev_centre(&problem, &basis).unwrap().0;
+    let ok = ChainConfig::new(Walk::HitAndRun, 10, 1, 10);
+    assert!(ok.validate().is_ok());
+    let bad = [
+        ChainConfig {
+            thin: 0,
+            ..ok.clone()
+        },
+        ChainConfig {
+            batch: 0,
+            ..ok.clone()
+        },
+        ChainConfig {
+            refresh_every: 0,
+            ..ok.clone()
+        },
+        ChainConfig::new(
+            Walk::RandomWalk {
+                step: StepSize::Fixed(0.0),
+            },
+            10,
+            1,
+            10,
+        ),
+        ChainConfig::new(
+            Walk::RandomWalk {
+                step: StepSize::Fixed(f64::NAN),
+            },
+            10,
+            1,
+            10,
+        ),
+        ChainConfig::new(
+            Walk::RandomWalk {
+                step: StepSize::Fixed(-1.0),
+            },
+            10,
+            1,
+            10,
+        ),
+        ChainConfig::new(
+            Walk::RandomWalk {
+                step: StepSize::Tuned {
+                    target_acceptance: 2.0,
+                },
+            },
+            10,
+            1,
+            10,
+        ),
+    ];
+    for cfg in &bad {
+        assert!(cfg.validate().is_err(), "{cfg:?}");
+        let mut rng = stream(1, 0, 0);
+        let mut sink = CollectSink::default();
+        let r = run_chain(&problem, &basis, &start, cfg, &mut rng, 0, 0, &mut sink);
+        assert!(matches!(r, Err(ChainError::Config(_))), "{cfg:?}: {r:?}");
+        assert!(sink.samples.is_empty());
+    }
+}

@@ -162,63 +162,18 @@ pub fn write_tables_with(
     all: Option<RunFrames>,
     supplied: &[(String, Vec<f64>)],
 ) -> Result<()> {
-    let mut files = crate::reduce::write::output_files(t, supplied);
+    let mut over_run = t.clone();
     if let Some(all) = all {
-        for f in &mut files {
-            let name = f.entry.file.as_str();
-            let wide = name.starts_with("range_ratio_")
-                || name.starts_with("joint_force_")
-                || name == "met_close.csv"
-                || name == "j_met.csv";
-            if wide && name.ends_with(".csv") {
-                f.contents = fill_missing_frames(&f.contents, &all);
-            }
+        over_run.run_frames = all.frames.to_vec();
+        if over_run.muscle_names.is_empty() {
+            // No frame had samples: the columns are still the run's muscles.
+            over_run.muscle_names = all.muscle_names.to_vec();
         }
     }
+    let files = crate::reduce::write::output_files(&over_run, supplied);
     let plots = crate::plot::write_plots(t, dir)?;
     crate::reduce::write::write_dir(dir, &files, &plots)?;
     Ok(())
-}
-
-/// Inserts a row for every frame of `all` that `csv` (header `time,...`,
-/// optionally `frame` second) lacks, in frame order.
-fn fill_missing_frames(csv: &str, all: &RunFrames) -> String {
-    let mut lines = csv.lines();
-    let mut header: Vec<String> = lines
-        .next()
-        .unwrap_or("time")
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    if header.len() == 1 {
-        // No frame had samples: the columns are the muscles.
-        header.extend(all.muscle_names.iter().cloned());
-    }
-    let rows: std::collections::HashMap<String, &str> = lines
-        .map(|l| (l.split(',').next().unwrap_or("").to_string(), l))
-        .collect();
-    let mut out = header.join(",");
-    out.push('\n');
-    for &(frame, time) in all.frames {
-        let key = format!("{time:?}");
-        match rows.get(&key) {
-            Some(l) => out.push_str(l),
-            None => {
-                let cells: Vec<String> = header
-                    .iter()
-                    .map(|h| match h.as_str() {
-                        "time" => key.clone(),
-                        "frame" => frame.to_string(),
-                        "n" | "count" | "overflow" => "0".to_string(),
-                        _ => "NaN".to_string(),
-                    })
-                    .collect();
-                out.push_str(&cells.join(","));
-            }
-        }
-        out.push('\n');
-    }
-    out
 }
 
 /// Every frame (index, time) of the runs in `paths` and their muscle names,

@@ -109,6 +109,7 @@ impl Reduction {
             convergence_threshold: self.cfg.convergence_threshold,
             reference_label: self.cfg.reference_label.clone(),
             verdicts,
+            run_frames: Vec::new(),
         }
     }
 }

@@ -109,9 +109,50 @@ pub struct Tables {
     pub reference_label: String,
     /// Empty with fewer than two checkpoints.
     pub verdicts: Vec<MuscleVerdict>,
+    /// Every frame of the run (index, time) in frame order, sampled or not
+    /// (infeasible, no interior, cut off in a killed run); empty: only the
+    /// sampled frames. The wide tables give each frame of it a row, NaN
+    /// (counts 0) where there is no summary.
+    pub run_frames: Vec<(usize, f64)>,
+}
+
+/// One row of a wide table: a run frame and its summary, if it has one.
+pub struct Row<'a> {
+    pub frame_idx: usize,
+    pub time_s: f64,
+    pub summary: Option<&'a FrameSummary>,
 }
 
 impl Tables {
+    /// The rows of the wide tables: every run frame (or, without
+    /// `run_frames`, every summarised frame).
+    pub fn rows(&self) -> Vec<Row<'_>> {
+        if self.run_frames.is_empty() {
+            return self
+                .frames
+                .iter()
+                .map(|f| Row {
+                    frame_idx: f.frame_idx,
+                    time_s: f.time_s,
+                    summary: Some(f),
+                })
+                .collect();
+        }
+        self.run_frames
+            .iter()
+            .map(|&(frame_idx, time_s)| Row {
+                frame_idx,
+                time_s,
+                summary: self.frames.iter().find(|f| f.frame_idx == frame_idx),
+            })
+            .collect()
+    }
+
+    /// Whether frames without a summary get NaN rows (a run's frame list is known).
+    pub fn fills_missing(&self) -> bool {
+        !self.run_frames.is_empty()
+    }
+
     /// Times of the frames, s.
     pub fn times(&self) -> Vec<f64> {
         self.frames.iter().map(|f| f.time_s).collect()

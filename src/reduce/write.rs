@@ -3,7 +3,7 @@
 //! undefined); headers carry units (`_n` = N, `_bw` = body weights, `time`
 //! in s, activations and ratios dimensionless).
 
-use super::summary::Tables;
+use super::summary::{Row, Tables};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -62,14 +62,29 @@ pub fn range_ratio_csv(t: &Tables, r: RatioRef) -> String {
         let _ = write!(s, ",{n}");
     }
     s.push('\n');
-    for f in &t.frames {
-        let v = match r {
-            RatioRef::Lp => &f.ratio_lp,
-            RatioRef::Box => &f.ratio_box,
+    let nan = vec![f64::NAN; t.muscle_names.len()];
+    for r0 in t.rows() {
+        let v = match (r0.summary, r) {
+            (Some(f), RatioRef::Lp) => &f.ratio_lp,
+            (Some(f), RatioRef::Box) => &f.ratio_box,
+            (None, _) => &nan,
         };
-        row(&mut s, f.time_s, v);
+        row(&mut s, r0.time_s, v);
     }
     s
+}
+
+/// The row of a frame without data: `time,frame`, the given cells, then
+/// `n_nan` NaN.
+fn nan_row(s: &mut String, r: &Row, cells: &[&str], n_nan: usize) {
+    let _ = write!(s, "{:?},{}", r.time_s, r.frame_idx);
+    for c in cells {
+        let _ = write!(s, ",{c}");
+    }
+    for _ in 0..n_nan {
+        s.push_str(",NaN");
+    }
+    s.push('\n');
 }
 
 fn row(s: &mut String, first: f64, v: &[f64]) {
@@ -119,8 +134,14 @@ pub fn joint_force_csv(t: &Tables, joint: &str) -> String {
         }
     }
     s.push('\n');
-    for f in &t.frames {
-        let Some(j) = f.joints.iter().find(|j| j.name == joint) else {
+    for r in t.rows() {
+        let found = r
+            .summary
+            .and_then(|f| f.joints.iter().find(|j| j.name == joint).map(|j| (f, j)));
+        let Some((f, j)) = found else {
+            if t.fills_missing() {
+                nan_row(&mut s, &r, &["0", "0"], 2 * stats.len());
+            }
             continue;
         };
         let mut v = vec![j.min_n, j.max_n, j.mean_n, j.sd_n];
@@ -152,8 +173,19 @@ pub fn met_close_csv(t: &Tables) -> String {
         let _ = write!(s, ",{n}");
     }
     s.push('\n');
-    for f in &t.frames {
-        let Some(m) = &f.met else { continue };
+    for r in t.rows() {
+        let Some((f, m)) = r.summary.and_then(|f| f.met.as_ref().map(|m| (f, m))) else {
+            if t.fills_missing() {
+                // reference_n, tolerance, count (0), empty; then the muscles.
+                nan_row(
+                    &mut s,
+                    &r,
+                    &["NaN", "NaN", "0", "NaN"],
+                    t.muscle_names.len(),
+                );
+            }
+            continue;
+        };
         let _ = write!(
             s,
             "{:?},{},{:?},{:?},{},{}",
@@ -179,12 +211,17 @@ pub fn j_met_csv(t: &Tables) -> String {
         let _ = write!(s, ",{n}");
     }
     s.push('\n');
-    for f in &t.frames {
-        let Some((m, j)) = f
-            .met
-            .as_ref()
-            .and_then(|m| m.j_met.as_ref().map(|j| (m, j)))
-        else {
+    for r in t.rows() {
+        let found = r.summary.and_then(|f| {
+            f.met
+                .as_ref()
+                .and_then(|m| m.j_met.as_ref().map(|j| (f, m, j)))
+        });
+        let Some((f, m, j)) = found else {
+            if t.fills_missing() {
+                let n = 6 + t.muscle_names.len() + t.reserve_names.len();
+                nan_row(&mut s, &r, &[], n);
+            }
             continue;
         };
         let _ = write!(

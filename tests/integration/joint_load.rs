@@ -356,3 +356,71 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
         100.0 * worst[1]
     );
 }
+
+/// The SCP loop's settings are validated, and a tighter reach tolerance
+/// changes the verdict the way it must (never "reached" beyond it).
+#[test]
+fn scp_settings_are_validated_and_govern_the_verdict() {
+    use musclespace::joint_load::{j_fmatch_with, ScpSettings};
+    let d = ScpSettings::default();
+    assert!(d.validate().is_ok());
+    let bad = [
+        ScpSettings {
+            max_steps: 0,
+            ..d.clone()
+        },
+        ScpSettings {
+            rho_start: 0.0,
+            ..d.clone()
+        },
+        ScpSettings {
+            rho_grow: 1.0,
+            ..d.clone()
+        },
+        ScpSettings {
+            rho_shrink: 1.5,
+            ..d.clone()
+        },
+        ScpSettings {
+            step_tol: f64::NAN,
+            ..d.clone()
+        },
+        ScpSettings {
+            rho_min: 1.0,
+            rho_start: 0.1,
+            ..d.clone()
+        },
+    ];
+    for s in &bad {
+        assert!(s.validate().is_err(), "{s:?}");
+    }
+    let Some(dir) = fixture("gait2392_walk") else {
+        return;
+    };
+    let lc = bundle_config(
+        &dir,
+        "[frames]\nstride = 25\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n",
+    );
+    let out = solve(&lc, ProgressMode::None).unwrap();
+    let opts = musclespace::commands::solve::options(&lc);
+    let (spec, inputs) = (&out.spec, &out.inputs);
+    let map = joint_map(inputs, spec, 1, "knee_r").unwrap();
+    let fd = spec.frame(inputs, 1);
+    let target = 1.2 * map.magnitude(&out.solutions[1].activation);
+    let (_, st) = j_fmatch_with(spec, &fd, &map, target, &opts, &bad[0]);
+    assert!(
+        matches!(st, LoadStatus::Failed(ref m) if m.contains("settings")),
+        "{st:?}"
+    );
+    for rtol in [0.01, 1e-6] {
+        let s = ScpSettings {
+            reach_rtol: rtol,
+            ..d.clone()
+        };
+        let (x, st) = j_fmatch_with(spec, &fd, &map, target, &opts, &s);
+        let err = (map.magnitude(&x) - target).abs() / target;
+        if matches!(st, LoadStatus::Optimal) {
+            assert!(err <= rtol, "reached with error {err} > {rtol}");
+        }
+    }
+}

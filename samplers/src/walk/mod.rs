@@ -45,6 +45,21 @@ pub enum StepSize {
     },
 }
 
+impl StepSize {
+    /// A fixed step must be finite and > 0, a target acceptance in (0, 1).
+    pub fn validate(&self) -> Result<(), &'static str> {
+        match *self {
+            StepSize::Fixed(s) if !(s.is_finite() && s > 0.0) => {
+                Err("random-walk step size must be finite and > 0")
+            }
+            StepSize::Tuned {
+                target_acceptance: t,
+            } if !(t > 0.0 && t < 1.0) => Err("random-walk target acceptance must be in (0, 1)"),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// Which kernel a chain runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Walk {
