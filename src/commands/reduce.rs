@@ -220,6 +220,22 @@ pub fn reduce_files(
     paths: &[std::path::PathBuf],
     measured: Option<&MeasuredArg>,
 ) -> Result<(Tables, Vec<String>)> {
+    let (readers, mut notes) = open_shards(paths)?;
+    let (mut cfg, mut contexts) = shard_contexts(&readers)?;
+    if let Some(m) = measured {
+        apply_measured(m, &mut cfg, &mut contexts)?;
+    }
+    let mut reduction = Reduction::new(cfg, contexts.into_values())?;
+    let draws = reduce_batches(&readers, &mut reduction)?;
+    notes.extend(short_frames_note(&readers[0], &draws));
+    Ok((reduction.finish(), notes))
+}
+
+type Reader = crate::stream::SampleReader;
+
+/// Opens every file once (the same file twice would count its draws
+/// twice), with notes on incomplete files and runs.
+fn open_shards(paths: &[std::path::PathBuf]) -> Result<(Vec<Reader>, Vec<String>)> {
     use crate::stream::SampleReader;
     let mut notes = Vec::new();
     let mut readers = Vec::new();
@@ -260,10 +276,22 @@ pub fn reduce_files(
         }
         readers.push(r);
     }
-    let Some(first) = readers.first() else {
+    if readers.is_empty() {
         bail!("no sample file given")
-    };
-    let extra = |r: &SampleReader, key: &str| -> Result<String> {
+    }
+    Ok((readers, notes))
+}
+
+/// The reduce settings and per-frame contexts the shards agree on (the
+/// same problem, seed and settings; a frame in several shards identical).
+fn shard_contexts(
+    readers: &[Reader],
+) -> Result<(
+    ReduceConfig,
+    std::collections::BTreeMap<usize, FrameContext>,
+)> {
+    let first = &readers[0];
+    let extra = |r: &Reader, key: &str| -> Result<String> {
         r.metadata().extra.get(key).cloned().ok_or_else(|| {
             anyhow::anyhow!(
                 "{}: no '{key}' record; it was not written by `musclespace run`",
@@ -271,9 +299,9 @@ pub fn reduce_files(
             )
         })
     };
-    let mut cfg: ReduceConfig = serde_json::from_str(&extra(first, "reduce_config")?)?;
+    let cfg: ReduceConfig = serde_json::from_str(&extra(first, "reduce_config")?)?;
     let mut contexts: std::collections::BTreeMap<usize, FrameContext> = Default::default();
-    for r in &readers {
+    for r in readers {
         // Shards over the same frames must have sampled the same problem;
         // shards over different frames are checked frame by frame below.
         let same_frames = r.metadata().frame_indices == first.metadata().frame_indices;
@@ -320,33 +348,47 @@ pub fn reduce_files(
             }
         }
     }
-    if let Some(m) = measured {
-        let bw = contexts.values().next().map(|c| c.body_weight_n);
-        let meas = Measured::read(&m.path, m.unit, bw)?;
-        for c in contexts.values_mut() {
-            c.measured_force_n = meas.at(c.time_s);
-        }
-        let joints: Vec<String> = contexts
-            .values()
-            .next()
-            .map(|c| c.joints.iter().map(|j| j.name.clone()).collect())
-            .unwrap_or_default();
-        cfg.met_joint = match &m.joint {
-            Some(j) if !joints.contains(j) => {
-                bail!("--joint {j}: the samples' joints are {}", joints.join(", "))
-            }
-            Some(j) => Some(j.clone()),
-            None => cfg.met_joint.clone().or_else(|| joints.first().cloned()),
-        };
-        if cfg.met_joint.is_none() {
-            bail!("--measured needs joint-reaction maps in the run");
-        }
-        cfg.reference_label = m
-            .label
-            .clone()
-            .unwrap_or_else(crate::reduce::default_reference_label);
+    Ok((cfg, contexts))
+}
+
+/// `--measured`: the reference force per frame, the joint it is for, and its label.
+fn apply_measured(
+    m: &MeasuredArg,
+    cfg: &mut ReduceConfig,
+    contexts: &mut std::collections::BTreeMap<usize, FrameContext>,
+) -> Result<()> {
+    let bw = contexts.values().next().map(|c| c.body_weight_n);
+    let meas = Measured::read(&m.path, m.unit, bw)?;
+    for c in contexts.values_mut() {
+        c.measured_force_n = meas.at(c.time_s);
     }
-    let mut reduction = Reduction::new(cfg, contexts.into_values())?;
+    let joints: Vec<String> = contexts
+        .values()
+        .next()
+        .map(|c| c.joints.iter().map(|j| j.name.clone()).collect())
+        .unwrap_or_default();
+    cfg.met_joint = match &m.joint {
+        Some(j) if !joints.contains(j) => {
+            bail!("--joint {j}: the samples' joints are {}", joints.join(", "))
+        }
+        Some(j) => Some(j.clone()),
+        None => cfg.met_joint.clone().or_else(|| joints.first().cloned()),
+    };
+    if cfg.met_joint.is_none() {
+        bail!("--measured needs joint-reaction maps in the run");
+    }
+    cfg.reference_label = m
+        .label
+        .clone()
+        .unwrap_or_else(crate::reduce::default_reference_label);
+    Ok(())
+}
+
+/// Feeds every batch of every shard to `reduction`; returns draws per frame.
+fn reduce_batches(
+    readers: &[Reader],
+    reduction: &mut Reduction,
+) -> Result<std::collections::BTreeMap<usize, u64>> {
     // Shards must be disjoint in (frame, chain): overlapping files would count
     // draws twice. One pass per frame, one chunk in memory at a time; a
     // chain's reducer is merged when its frame ends, in chain order.
@@ -379,25 +421,31 @@ pub fn reduce_files(
             }
         }
     }
-    // Frames with fewer draws than the run asked for (a cut file, missing shards).
-    let expected: Option<u64> = crate::config::parse_toml::<crate::config::Config>(
+    Ok(draws)
+}
+
+/// A note naming the frames with fewer draws than the run asked for (a cut
+/// file, missing shards), if any.
+fn short_frames_note(
+    first: &Reader,
+    draws: &std::collections::BTreeMap<usize, u64>,
+) -> Option<String> {
+    let expected = crate::config::parse_toml::<crate::config::Config>(
         &first.metadata().config_toml,
         first.path(),
     )
-    .ok()
-    .and_then(|c| c.sampling.map(|s| s.samples_per_frame));
-    if let Some(expected) = expected {
-        let short: Vec<String> = draws
-            .iter()
-            .filter(|(_, &n)| n < expected)
-            .map(|(f, n)| format!("frame {f} ({n} of {expected})"))
-            .collect();
-        if !short.is_empty() {
-            notes.push(format!(
-                "frames with fewer draws than samples_per_frame: {}",
-                short.join(", ")
-            ));
-        }
-    }
-    Ok((reduction.finish(), notes))
+    .ok()?
+    .sampling?
+    .samples_per_frame;
+    let short: Vec<String> = draws
+        .iter()
+        .filter(|(_, &n)| n < expected)
+        .map(|(f, n)| format!("frame {f} ({n} of {expected})"))
+        .collect();
+    (!short.is_empty()).then(|| {
+        format!(
+            "frames with fewer draws than samples_per_frame: {}",
+            short.join(", ")
+        )
+    })
 }

@@ -294,133 +294,157 @@ pub fn sample_chains(
     chains: std::ops::Range<u32>,
 ) -> Result<RunOutcome> {
     let s = spec.sampling;
+    let chains = chains.start.min(s.chains_per_frame)..chains.end.min(s.chains_per_frame);
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
-    let n_chains =
-        (chains.end.min(s.chains_per_frame) - chains.start.min(s.chains_per_frame)).max(1) as usize;
-    let threads = rayon::current_num_threads();
+    let n_chains = (chains.end - chains.start).max(1) as usize;
     // Stored draws are streamed in a fixed interleaved order over the tasks
     // of a group, so a storing group is a fixed STREAM_WIDTH tasks (never
     // the thread count: the file must not depend on it). Without storage,
     // about two tasks per thread balance the pool.
-    let store = targets.writer.is_some();
-    let group = if store {
+    let group = if targets.writer.is_some() {
         (STREAM_WIDTH / n_chains).max(1)
     } else {
-        (2 * threads).div_ceil(n_chains).max(1)
+        (2 * rayon::current_num_threads()).div_ceil(n_chains).max(1)
     };
     let mut frames = Vec::with_capacity(n_frames);
     for start in (0..n_frames).step_by(group) {
         let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
         let prepared: Vec<Result<Prepared, SkipReason>> = {
             use rayon::prelude::*;
-            ks.par_iter().map(|&k| prepare(&solved, &s, k)).collect()
+            ks.par_iter().map(|&k| prepare(&solved, s, k)).collect()
         };
-        // One chain config per (frame, chain): thinning and burn-in follow the
-        // frame's dimension, the draw count the chain (remainder to the first).
-        let m = solved.spec.n_actuators();
-        let frame_of = &solved.spec.frames;
-        let walk = walk_of(&s);
-        let (c0, c1) = (
-            chains.start.min(s.chains_per_frame) as usize,
-            chains.end.min(s.chains_per_frame) as usize,
-        );
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
-        let cfgs: Vec<ChainConfig> = ok
-            .iter()
-            .flat_map(|p| {
-                let d = p.basis.dim;
-                let walk = walk.clone();
-                let s = &s;
-                (c0..c1).map(move |c| {
-                    let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c as u32);
-                    ChainConfig::new(walk.clone(), n, s.thin_for(d), s.burn_in_for(d))
-                })
-            })
-            .collect();
-        let tasks: Vec<Task> = ok
-            .iter()
-            .flat_map(|p| (c0..c1).map(move |c| (*p, c)))
-            .zip(&cfgs)
-            .map(|((p, c), cfg)| Task {
-                frame_idx: frame_of[p.k],
-                chain_idx: c,
-                problem: &p.problem,
-                basis: &p.basis,
-                start: &p.starts[c],
-                cfg,
-            })
-            .collect();
-        let reduction = targets.reduction.as_deref();
-        let make_sink = |f, _| RunSink {
-            diag: DiagnosticsSink::new(m),
-            reducer: reduction.and_then(|r| r.sink(f)),
-            round_f32: targets.precision == Precision::F32,
-        };
-        let outputs = match targets.writer.as_deref_mut() {
-            // Tasks are in (frame, chain) order; a frame with more than
-            // STREAM_WIDTH chains is streamed in consecutive blocks of them.
-            Some(w) => {
-                let mut outs = Vec::with_capacity(tasks.len());
-                for block in tasks.chunks(STREAM_WIDTH) {
-                    outs.extend(run_tasks_ordered(
-                        block,
-                        s.seed,
-                        threads,
-                        &make_sink,
-                        |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
-                    )?);
-                }
-                outs
-            }
-            None => run_tasks(&tasks, s.seed, &make_sink),
-        };
-        if let Some(red) = targets.reduction.as_deref_mut() {
-            for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
-                red.add(r);
-            }
-        }
-        // Per-frame diagnostics (R-hat, ESS) in parallel over the group's frames.
-        let group_runs: Vec<Result<FrameRun>> = {
+        let cfgs = chain_configs(s, &ok, chains.clone());
+        let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
+        let outputs = run_group(s, solved.spec.n_actuators(), &tasks, &mut targets)?;
+        // R-hat and ESS in parallel over the group's frames.
+        let runs: Vec<Result<FrameRun>> = {
             use rayon::prelude::*;
             prepared
                 .par_iter()
                 .zip(&ks)
-                .map(|(pk, k)| {
-                    let f = solved.spec.frames[*k];
-                    Ok(match pk {
-                        Err(why) => FrameRun::Skipped(why.clone()),
-                        Ok(pr) => {
-                            let mine: Vec<_> =
-                                outputs.iter().filter(|o| o.frame_idx == f).collect();
-                            let mut reports = Vec::new();
-                            for o in &mine {
-                                match &o.report {
-                                    Ok(r) => reports.push(r.clone()),
-                                    Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
-                                }
-                            }
-                            let sinks: Vec<&DiagnosticsSink> =
-                                mine.iter().map(|o| &o.sink.diag).collect();
-                            FrameRun::Sampled {
-                                diagnostics: FrameDiagnostics::from_chains(&sinks),
-                                reports,
-                                dim: pr.basis.dim,
-                                rank: pr.basis.rank,
-                                condition: pr.basis.condition,
-                            }
-                        }
-                    })
-                })
+                .map(|(pk, &k)| frame_run(pk, solved.spec.frames[k], &outputs))
                 .collect()
         };
-        for fr in group_runs {
+        for fr in runs {
             frames.push(fr?);
             p.tick();
         }
     }
     p.finish();
     Ok(RunOutcome { solved, frames })
+}
+
+/// One chain config per (frame, chain): thinning and burn-in follow the
+/// frame's dimension, the draw count the chain (remainder to the first).
+fn chain_configs(
+    s: &SamplingConfig,
+    ok: &[&Prepared],
+    chains: std::ops::Range<u32>,
+) -> Vec<ChainConfig> {
+    let walk = walk_of(s);
+    ok.iter()
+        .flat_map(|p| {
+            let d = p.basis.dim;
+            chains.clone().map(move |c| {
+                let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
+                ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
+            })
+        })
+        .collect()
+}
+
+/// The group's tasks in (frame, chain) order, with `cfgs` in the same order.
+fn group_tasks<'a>(
+    frame_of: &[usize],
+    ok: &[&'a Prepared],
+    chains: std::ops::Range<u32>,
+    cfgs: &'a [ChainConfig],
+) -> Vec<Task<'a>> {
+    ok.iter()
+        .flat_map(|&p| chains.clone().map(move |c| (p, c as usize)))
+        .zip(cfgs)
+        .map(|((p, c), cfg)| Task {
+            frame_idx: frame_of[p.k],
+            chain_idx: c,
+            problem: &p.problem,
+            basis: &p.basis,
+            start: &p.starts[c],
+            cfg,
+        })
+        .collect()
+}
+
+/// Runs a group's tasks into their sinks; stored draws are streamed to the
+/// writer (tasks in (frame, chain) order; a frame with more than
+/// STREAM_WIDTH chains in consecutive blocks of them). The reducers are
+/// merged into the run's in task order.
+fn run_group(
+    s: &SamplingConfig,
+    m: usize,
+    tasks: &[Task],
+    targets: &mut RunTargets,
+) -> Result<Vec<musclespace_samplers::TaskOutput<RunSink>>> {
+    let reduction = targets.reduction.as_deref();
+    let round_f32 = targets.precision == Precision::F32;
+    let make_sink = |f, _| RunSink {
+        diag: DiagnosticsSink::new(m),
+        reducer: reduction.and_then(|r| r.sink(f)),
+        round_f32,
+    };
+    let outputs = match targets.writer.as_deref_mut() {
+        Some(w) => {
+            let threads = rayon::current_num_threads();
+            let mut outs = Vec::with_capacity(tasks.len());
+            for block in tasks.chunks(STREAM_WIDTH) {
+                outs.extend(run_tasks_ordered(
+                    block,
+                    s.seed,
+                    threads,
+                    &make_sink,
+                    |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
+                )?);
+            }
+            outs
+        }
+        None => run_tasks(tasks, s.seed, &make_sink),
+    };
+    if let Some(red) = targets.reduction.as_deref_mut() {
+        for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
+            red.add(r);
+        }
+    }
+    Ok(outputs)
+}
+
+/// A frame's outcome from its chains' outputs: R-hat and ESS over its
+/// chains, or why it was skipped.
+fn frame_run(
+    prepared: &Result<Prepared, SkipReason>,
+    f: usize,
+    outputs: &[musclespace_samplers::TaskOutput<RunSink>],
+) -> Result<FrameRun> {
+    let pr = match prepared {
+        Err(why) => return Ok(FrameRun::Skipped(why.clone())),
+        Ok(pr) => pr,
+    };
+    let mine: Vec<_> = outputs.iter().filter(|o| o.frame_idx == f).collect();
+    let mut reports = Vec::new();
+    for o in &mine {
+        match &o.report {
+            Ok(r) => reports.push(r.clone()),
+            Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
+        }
+    }
+    let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
+    Ok(FrameRun::Sampled {
+        diagnostics: FrameDiagnostics::from_chains(&sinks),
+        reports,
+        dim: pr.basis.dim,
+        rank: pr.basis.rank,
+        condition: pr.basis.condition,
+    })
 }
 
 /// Convergence targets a frame must meet to count as converged.

@@ -2,9 +2,9 @@
 //! ‖F_j‖ over the draws, coloured by draws per bin, with the measured force,
 //! J_act and J_met lines; y in body weights.
 
-use super::{colour_bar, render_png, time_edges, time_range, viridis};
+use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
 use crate::reduce::Tables;
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -13,10 +13,6 @@ const H: u32 = 480;
 const BAR_W: u32 = 90;
 /// Draws above the histogram's last edge: one grey cell up to the maximum.
 const OVERFLOW: RGBColor = RGBColor(160, 160, 160);
-
-fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow!("plot: {e:?}")
-}
 
 /// Splits a trajectory at non-finite values into drawable runs.
 fn runs(times: &[f64], v: &[f64]) -> Vec<Vec<(f64, f64)>> {

@@ -1,10 +1,10 @@
 //! Heatmaps over frames: range ratio (time × muscle) and distance histogram
 //! (time × distance bin).
 
-use super::{colour_bar, render_png, time_edges, time_range, viridis};
+use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
 use crate::reduce::write::RatioRef;
 use crate::reduce::Tables;
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -14,10 +14,6 @@ const CAPTION_PX: u32 = 40;
 const X_AREA: u32 = 40;
 const MARGIN: u32 = 10;
 const GREY: RGBColor = RGBColor(200, 200, 200);
-
-fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow!("plot: {e:?}")
-}
 
 /// r_i per frame (x, time) and muscle (y, first muscle at the top); colour
 /// = r_i on 0..1 (values above 1 saturate, NaN grey).

@@ -1,8 +1,8 @@
 //! Contact-force trajectories of several solutions (J_act, J_F<joint>,
 //! J_Fmatch) over the gait cycle, one panel per joint, y in body weights.
 
-use super::render_png;
-use anyhow::{anyhow, Result};
+use super::{err, render_png};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -21,7 +21,6 @@ pub fn force_trajectories(
     panels: &[(String, Vec<(String, Vec<f64>)>)],
     path: &Path,
 ) -> Result<()> {
-    let err = |e: &dyn std::fmt::Debug| anyhow!("plot: {e:?}");
     let (w, h) = (900u32, 260 * panels.len().max(1) as u32);
     let (x0, x1) = (
         times.first().copied().unwrap_or(0.0),
@@ -45,14 +44,14 @@ pub fn force_trajectories(
                 .x_label_area_size(34)
                 .y_label_area_size(50)
                 .build_cartesian_2d(x0..x1, 0.0..top)
-                .map_err(|e| err(&e))?;
+                .map_err(err)?;
             c.configure_mesh()
                 .disable_mesh()
                 .x_desc("time (s)")
                 .y_desc("force (BW)")
                 .label_style(("sans-serif", 12))
                 .draw()
-                .map_err(|e| err(&e))?;
+                .map_err(err)?;
             for (k, (label, v)) in series.iter().enumerate() {
                 let col = COLOURS[k % COLOURS.len()];
                 let pts: Vec<(f64, f64)> = times
@@ -62,7 +61,7 @@ pub fn force_trajectories(
                     .map(|(&t, &y)| (t, y))
                     .collect();
                 c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                    .map_err(|e| err(&e))?
+                    .map_err(err)?
                     .label(label.clone())
                     .legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
@@ -74,7 +73,7 @@ pub fn force_trajectories(
                 .border_style(BLACK)
                 .label_font(("sans-serif", 12))
                 .draw()
-                .map_err(|e| err(&e))?;
+                .map_err(err)?;
         }
         Ok(())
     })

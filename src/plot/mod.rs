@@ -24,6 +24,12 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 /// Registers the bundled font as "sans-serif" (once per process).
+/// A plotters error as an error of ours (plotters' errors are generic over
+/// the backend, so they are formatted, not wrapped).
+pub(crate) fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("plot: {e:?}")
+}
+
 pub(crate) fn ensure_font() -> Result<()> {
     static DONE: OnceLock<bool> = OnceLock::new();
     let ok = *DONE.get_or_init(|| {
