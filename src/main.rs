@@ -201,33 +201,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Config {
             action: ConfigAction::Check { config, out },
-        } => {
-            let lc = LoadedConfig::load(&config)?;
-            let (inputs, spec) = musclespace::load::problem(&lc)?;
-            let out = out.unwrap_or_else(|| default_out(&config));
-            let plan = resource_plan(&lc, &inputs, &spec, cli.threads);
-            println!(
-                "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
-                config.display(),
-                spec.frames.len(),
-                inputs.times_s[spec.frames[0]],
-                inputs.times_s[*spec.frames.last().expect("non-empty")],
-                spec.n_muscles(),
-                spec.n_rows(),
-                spec.coord_names.join(", "),
-                spec.reserves.len(),
-                spec.root_names.len(),
-                spec.root_names.join(", ")
-            );
-            for n in &inputs.notes {
-                println!("note: {n}");
-            }
-            for line in plan.lines() {
-                println!("{line}");
-            }
-            musclespace::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
-            Ok(Exit::Success.into())
-        }
+        } => config_check(&config, out, cli.threads),
         Command::Solve { config, out } => {
             let lc = LoadedConfig::load(&config)?;
             let out = out.unwrap_or_else(|| default_out(&config));
@@ -241,73 +215,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
             measured_unit,
             reference_label,
             trajectories,
-        } => {
-            use musclespace::commands::reduce::{
-                reduce_files, run_frames_of, supplied_trajectory, write_tables_with, MeasuredArg,
-                RunFrames,
-            };
-            use musclespace::inputs::measured::ForceUnit;
-            let m = measured.map(|path| MeasuredArg {
+        } => reduce_cmd(
+            &files,
+            &out,
+            measured.map(|path| musclespace::commands::reduce::MeasuredArg {
                 path,
                 unit: if measured_unit == "BW" {
-                    ForceUnit::BodyWeight
+                    musclespace::inputs::measured::ForceUnit::BodyWeight
                 } else {
-                    ForceUnit::Newton
+                    musclespace::inputs::measured::ForceUnit::Newton
                 },
                 joint,
                 label: reference_label,
-            });
-            let (tables, notes) = reduce_files(&files, m.as_ref())?;
-            for n in &notes {
-                eprintln!("warning: {n}");
-            }
-            let mut supplied = Vec::new();
-            for t in &trajectories {
-                let Some((name, file)) = t.split_once('=') else {
-                    anyhow::bail!("--trajectory '{t}': expected NAME=FILE");
-                };
-                supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
-            }
-            let (frames, muscles) = run_frames_of(&files)?;
-            // The folder is replaced whole, so it must not hold an input.
-            let out_abs = std::fs::canonicalize(&out).ok();
-            if let Some(f) = files.iter().find(|f| {
-                let f = std::fs::canonicalize(f).unwrap_or_else(|_| f.to_path_buf());
-                out_abs.as_ref().is_some_and(|o| f.starts_with(o))
-            }) {
-                anyhow::bail!(
-                    "--out {} holds the input {}; reduce into another folder",
-                    out.display(),
-                    f.display()
-                );
-            }
-            let _lock = musclespace::output::OutputLock::acquire(&out)?;
-            // What identifies "the same reduction" for the folder's run.json.
-            let what = format!(
-                "reduce {files:?} measured={:?} trajectories={trajectories:?}",
-                m.as_ref().map(|m| (&m.path, m.unit, &m.joint, &m.label))
-            );
-            musclespace::output::claim_output(&out, "reduce", &what, None, cli.force)?;
-            write_tables_with(
-                &tables,
-                &out,
-                Some(RunFrames {
-                    frames: &frames,
-                    muscle_names: &muscles,
-                }),
-                &supplied,
-            )?;
-            println!(
-                "reduced {} frames from {} file(s); tables, plots and manifest.json in {}",
-                tables.frames.len(),
-                files.len(),
-                out.display()
-            );
-            // An incomplete file or frames short of their draws: partial (exit 4).
-            let partial = !notes.is_empty();
-            musclespace::output::finish_output(&out, "reduce", &what, None, !partial)?;
-            Ok(Exit::partial_unless(!partial).into())
-        }
+            }),
+            &trajectories,
+            cli.force,
+        ),
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {
             action: ShardAction::Run { dir, index },
@@ -351,60 +274,108 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
+/// `config check`: the problem size, notes, and the resource plan (refused
+/// when it cannot fit).
+fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>) -> Result<ExitCode> {
+    let lc = LoadedConfig::load(config)?;
+    let (inputs, spec) = musclespace::load::problem(&lc)?;
+    let out = out.unwrap_or_else(|| default_out(config));
+    let plan = resource_plan(&lc, &inputs, &spec, threads);
+    println!(
+        "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
+        config.display(),
+        spec.frames.len(),
+        inputs.times_s[spec.frames[0]],
+        inputs.times_s[*spec.frames.last().expect("non-empty")],
+        spec.n_muscles(),
+        spec.n_rows(),
+        spec.coord_names.join(", "),
+        spec.reserves.len(),
+        spec.root_names.len(),
+        spec.root_names.join(", ")
+    );
+    for n in &inputs.notes {
+        println!("note: {n}");
+    }
+    for line in plan.lines() {
+        println!("{line}");
+    }
+    musclespace::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
+    Ok(Exit::Success.into())
+}
+
+/// `reduce`: tables, plots and manifest of stored samples into `out`.
+fn reduce_cmd(
+    files: &[PathBuf],
+    out: &Path,
+    m: Option<musclespace::commands::reduce::MeasuredArg>,
+    trajectories: &[String],
+    force: bool,
+) -> Result<ExitCode> {
+    use musclespace::commands::reduce::{
+        reduce_files, run_frames_of, supplied_trajectory, write_tables_with, RunFrames,
+    };
+    let (tables, notes) = reduce_files(files, m.as_ref())?;
+    for n in &notes {
+        eprintln!("warning: {n}");
+    }
+    let mut supplied = Vec::new();
+    for t in trajectories {
+        let Some((name, file)) = t.split_once('=') else {
+            anyhow::bail!("--trajectory '{t}': expected NAME=FILE");
+        };
+        supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
+    }
+    let (frames, muscles) = run_frames_of(files)?;
+    // The folder is replaced whole, so it must not hold an input.
+    let out_abs = std::fs::canonicalize(out).ok();
+    if let Some(f) = files.iter().find(|f| {
+        let f = std::fs::canonicalize(f).unwrap_or_else(|_| f.to_path_buf());
+        out_abs.as_ref().is_some_and(|o| f.starts_with(o))
+    }) {
+        anyhow::bail!(
+            "--out {} holds the input {}; reduce into another folder",
+            out.display(),
+            f.display()
+        );
+    }
+    let _lock = musclespace::output::OutputLock::acquire(out)?;
+    // What identifies "the same reduction" for the folder's run.json.
+    let what = format!(
+        "reduce {files:?} measured={:?} trajectories={trajectories:?}",
+        m.as_ref().map(|m| (&m.path, m.unit, &m.joint, &m.label))
+    );
+    musclespace::output::claim_output(out, "reduce", &what, None, force)?;
+    write_tables_with(
+        &tables,
+        out,
+        Some(RunFrames {
+            frames: &frames,
+            muscle_names: &muscles,
+        }),
+        &supplied,
+    )?;
+    println!(
+        "reduced {} frames from {} file(s); tables, plots and manifest.json in {}",
+        tables.frames.len(),
+        files.len(),
+        out.display()
+    );
+    // An incomplete file or frames short of their draws: partial (exit 4).
+    let partial = !notes.is_empty();
+    musclespace::output::finish_output(out, "reduce", &what, None, !partial)?;
+    Ok(Exit::partial_unless(!partial).into())
+}
+
 fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> {
-    use musclespace::campaign::{merge, plan, run_all, shard, slurm};
+    use musclespace::campaign::{merge, slurm};
     match action {
         CampaignAction::Plan {
             campaign,
             out,
             no_calibrate,
-        } => {
-            let p = plan::plan(&campaign, &out, !no_calibrate)?;
-            let m = &p.manifest;
-            println!(
-                "{}: {} runs, {} shards ({} frames x {} chains per shard) in {}",
-                m.name,
-                m.runs.len(),
-                m.shards.len(),
-                m.shard_size.frames,
-                m.shard_size.chains,
-                out.display()
-            );
-            if let Some(e) = &p.estimate {
-                println!(
-                    "estimated {:.4} core-hours ({:.0} core-s; calibration: {} chain steps per walk and input)",
-                    e.core_hours,
-                    e.core_hours * 3600.0,
-                    e.calibration_steps
-                );
-            }
-            Ok(Exit::Success.into())
-        }
-        CampaignAction::Run { dir, no_merge } => {
-            let o = run_all(&dir, progress, !no_merge)?;
-            for (k, s) in &o.ran {
-                println!("shard {k}: done in {s:.2} s");
-            }
-            for (k, e) in &o.failed {
-                eprintln!("shard {k}: failed: {e}");
-            }
-            println!(
-                "{} shards run, {} already done, {} failed{}",
-                o.ran.len(),
-                o.already_done,
-                o.failed.len(),
-                if o.merged.is_some() {
-                    format!("; merged into {}", dir.join("results").display())
-                } else {
-                    String::new()
-                }
-            );
-            Ok(if o.failed.is_empty() {
-                Exit::Success.into()
-            } else {
-                Exit::Other.into()
-            })
-        }
+        } => campaign_plan(&campaign, &out, no_calibrate),
+        CampaignAction::Run { dir, no_merge } => campaign_run(&dir, no_merge, progress),
         CampaignAction::Submit {
             dir,
             partition,
@@ -440,55 +411,112 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
             );
             Ok(Exit::Success.into())
         }
-        CampaignAction::Status { dir } => {
-            let m = plan::Manifest::load(&dir)?;
-            let st = shard::states(&m, &dir);
-            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
-            for (k, s) in st.iter().enumerate() {
-                *counts.entry(s.name()).or_default() += 1;
-                let sh = &m.shards[k];
-                let detail = match s {
-                    shard::ShardState::Done(r) => {
-                        format!(
-                            "{:.2} s wall, {:.2} s core on {}",
-                            r.wall_s, r.core_s, r.host
-                        )
-                    }
-                    shard::ShardState::Running(o) | shard::ShardState::Interrupted(o) => o.clone(),
-                    shard::ShardState::Failed(e) | shard::ShardState::Damaged(e) => e.clone(),
-                    shard::ShardState::Missing => String::new(),
-                };
-                println!(
-                    "shard {k:4} {} frames {}..{} chains {}..{}: {} {detail}",
-                    m.runs[sh.run].entry.id,
-                    sh.frames[0],
-                    sh.frames[1],
-                    sh.chains[0],
-                    sh.chains[1],
-                    s.name()
-                );
-            }
-            let c: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
-            println!("{} shards: {}", st.len(), c.join(", "));
-            match slurm::squeue(&dir) {
-                None => println!("squeue: not available"),
-                Some(lines) if lines.is_empty() => println!("squeue: no recorded jobs queued"),
-                Some(lines) => {
-                    for l in lines {
-                        println!("squeue: {l}");
-                    }
-                }
-            }
-            // Failed or damaged shards make the status a partial result (exit 4), for scripts.
-            let failed = st.iter().any(|s| {
-                matches!(
-                    s,
-                    shard::ShardState::Failed(_) | shard::ShardState::Damaged(_)
+        CampaignAction::Status { dir } => campaign_status(&dir),
+    }
+}
+
+/// `campaign plan`: the shard manifest and, calibrated, the cost estimate.
+fn campaign_plan(campaign: &Path, out: &Path, no_calibrate: bool) -> Result<ExitCode> {
+    use musclespace::campaign::plan;
+    let p = plan::plan(campaign, out, !no_calibrate)?;
+    let m = &p.manifest;
+    println!(
+        "{}: {} runs, {} shards ({} frames x {} chains per shard) in {}",
+        m.name,
+        m.runs.len(),
+        m.shards.len(),
+        m.shard_size.frames,
+        m.shard_size.chains,
+        out.display()
+    );
+    if let Some(e) = &p.estimate {
+        println!(
+            "estimated {:.4} core-hours ({:.0} core-s; calibration: {} chain steps per walk and input)",
+            e.core_hours,
+            e.core_hours * 3600.0,
+            e.calibration_steps
+        );
+    }
+    Ok(Exit::Success.into())
+}
+
+/// `campaign run`: every shard that is not done, here, then the merge.
+fn campaign_run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<ExitCode> {
+    use musclespace::campaign::run_all;
+    let o = run_all(dir, progress, !no_merge)?;
+    for (k, s) in &o.ran {
+        println!("shard {k}: done in {s:.2} s");
+    }
+    for (k, e) in &o.failed {
+        eprintln!("shard {k}: failed: {e}");
+    }
+    println!(
+        "{} shards run, {} already done, {} failed{}",
+        o.ran.len(),
+        o.already_done,
+        o.failed.len(),
+        if o.merged.is_some() {
+            format!("; merged into {}", dir.join("results").display())
+        } else {
+            String::new()
+        }
+    );
+    Ok(if o.failed.is_empty() {
+        Exit::Success.into()
+    } else {
+        Exit::Other.into()
+    })
+}
+
+/// `campaign status`: every shard's state from the files, and the queue.
+fn campaign_status(dir: &Path) -> Result<ExitCode> {
+    use musclespace::campaign::{plan, shard, slurm};
+    let m = plan::Manifest::load(dir)?;
+    let st = shard::states(&m, dir);
+    let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+    for (k, s) in st.iter().enumerate() {
+        *counts.entry(s.name()).or_default() += 1;
+        let sh = &m.shards[k];
+        let detail = match s {
+            shard::ShardState::Done(r) => {
+                format!(
+                    "{:.2} s wall, {:.2} s core on {}",
+                    r.wall_s, r.core_s, r.host
                 )
-            });
-            Ok(Exit::partial_unless(!failed).into())
+            }
+            shard::ShardState::Running(o) | shard::ShardState::Interrupted(o) => o.clone(),
+            shard::ShardState::Failed(e) | shard::ShardState::Damaged(e) => e.clone(),
+            shard::ShardState::Missing => String::new(),
+        };
+        println!(
+            "shard {k:4} {} frames {}..{} chains {}..{}: {} {detail}",
+            m.runs[sh.run].entry.id,
+            sh.frames[0],
+            sh.frames[1],
+            sh.chains[0],
+            sh.chains[1],
+            s.name()
+        );
+    }
+    let c: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    println!("{} shards: {}", st.len(), c.join(", "));
+    match slurm::squeue(dir) {
+        None => println!("squeue: not available"),
+        Some(lines) if lines.is_empty() => println!("squeue: no recorded jobs queued"),
+        Some(lines) => {
+            for l in lines {
+                println!("squeue: {l}");
+            }
         }
     }
+    // Failed or damaged shards make the status a partial result (exit 4), for scripts.
+    let failed = st.iter().any(|s| {
+        matches!(
+            s,
+            shard::ShardState::Failed(_) | shard::ShardState::Damaged(_)
+        )
+    });
+    Ok(Exit::partial_unless(!failed).into())
 }
 
 fn example_config() -> Result<LoadedConfig> {
