@@ -11,6 +11,16 @@ use std::path::Path;
 
 pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_tables(out, dir)?;
+    write_json(&dir.join("solve_summary.json"), &summary_json(out, lc))?;
+    if let Some(jo) = &out.joint_load {
+        crate::commands::joint_load::write(out, jo, dir)?;
+    }
+    Ok(())
+}
+
+/// `j_act.csv`, `j_act_force_n.csv`, `range_min.csv`, `range_max.csv`.
+fn write_tables(out: &SolveOutcome, dir: &Path) -> Result<()> {
     let spec = &out.spec;
     let m = spec.n_muscles();
     let times: Vec<f64> = out.solutions.iter().map(|s| s.time_s).collect();
@@ -50,8 +60,15 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
         &spec.muscle_names,
         &maxs,
     )?;
-    let frames: Vec<_> = out
-        .solutions
+    Ok(())
+}
+
+/// One `solve_summary.json` entry per frame: status, residual and reserve
+/// forces, equilibrium errors, QP iterations.
+fn frame_entries(out: &SolveOutcome) -> Vec<serde_json::Value> {
+    let spec = &out.spec;
+    let m = spec.n_muscles();
+    out.solutions
         .iter()
         .map(|s| {
             let residuals: serde_json::Map<_, _> = spec
@@ -88,14 +105,20 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
             o.insert("qp_iterations".into(), json!(s.qp_iterations));
             f
         })
-        .collect();
+        .collect()
+}
+
+/// `solve_summary.json`: the run's settings, names, units, counts and frames.
+fn summary_json(out: &SolveOutcome, lc: &LoadedConfig) -> serde_json::Value {
+    let spec = &out.spec;
+    let frames = frame_entries(out);
     let count = |k: &str| {
         out.solutions
             .iter()
             .filter(|s| status_name(&s.status) == k)
             .count()
     };
-    let summary = json!({
+    json!({
         "tool": "musclespace",
         "config_schema_version": lc.config.schema_version,
         "version": env!("CARGO_PKG_VERSION"),
@@ -115,12 +138,7 @@ pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
         "activation_radius": options(lc).radius,
         "counts": {"frames": out.solutions.len(), "optimal": count("optimal"), "infeasible": count("infeasible"), "numerical_trouble": count("numerical_trouble")},
         "frames": frames,
-    });
-    write_json(&dir.join("solve_summary.json"), &summary)?;
-    if let Some(jo) = &out.joint_load {
-        crate::commands::joint_load::write(out, jo, dir)?;
-    }
-    Ok(())
+    })
 }
 
 fn finite(v: f64) -> Option<f64> {

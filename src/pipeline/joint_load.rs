@@ -54,40 +54,9 @@ pub fn compute(
             }
         }
     }
-    let n = spec.frames.len();
-    let act = Solution {
-        label: "j_act".into(),
-        x: solutions_act.iter().map(|s| s.activation.clone()).collect(),
-        status: solutions_act
-            .iter()
-            .map(|s| {
-                if s.status == FrameStatus::Optimal {
-                    LoadStatus::Optimal
-                } else {
-                    LoadStatus::NoReference
-                }
-            })
-            .collect(),
-    };
-    let mut solutions = vec![];
+    let mut solutions = vec![j_act_solution(solutions_act)];
     for joint in &jl.joints {
-        let per: Vec<(Vec<f64>, LoadStatus)> = (0..n)
-            .into_par_iter()
-            .map(|k| {
-                let s = &solutions_act[k];
-                if s.status != FrameStatus::Optimal {
-                    return (s.activation.clone(), LoadStatus::NoReference);
-                }
-                let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-                j_f(spec, &spec.frame(inputs, k), &map, &s.activation, opts)
-            })
-            .collect();
-        let (x, status) = per.into_iter().unzip();
-        solutions.push(Solution {
-            label: format!("j_f_{joint}"),
-            x,
-            status,
-        });
+        solutions.push(j_f_solution(inputs, spec, solutions_act, joint, opts));
     }
     let mut targets_n = None;
     if let (Some(file), Some(joint)) = (&jl.measured, &jl.match_joint) {
@@ -100,32 +69,87 @@ pub fn compute(
             .iter()
             .map(|&f| meas.at(inputs.times_s[f]))
             .collect();
-        let per: Vec<(Vec<f64>, LoadStatus)> = (0..n)
-            .into_par_iter()
-            .map(|k| match targets[k] {
-                Some(t) if t > 0.0 => {
-                    let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-                    j_fmatch(spec, &spec.frame(inputs, k), &map, t, opts)
-                }
-                _ => (
-                    vec![f64::NAN; spec.n_actuators()],
-                    LoadStatus::Failed("no measured force at this frame".into()),
-                ),
-            })
-            .collect();
-        let (x, status) = per.into_iter().unzip();
-        solutions.push(Solution {
-            label: "j_fmatch".into(),
-            x,
-            status,
-        });
+        solutions.push(j_fmatch_solution(inputs, spec, joint, &targets, opts));
         targets_n = Some(targets);
     }
-    solutions.insert(0, act);
     Ok(JointLoadOutcome {
         report_joints,
         body_weight_n: mass * G_BW,
         solutions,
         targets_n,
     })
+}
+
+/// J_act as a solution (its statuses in joint-load terms).
+fn j_act_solution(solutions_act: &[FrameSolution]) -> Solution {
+    Solution {
+        label: "j_act".into(),
+        x: solutions_act.iter().map(|s| s.activation.clone()).collect(),
+        status: solutions_act
+            .iter()
+            .map(|s| {
+                if s.status == FrameStatus::Optimal {
+                    LoadStatus::Optimal
+                } else {
+                    LoadStatus::NoReference
+                }
+            })
+            .collect(),
+    }
+}
+
+/// J_Fj for `joint` on every frame (J_act where it is not optimal).
+fn j_f_solution(
+    inputs: &Inputs,
+    spec: &ProblemSpec,
+    solutions_act: &[FrameSolution],
+    joint: &str,
+    opts: &SolveOptions,
+) -> Solution {
+    let per: Vec<(Vec<f64>, LoadStatus)> = (0..spec.frames.len())
+        .into_par_iter()
+        .map(|k| {
+            let s = &solutions_act[k];
+            if s.status != FrameStatus::Optimal {
+                return (s.activation.clone(), LoadStatus::NoReference);
+            }
+            let map = joint_map(inputs, spec, k, joint).expect("joint checked");
+            j_f(spec, &spec.frame(inputs, k), &map, &s.activation, opts)
+        })
+        .collect();
+    let (x, status) = per.into_iter().unzip();
+    Solution {
+        label: format!("j_f_{joint}"),
+        x,
+        status,
+    }
+}
+
+/// J_Fmatch of `joint` against `targets` (N per frame; none: failed frame).
+fn j_fmatch_solution(
+    inputs: &Inputs,
+    spec: &ProblemSpec,
+    joint: &str,
+    targets: &[Option<f64>],
+    opts: &SolveOptions,
+) -> Solution {
+    let per: Vec<(Vec<f64>, LoadStatus)> = (0..spec.frames.len())
+        .into_par_iter()
+        .map(|k| match targets[k] {
+            Some(t) if t > 0.0 => {
+                let map = joint_map(inputs, spec, k, joint).expect("joint checked");
+                j_fmatch(spec, &spec.frame(inputs, k), &map, t, opts)
+            }
+            _ => (
+                vec![f64::NAN; spec.n_actuators()],
+                LoadStatus::Failed("no measured force at this frame".into()),
+            ),
+        })
+        .collect();
+    let (x, status) = per.into_iter().unzip();
+    Solution {
+        label: "j_fmatch".into(),
+        x,
+        status,
+    }
 }
