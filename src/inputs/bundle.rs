@@ -121,34 +121,9 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         .map_err(|e| InputError::format(&meta_path, format!("invalid JSON: {e}")))?;
     let coord_names = strings(&meta, "coord_names", &meta_path)?;
     let muscle_names = strings(&meta, "muscle_names", &meta_path)?;
-    let classes = strings(&meta, "muscle_class", &meta_path)
-        .unwrap_or_else(|_| vec![String::new(); muscle_names.len()]);
     let (n, m) = (coord_names.len(), muscle_names.len());
-    for (key, names) in [
-        ("muscle_names", &muscle_names),
-        ("coord_names", &coord_names),
-    ] {
-        for (i, a) in names.iter().enumerate() {
-            if let Some(j) = names[..i].iter().position(|b| b == a) {
-                return Err(InputError::format(
-                    &meta_path,
-                    format!("key '{key}': '{a}' appears twice (entries {j} and {i})"),
-                ));
-            }
-        }
-    }
-    let body_mass_kg = match meta.get("body_mass_kg") {
-        None | Some(Value::Null) => None,
-        Some(v) => match v.as_f64() {
-            Some(x) if x.is_finite() && x > 0.0 => Some(x),
-            _ => {
-                return Err(InputError::format(
-                    &meta_path,
-                    format!("key 'body_mass_kg': {v} is not a positive mass in kg"),
-                ))
-            }
-        },
-    };
+    refuse_duplicates(&meta_path, &muscle_names, &coord_names)?;
+    let body_mass_kg = body_mass(&meta, &meta_path)?;
     let coord_is_root: Vec<bool> = match meta.get("coord_is_root").and_then(Value::as_array) {
         Some(a) if a.len() == n => a.iter().map(|v| v.as_bool().unwrap_or(false)).collect(),
         _ => {
@@ -159,6 +134,85 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         }
     };
     let constraints = read_constraints(&meta, &meta_path, &coord_names, &coord_is_root)?;
+    let times = frame_times(src)?;
+    let t = times.len();
+    let moment_arms_m = src.array("B.npy", "moment arms", &[t, n, m])?;
+    let tau = src.array("tau.npy", "generalized forces", &[t, n])?;
+    let muscles = muscles(src, &meta, &meta_path, &muscle_names)?;
+    check_muscle_dofs(
+        &meta,
+        &meta_path,
+        &constraints.kind,
+        &coord_is_root,
+        &moment_arms_m,
+        (t, n, m),
+        &coord_names,
+    )?;
+    let mut notes = constraints.notes;
+    let reserves = reserves(
+        &meta,
+        &meta_path,
+        &coord_names,
+        &constraints.kind,
+        &mut notes,
+    )?;
+    let joints = joint_maps(src, &meta, t, m)?;
+    let reference_activation = src.optional_array("so_activation.npy", &[t, m])?;
+    Ok(Inputs {
+        source: src.path("").display().to_string(),
+        times_s: times,
+        coord_has_moment_arms: vec![true; n],
+        coord_names,
+        coord_is_root,
+        coord_constraint: constraints.kind,
+        muscles,
+        reserves,
+        moment_arms_m,
+        tau,
+        body_mass_kg,
+        joints,
+        reference_activation,
+        notes,
+    })
+}
+
+/// A name twice in `muscle_names` or `coord_names` is an error naming both entries.
+fn refuse_duplicates(
+    meta_path: &Path,
+    muscle_names: &[String],
+    coord_names: &[String],
+) -> Result<(), InputError> {
+    for (key, names) in [("muscle_names", muscle_names), ("coord_names", coord_names)] {
+        for (i, a) in names.iter().enumerate() {
+            if let Some(j) = names[..i].iter().position(|b| b == a) {
+                return Err(InputError::format(
+                    meta_path,
+                    format!("key '{key}': '{a}' appears twice (entries {j} and {i})"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `body_mass_kg`: absent or null, or a positive mass.
+fn body_mass(meta: &Value, meta_path: &Path) -> Result<Option<f64>, InputError> {
+    Ok(match meta.get("body_mass_kg") {
+        None | Some(Value::Null) => None,
+        Some(v) => match v.as_f64() {
+            Some(x) if x.is_finite() && x > 0.0 => Some(x),
+            _ => {
+                return Err(InputError::format(
+                    meta_path,
+                    format!("key 'body_mass_kg': {v} is not a positive mass in kg"),
+                ))
+            }
+        },
+    })
+}
+
+/// `times.npy`: a non-empty, finite, strictly increasing 1-D array (s).
+fn frame_times(src: &BundleSource) -> Result<Vec<f64>, InputError> {
     let times_bytes = src.required("times.npy", "frame times")?;
     let times = npy::parse(&times_bytes, &src.path("times.npy"))?;
     if times.shape.len() != 1 || times.shape[0] == 0 {
@@ -167,7 +221,6 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
             "expected a non-empty 1-D array",
         ));
     }
-    let t = times.shape[0];
     for (i, w) in times.data.windows(2).enumerate() {
         if !(w[1] > w[0]) {
             return Err(InputError::format(
@@ -187,15 +240,27 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
             format!("frame {i}: time {} is not finite", times.data[i]),
         ));
     }
-    let moment_arms_m = src.array("B.npy", "moment arms", &[t, n, m])?;
-    let tau = src.array("tau.npy", "generalized forces", &[t, n])?;
-    // Fmax.npy, or a `max_isometric_force_n` list in meta.json (built-in example).
+    Ok(times.data)
+}
+
+/// The muscles: names, classes, max forces (`Fmax.npy`, or a
+/// `max_isometric_force_n` list in meta.json as the built-in example has)
+/// and the SO lower activation bounds.
+fn muscles(
+    src: &BundleSource,
+    meta: &Value,
+    meta_path: &Path,
+    muscle_names: &[String],
+) -> Result<Vec<Muscle>, InputError> {
+    let m = muscle_names.len();
+    let classes =
+        strings(meta, "muscle_class", meta_path).unwrap_or_else(|_| vec![String::new(); m]);
     let fmax = match meta.get("max_isometric_force_n").and_then(Value::as_array) {
         Some(a) if src.read("Fmax.npy")?.is_none() => {
             let v: Vec<f64> = a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect();
             if v.len() != m {
                 return Err(InputError::format(
-                    &meta_path,
+                    meta_path,
                     "max_isometric_force_n has the wrong length",
                 ));
             }
@@ -211,11 +276,11 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         .unwrap_or_else(|| vec![0.0; m]);
     if lower.len() != m {
         return Err(InputError::format(
-            &meta_path,
+            meta_path,
             "activation_lower_bound has the wrong length",
         ));
     }
-    let muscles = (0..m)
+    (0..m)
         .map(|i| {
             if !(fmax[i] > 0.0) {
                 return Err(InputError::format(
@@ -231,17 +296,19 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
                 max_activation: 1.0,
             })
         })
-        .collect::<Result<Vec<_>, _>>()?;
-    check_muscle_dofs(
-        &meta,
-        &meta_path,
-        &constraints.kind,
-        &coord_is_root,
-        &moment_arms_m,
-        (t, n, m),
-        &coord_names,
-    )?;
-    let mut notes = constraints.notes;
+        .collect()
+}
+
+/// The SO reserves (`static_optimization.reserves.reserve_optimal_force`),
+/// sorted by coordinate; those on locked or dependent coordinates noted and dropped.
+fn reserves(
+    meta: &Value,
+    meta_path: &Path,
+    coord_names: &[String],
+    kind: &[Option<String>],
+    notes: &mut Vec<String>,
+) -> Result<Vec<Reserve>, InputError> {
+    let so = meta.get("static_optimization");
     let mut reserves = Vec::new();
     if let Some(map) = so
         .and_then(|s| s.pointer("/reserves/reserve_optimal_force"))
@@ -250,18 +317,18 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         for (coord, of) in map {
             let idx = coord_names.iter().position(|c| c == coord).ok_or_else(|| {
                 InputError::format(
-                    &meta_path,
+                    meta_path,
                     format!("reserve on unknown coordinate '{coord}'"),
                 )
             })?;
             let optimal_force = of.as_f64().unwrap_or(f64::NAN);
             if !(optimal_force > 0.0) {
                 return Err(InputError::format(
-                    &meta_path,
+                    meta_path,
                     format!("reserve '{coord}': bad optimal force"),
                 ));
             }
-            if let Some(why) = &constraints.kind[idx] {
+            if let Some(why) = &kind[idx] {
                 notes.push(format!(
                     "reserve on coordinate '{coord}' ignored: the coordinate is {why}"
                 ));
@@ -278,7 +345,17 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         }
         reserves.sort_by_key(|r| r.coord_idx);
     }
-    let joints = match meta.get("joints").and_then(Value::as_array) {
+    Ok(reserves)
+}
+
+/// Joint-reaction maps when `joints` lists joints and both arrays exist.
+fn joint_maps(
+    src: &BundleSource,
+    meta: &Value,
+    t: usize,
+    m: usize,
+) -> Result<Option<JointMaps>, InputError> {
+    Ok(match meta.get("joints").and_then(Value::as_array) {
         Some(js) if !js.is_empty() => {
             let j = js.len();
             let f0 = src.optional_array("reaction_f0.npy", &[t, j, 6])?;
@@ -310,23 +387,6 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
             }
         }
         _ => None,
-    };
-    let reference_activation = src.optional_array("so_activation.npy", &[t, m])?;
-    Ok(Inputs {
-        source: src.path("").display().to_string(),
-        times_s: times.data,
-        coord_has_moment_arms: vec![true; n],
-        coord_names,
-        coord_is_root,
-        coord_constraint: constraints.kind,
-        muscles,
-        reserves,
-        moment_arms_m,
-        tau,
-        body_mass_kg,
-        joints,
-        reference_activation,
-        notes,
     })
 }
 

@@ -73,27 +73,7 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
     let mut tau = inverse_dynamics(p, &coords, &constraint, &per_coord, &times, &mut notes)?;
     project_couplers(&model, &coords, p, &times, &mut tau, &mut notes)?;
     let coord_names: Vec<String> = coords.iter().map(|c| c.name.clone()).collect();
-    let reserves = model
-        .coordinate_actuators
-        .iter()
-        .filter_map(|a| {
-            let idx = coord_names.iter().position(|c| *c == a.coordinate)?;
-            if let Some(why) = &constraint[idx] {
-                notes.push(format!(
-                    "CoordinateActuator '{}' on coordinate '{}' ignored: the coordinate is {why}",
-                    a.name, a.coordinate
-                ));
-                return None;
-            }
-            Some(idx).map(|idx| Reserve {
-                name: a.name.clone(),
-                coord_idx: idx,
-                optimal_force: a.optimal_force,
-                min_control: a.min_control,
-                max_control: a.max_control,
-            })
-        })
-        .collect();
+    let reserves = reserves(&model, &coord_names, &constraint, &mut notes);
     Ok(Inputs {
         source: format!(
             "model {}, inverse dynamics {}, moment arms {}",
@@ -124,21 +104,59 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
         joints: None,
         reference_activation: None,
         notes: {
-            if !model.unrecognised_forces.is_empty() {
-                notes.push(format!(
-                    "force objects of unrecognised classes, not used as actuators (inverse dynamics must already include them): {}",
-                    model.unrecognised_forces.join(", ")
-                ));
-            }
-            if !model.other_actuators.is_empty() {
-                notes.push(format!(
-                    "actuators that are neither muscles nor CoordinateActuators, not modelled: {}",
-                    model.other_actuators.join(", ")
-                ));
-            }
+            notes.extend(model_notes(&model));
             notes
         },
     })
+}
+
+/// The model's CoordinateActuators as reserves; those on locked or
+/// dependent coordinates are dropped, with a note.
+fn reserves(
+    model: &OsimModel,
+    coord_names: &[String],
+    constraint: &[Option<String>],
+    notes: &mut Vec<String>,
+) -> Vec<Reserve> {
+    model
+        .coordinate_actuators
+        .iter()
+        .filter_map(|a| {
+            let idx = coord_names.iter().position(|c| *c == a.coordinate)?;
+            if let Some(why) = &constraint[idx] {
+                notes.push(format!(
+                    "CoordinateActuator '{}' on coordinate '{}' ignored: the coordinate is {why}",
+                    a.name, a.coordinate
+                ));
+                return None;
+            }
+            Some(idx).map(|idx| Reserve {
+                name: a.name.clone(),
+                coord_idx: idx,
+                optimal_force: a.optimal_force,
+                min_control: a.min_control,
+                max_control: a.max_control,
+            })
+        })
+        .collect()
+}
+
+/// Notes on forces and actuators of the model that are not modelled.
+fn model_notes(model: &OsimModel) -> Vec<String> {
+    let mut notes = Vec::new();
+    if !model.unrecognised_forces.is_empty() {
+        notes.push(format!(
+            "force objects of unrecognised classes, not used as actuators (inverse dynamics must already include them): {}",
+            model.unrecognised_forces.join(", ")
+        ));
+    }
+    if !model.other_actuators.is_empty() {
+        notes.push(format!(
+            "actuators that are neither muscles nor CoordinateActuators, not modelled: {}",
+            model.other_actuators.join(", ")
+        ));
+    }
+    notes
 }
 
 fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
