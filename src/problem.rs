@@ -6,7 +6,7 @@
 //! x holds activations: muscle force = x·Fmax, reserve force = x·optimal_force.
 //! A[j, i] = B[j, i]·Fmax_i for muscles and optimal_force for a reserve on j.
 
-use crate::config::{Config, ReserveMode};
+use crate::config::{Config, ProblemConfig, ReserveMode};
 use crate::error::InputError;
 use crate::inputs::Inputs;
 
@@ -56,112 +56,12 @@ impl ProblemSpec {
     }
 
     pub fn build(inputs: &Inputs, config: &Config) -> Result<ProblemSpec, InputError> {
-        let pc = &config.problem;
-        let names: Vec<&str> = inputs.muscles.iter().map(|m| m.name.as_str()).collect();
-        let include = compile(&pc.muscles, "problem.muscles")?;
-        let exclude = compile(&pc.exclude, "problem.exclude")?;
-        for (k, (pat, key)) in include.iter().chain(exclude.iter()).enumerate() {
-            if !names.iter().any(|n| pat.matches(n)) {
-                return Err(InputError::Selection(format!(
-                    "config key '{key}': pattern '{}' matches no muscle of {} (#{k})",
-                    pat.as_str(),
-                    inputs.source
-                )));
-            }
-        }
-        let muscle_idx: Vec<usize> = (0..names.len())
-            .filter(|&i| include.iter().any(|(p, _)| p.matches(names[i])))
-            .filter(|&i| !exclude.iter().any(|(p, _)| p.matches(names[i])))
-            .collect();
-        if muscle_idx.is_empty() {
-            return Err(InputError::Selection(
-                "the muscle selection is empty".into(),
-            ));
-        }
+        let muscle_idx = select_muscles(inputs, &config.problem)?;
         let frames = select_frames(inputs, config)?;
         let n = inputs.n_coords();
-        let coord_idx: Vec<usize> = match &pc.coordinates {
-            Some(list) => list
-                .iter()
-                .enumerate()
-                .map(|(k, c)| {
-                    let i = inputs.coord_names.iter().position(|x| x == c).ok_or_else(|| {
-                        InputError::Selection(format!(
-                            "config key 'problem.coordinates[{k}]': unknown coordinate '{c}'"
-                        ))
-                    })?;
-                    if inputs.coord_is_root[i] {
-                        return Err(InputError::Selection(format!(
-                            "config key 'problem.coordinates[{k}]': '{c}' belongs to the root joint; its residual is eliminated"
-                        )));
-                    }
-                    if let Some(why) = &inputs.coord_constraint[i] {
-                        return Err(InputError::Selection(format!(
-                            "config key 'problem.coordinates[{k}]': '{c}' is {why}, so it is no equilibrium row (its force is carried by the constraint)"
-                        )));
-                    }
-                    if !inputs.coord_has_moment_arms[i] {
-                        return Err(InputError::Selection(format!(
-                            "config key 'problem.coordinates[{k}]': '{c}' has no moment arms in {}",
-                            inputs.source
-                        )));
-                    }
-                    Ok(i)
-                })
-                .collect::<Result<_, _>>()?,
-            None => (0..n)
-                .filter(|&c| inputs.is_free(c))
-                .filter(|&c| {
-                    frames.iter().any(|&f| {
-                        muscle_idx
-                            .iter()
-                            .any(|&m| inputs.moment_arm(f, c, m).abs() > pc.crossing_threshold_m)
-                    })
-                })
-                .collect(),
-        };
-        if coord_idx.is_empty() {
-            return Err(InputError::Selection(
-                "no coordinate is crossed by the selected muscles".into(),
-            ));
-        }
+        let coord_idx = select_coordinates(inputs, &config.problem, &muscle_idx, &frames)?;
         let root_idx: Vec<usize> = (0..n).filter(|&c| inputs.coord_is_root[c]).collect();
-        let ac = &config.actuators;
-        let mut lo = Vec::new();
-        let mut hi = Vec::new();
-        let mut max_force_n = Vec::new();
-        for &i in &muscle_idx {
-            let mu = &inputs.muscles[i];
-            let [l, h] = ac
-                .muscle_bounds
-                .unwrap_or([mu.min_activation, mu.max_activation]);
-            lo.push(l);
-            hi.push(h);
-            max_force_n.push(mu.max_force_n);
-        }
-        let mut reserves = Vec::new();
-        let [rlo, rhi] = ac.reserve_control_bounds;
-        for (row, &c) in coord_idx.iter().enumerate() {
-            let model_res = inputs.reserves.iter().find(|r| r.coord_idx == c);
-            let (name, of, l, h) = match (ac.reserves, model_res, ac.reserve_optimal_force) {
-                (ReserveMode::Model, Some(r), _) => (
-                    r.name.clone(),
-                    r.optimal_force,
-                    r.min_control.max(rlo),
-                    r.max_control.min(rhi),
-                ),
-                (_, _, Some(of)) => (format!("reserve_{}", inputs.coord_names[c]), of, rlo, rhi),
-                _ => continue,
-            };
-            reserves.push(ProblemReserve {
-                name,
-                row,
-                optimal_force: of,
-            });
-            lo.push(l);
-            hi.push(h);
-            max_force_n.push(of);
-        }
+        let (lo, hi, max_force_n, reserves) = actuators(inputs, config, &muscle_idx, &coord_idx);
         let root_weight = root_idx
             .iter()
             .map(|&c| {
@@ -344,4 +244,135 @@ fn select_frames(inputs: &Inputs, config: &Config) -> Result<Vec<usize>, InputEr
         )));
     }
     Ok(frames)
+}
+
+/// The muscles the `problem.muscles`/`exclude` patterns select (each pattern
+/// must match some muscle), as input indices.
+fn select_muscles(inputs: &Inputs, pc: &ProblemConfig) -> Result<Vec<usize>, InputError> {
+    let names: Vec<&str> = inputs.muscles.iter().map(|m| m.name.as_str()).collect();
+    let include = compile(&pc.muscles, "problem.muscles")?;
+    let exclude = compile(&pc.exclude, "problem.exclude")?;
+    for (k, (pat, key)) in include.iter().chain(exclude.iter()).enumerate() {
+        if !names.iter().any(|n| pat.matches(n)) {
+            return Err(InputError::Selection(format!(
+                "config key '{key}': pattern '{}' matches no muscle of {} (#{k})",
+                pat.as_str(),
+                inputs.source
+            )));
+        }
+    }
+    let muscle_idx: Vec<usize> = (0..names.len())
+        .filter(|&i| include.iter().any(|(p, _)| p.matches(names[i])))
+        .filter(|&i| !exclude.iter().any(|(p, _)| p.matches(names[i])))
+        .collect();
+    if muscle_idx.is_empty() {
+        return Err(InputError::Selection(
+            "the muscle selection is empty".into(),
+        ));
+    }
+    Ok(muscle_idx)
+}
+
+/// The equilibrium rows: `problem.coordinates`, or every free coordinate a
+/// selected muscle crosses (|moment arm| above `crossing_threshold_m` at some frame).
+fn select_coordinates(
+    inputs: &Inputs,
+    pc: &ProblemConfig,
+    muscle_idx: &[usize],
+    frames: &[usize],
+) -> Result<Vec<usize>, InputError> {
+    let n = inputs.n_coords();
+    let coord_idx: Vec<usize> = match &pc.coordinates {
+    Some(list) => list
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let i = inputs.coord_names.iter().position(|x| x == c).ok_or_else(|| {
+                InputError::Selection(format!(
+                    "config key 'problem.coordinates[{k}]': unknown coordinate '{c}'"
+                ))
+            })?;
+            if inputs.coord_is_root[i] {
+                return Err(InputError::Selection(format!(
+                    "config key 'problem.coordinates[{k}]': '{c}' belongs to the root joint; its residual is eliminated"
+                )));
+            }
+            if let Some(why) = &inputs.coord_constraint[i] {
+                return Err(InputError::Selection(format!(
+                    "config key 'problem.coordinates[{k}]': '{c}' is {why}, so it is no equilibrium row (its force is carried by the constraint)"
+                )));
+            }
+            if !inputs.coord_has_moment_arms[i] {
+                return Err(InputError::Selection(format!(
+                    "config key 'problem.coordinates[{k}]': '{c}' has no moment arms in {}",
+                    inputs.source
+                )));
+            }
+            Ok(i)
+        })
+        .collect::<Result<_, _>>()?,
+    None => (0..n)
+        .filter(|&c| inputs.is_free(c))
+        .filter(|&c| {
+            frames.iter().any(|&f| {
+                muscle_idx
+                    .iter()
+                    .any(|&m| inputs.moment_arm(f, c, m).abs() > pc.crossing_threshold_m)
+            })
+        })
+        .collect(),
+};
+    if coord_idx.is_empty() {
+        return Err(InputError::Selection(
+            "no coordinate is crossed by the selected muscles".into(),
+        ));
+    }
+    Ok(coord_idx)
+}
+
+/// Bounds and force scales of the actuators (muscles, then one reserve per
+/// row that has one), and the reserves.
+fn actuators(
+    inputs: &Inputs,
+    config: &Config,
+    muscle_idx: &[usize],
+    coord_idx: &[usize],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<ProblemReserve>) {
+    let ac = &config.actuators;
+    let mut lo = Vec::new();
+    let mut hi = Vec::new();
+    let mut max_force_n = Vec::new();
+    for &i in muscle_idx {
+        let mu = &inputs.muscles[i];
+        let [l, h] = ac
+            .muscle_bounds
+            .unwrap_or([mu.min_activation, mu.max_activation]);
+        lo.push(l);
+        hi.push(h);
+        max_force_n.push(mu.max_force_n);
+    }
+    let mut reserves = Vec::new();
+    let [rlo, rhi] = ac.reserve_control_bounds;
+    for (row, &c) in coord_idx.iter().enumerate() {
+        let model_res = inputs.reserves.iter().find(|r| r.coord_idx == c);
+        let (name, of, l, h) = match (ac.reserves, model_res, ac.reserve_optimal_force) {
+            (ReserveMode::Model, Some(r), _) => (
+                r.name.clone(),
+                r.optimal_force,
+                r.min_control.max(rlo),
+                r.max_control.min(rhi),
+            ),
+            (_, _, Some(of)) => (format!("reserve_{}", inputs.coord_names[c]), of, rlo, rhi),
+            _ => continue,
+        };
+        reserves.push(ProblemReserve {
+            name,
+            row,
+            optimal_force: of,
+        });
+        lo.push(l);
+        hi.push(h);
+        max_force_n.push(of);
+    }
+    (lo, hi, max_force_n, reserves)
 }
