@@ -181,6 +181,51 @@ impl CampaignFile {
     /// Relative input paths resolve against `base_dir` (the campaign file's
     /// folder); every run config is validated.
     pub fn expand(&self, path: &Path, base_dir: &Path) -> Result<Vec<RunEntry>, ConfigError> {
+        let axes = self.axes(path)?;
+        let mut runs = Vec::new();
+        for input in &self.inputs {
+            let inputs = input_table(input, base_dir);
+            let base = self.run_table_for(input);
+            let base_sampling = base
+                .get("sampling")
+                .and_then(|v| v.as_table())
+                .cloned()
+                .unwrap_or_default();
+            for walk in &axes.walks {
+                for &radius in &axes.radii {
+                    for (spf, checkpoints, study) in &axes.sizes {
+                        for &seed in &axes.seeds {
+                            let point = GridPoint {
+                                walk,
+                                radius,
+                                spf: *spf,
+                                checkpoints: checkpoints.as_deref(),
+                                study,
+                                seed,
+                            };
+                            let (t, run_seed) = run_table(&base, &base_sampling, &inputs, &point);
+                            let id = format!("r{:03}", runs.len());
+                            let text = toml::to_string(&t).map_err(|e| {
+                                invalid(path, format!("run {id}: cannot render config: {e}"))
+                            })?;
+                            let rpath = path.with_file_name(format!(
+                                "{}#{id}",
+                                path.file_name()
+                                    .and_then(|n| n.to_str())
+                                    .unwrap_or("campaign")
+                            ));
+                            LoadedConfig::from_str(&text, &rpath, base_dir)?;
+                            runs.push(point.entry(id, &input.name, run_seed, text));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(runs)
+    }
+
+    /// The grid's axes, each defaulting to the run config's one value.
+    fn axes(&self, path: &Path) -> Result<Axes, ConfigError> {
         let base_sampling = self
             .run
             .get("sampling")
@@ -244,97 +289,120 @@ impl CampaignFile {
                 )),
             },
         }
-        let mut runs = Vec::new();
-        for input in &self.inputs {
-            let inputs = input_table(input, base_dir);
-            let mut base = self.run.clone();
-            for (k, v) in &input.run {
-                match (base.get_mut(k), v) {
-                    (Some(toml::Value::Table(have)), toml::Value::Table(over)) => {
-                        for (k2, v2) in over {
-                            have.insert(k2.clone(), v2.clone());
-                        }
-                    }
-                    _ => {
-                        base.insert(k.clone(), v.clone());
+        Ok(Axes {
+            walks,
+            radii,
+            seeds,
+            sizes: sizes
+                .into_iter()
+                .map(|(n, cp, st)| (n, cp, st.to_string()))
+                .collect(),
+        })
+    }
+
+    /// The `[run]` table with the input's own `run` overrides merged in (a
+    /// table key merges key by key, any other replaces).
+    fn run_table_for(&self, input: &CampaignInput) -> toml::Table {
+        let mut base = self.run.clone();
+        for (k, v) in &input.run {
+            match (base.get_mut(k), v) {
+                (Some(toml::Value::Table(have)), toml::Value::Table(over)) => {
+                    for (k2, v2) in over {
+                        have.insert(k2.clone(), v2.clone());
                     }
                 }
-            }
-            let base_sampling = base
-                .get("sampling")
-                .and_then(|v| v.as_table())
-                .cloned()
-                .unwrap_or_default();
-            for walk in &walks {
-                for &radius in &radii {
-                    for (spf, checkpoints, study) in &sizes {
-                        for &seed in &seeds {
-                            let mut t = base.clone();
-                            t.insert("schema_version".into(), toml::Value::Integer(1));
-                            t.insert("inputs".into(), toml::Value::Table(inputs.clone()));
-                            let mut s = base_sampling.clone();
-                            s.insert("walk".into(), toml::Value::String(walk.clone()));
-                            match radius {
-                                Some(r) => s.insert("radius".into(), toml::Value::Float(r)),
-                                None => s.remove("radius"),
-                            };
-                            s.insert("samples_per_frame".into(), int(*spf));
-                            let run_seed = if *study == "independent" {
-                                independent_seed(seed, *spf)
-                            } else {
-                                seed
-                            };
-                            s.insert("seed".into(), int(run_seed));
-                            t.insert("sampling".into(), toml::Value::Table(s));
-                            if let Some(cp) = checkpoints {
-                                let mut r = t
-                                    .get("reduce")
-                                    .and_then(|v| v.as_table())
-                                    .cloned()
-                                    .unwrap_or_default();
-                                r.insert(
-                                    "checkpoints".into(),
-                                    toml::Value::Array(cp.iter().map(|&n| int(n)).collect()),
-                                );
-                                t.insert("reduce".into(), toml::Value::Table(r));
-                            }
-                            let id = format!("r{:03}", runs.len());
-                            let text = toml::to_string(&t).map_err(|e| {
-                                invalid(path, format!("run {id}: cannot render config: {e}"))
-                            })?;
-                            let rpath = path.with_file_name(format!(
-                                "{}#{id}",
-                                path.file_name()
-                                    .and_then(|n| n.to_str())
-                                    .unwrap_or("campaign")
-                            ));
-                            LoadedConfig::from_str(&text, &rpath, base_dir)?;
-                            let r_label = radius.map_or("box".to_string(), |r| format!("r{r}"));
-                            let mut label =
-                                format!("{}/{walk}/{r_label}/n{spf}/s{seed}", input.name);
-                            if *study != "grid" {
-                                label.push('/');
-                                label.push_str(study);
-                            }
-                            runs.push(RunEntry {
-                                id,
-                                label,
-                                input: input.name.clone(),
-                                walk: walk.clone(),
-                                radius,
-                                samples_per_frame: *spf,
-                                base_seed: seed,
-                                seed: run_seed,
-                                study: study.to_string(),
-                                config_toml: text,
-                            });
-                        }
-                    }
+                _ => {
+                    base.insert(k.clone(), v.clone());
                 }
             }
         }
-        Ok(runs)
+        base
     }
+}
+
+/// The grid's axes.
+struct Axes {
+    walks: Vec<String>,
+    radii: Vec<Option<f64>>,
+    seeds: Vec<u64>,
+    /// (samples_per_frame, checkpoints, study)
+    sizes: Vec<(u64, Option<Vec<u64>>, String)>,
+}
+
+/// One point of the grid.
+struct GridPoint<'a> {
+    walk: &'a str,
+    radius: Option<f64>,
+    spf: u64,
+    checkpoints: Option<&'a [u64]>,
+    study: &'a str,
+    seed: u64,
+}
+
+impl GridPoint<'_> {
+    fn entry(&self, id: String, input: &str, run_seed: u64, config_toml: String) -> RunEntry {
+        let (walk, spf, seed, study) = (self.walk, self.spf, self.seed, self.study);
+        let r_label = self.radius.map_or("box".to_string(), |r| format!("r{r}"));
+        let mut label = format!("{input}/{walk}/{r_label}/n{spf}/s{seed}");
+        if study != "grid" {
+            label.push('/');
+            label.push_str(study);
+        }
+        RunEntry {
+            id,
+            label,
+            input: input.to_string(),
+            walk: walk.to_string(),
+            radius: self.radius,
+            samples_per_frame: spf,
+            base_seed: seed,
+            seed: run_seed,
+            study: study.to_string(),
+            config_toml,
+        }
+    }
+}
+
+/// The run config table of one grid point, and its seed (independent
+/// study runs get their own).
+fn run_table(
+    base: &toml::Table,
+    base_sampling: &toml::Table,
+    inputs: &toml::Table,
+    p: &GridPoint,
+) -> (toml::Table, u64) {
+    let (walk, radius, spf, checkpoints, study, seed) =
+        (p.walk, p.radius, &p.spf, p.checkpoints, p.study, p.seed);
+    let mut t = base.clone();
+    t.insert("schema_version".into(), toml::Value::Integer(1));
+    t.insert("inputs".into(), toml::Value::Table(inputs.clone()));
+    let mut s = base_sampling.clone();
+    s.insert("walk".into(), toml::Value::String(walk.to_string()));
+    match radius {
+        Some(r) => s.insert("radius".into(), toml::Value::Float(r)),
+        None => s.remove("radius"),
+    };
+    s.insert("samples_per_frame".into(), int(*spf));
+    let run_seed = if study == "independent" {
+        independent_seed(seed, *spf)
+    } else {
+        seed
+    };
+    s.insert("seed".into(), int(run_seed));
+    t.insert("sampling".into(), toml::Value::Table(s));
+    if let Some(cp) = checkpoints {
+        let mut r = t
+            .get("reduce")
+            .and_then(|v| v.as_table())
+            .cloned()
+            .unwrap_or_default();
+        r.insert(
+            "checkpoints".into(),
+            toml::Value::Array(cp.iter().map(|&n| int(n)).collect()),
+        );
+        t.insert("reduce".into(), toml::Value::Table(r));
+    }
+    (t, run_seed)
 }
 
 /// Seed of the independent run of `n` draws in a study with seed `seed`:
