@@ -35,97 +35,15 @@ impl StoTable {
     pub fn parse(text: &str, path: &Path) -> Result<StoTable, InputError> {
         let err = |m: String| InputError::format(path, m);
         let mut lines = text.lines().enumerate();
-        let mut n_rows_decl: Option<usize> = None;
-        let mut in_degrees = false;
-        let mut saw_end = false;
-        for (_, line) in lines.by_ref() {
-            let l = line.trim();
-            if l.eq_ignore_ascii_case("endheader") {
-                saw_end = true;
-                break;
-            }
-            if let Some((k, v)) = l.split_once('=') {
-                match k.trim() {
-                    "nRows" | "datarows" => n_rows_decl = v.trim().parse().ok(),
-                    "inDegrees" => in_degrees = v.trim().eq_ignore_ascii_case("yes"),
-                    _ => {}
-                }
-            }
-        }
-        if !saw_end {
-            return Err(err(
-                "no 'endheader' line: not an OpenSim storage file".into()
-            ));
-        }
-        let (_, label_line) = lines
-            .by_ref()
-            .find(|(_, l)| !l.trim().is_empty())
-            .ok_or_else(|| err("no column labels after 'endheader'".into()))?;
-        let mut labels: Vec<String> = label_line
-            .split('\t')
-            .map(|s| s.trim().to_string())
-            .collect();
-        if labels.len() == 1 {
-            labels = label_line.split_whitespace().map(str::to_string).collect();
-        }
-        labels.retain(|s| !s.is_empty());
-        if labels.first().map(|s| s.as_str()) != Some("time") {
-            return Err(err(format!(
-                "first column label is '{}', expected 'time'",
-                labels.first().map(String::as_str).unwrap_or("")
-            )));
-        }
-        labels.remove(0);
-        let n_cols = labels.len();
+        let (n_rows_decl, in_degrees) = header(&mut lines, path)?;
+        let labels = column_labels(&mut lines, path)?;
         let mut time_s = Vec::new();
         let mut values = Vec::new();
         for (line_no, line) in lines {
             if line.trim().is_empty() {
                 continue;
             }
-            let row = time_s.len();
-            let mut fields = line.split_whitespace();
-            let t_txt = fields.next().expect("non-empty line");
-            let t: f64 = t_txt.parse().map_err(|_| {
-                err(format!(
-                    "line {}: time '{t_txt}' is not a number",
-                    line_no + 1
-                ))
-            })?;
-            let mut count = 0;
-            for (col, f) in fields.enumerate() {
-                if col >= n_cols {
-                    return Err(err(format!(
-                        "line {} (time {t} s) has more values than the {n_cols} labels",
-                        line_no + 1
-                    )));
-                }
-                let v: f64 = parse_value(f).ok_or_else(|| {
-                    err(format!(
-                        "line {} (time {t} s), column '{}': '{f}' is not a number",
-                        line_no + 1,
-                        labels[col]
-                    ))
-                })?;
-                if !v.is_finite() {
-                    return Err(InputError::NonFinite {
-                        path: path.to_path_buf(),
-                        column: labels[col].clone(),
-                        row,
-                        time_s: t,
-                        value: v,
-                    });
-                }
-                values.push(v);
-                count += 1;
-            }
-            if count != n_cols {
-                return Err(err(format!(
-                    "truncated: line {} (time {t} s) has {count} of {n_cols} values (first missing column '{}')",
-                    line_no + 1,
-                    labels[count]
-                )));
-            }
+            let t = data_row(line, line_no, &labels, time_s.len(), path, &mut values)?;
             if !t.is_finite() || time_s.last().is_some_and(|&p| t < p) {
                 return Err(err(format!(
                     "line {}: time {t} s is not increasing",
@@ -225,6 +143,114 @@ fn parse_value(s: &str) -> Option<f64> {
         "-inf" | "-infinity" => Some(f64::NEG_INFINITY),
         _ => s.parse().ok(),
     }
+}
+
+type Lines<'a> = std::iter::Enumerate<std::str::Lines<'a>>;
+
+/// The header up to `endheader`: the declared row count and `inDegrees`.
+fn header(lines: &mut Lines, path: &Path) -> Result<(Option<usize>, bool), InputError> {
+    let mut n_rows_decl: Option<usize> = None;
+    let mut in_degrees = false;
+    for (_, line) in lines.by_ref() {
+        let l = line.trim();
+        if l.eq_ignore_ascii_case("endheader") {
+            return Ok((n_rows_decl, in_degrees));
+        }
+        if let Some((k, v)) = l.split_once('=') {
+            match k.trim() {
+                "nRows" | "datarows" => n_rows_decl = v.trim().parse().ok(),
+                "inDegrees" => in_degrees = v.trim().eq_ignore_ascii_case("yes"),
+                _ => {}
+            }
+        }
+    }
+    Err(InputError::format(
+        path,
+        "no 'endheader' line: not an OpenSim storage file",
+    ))
+}
+
+/// The column labels after the header (tab- or space-separated), without `time`.
+fn column_labels(lines: &mut Lines, path: &Path) -> Result<Vec<String>, InputError> {
+    let err = |m: String| InputError::format(path, m);
+    let (_, label_line) = lines
+        .by_ref()
+        .find(|(_, l)| !l.trim().is_empty())
+        .ok_or_else(|| err("no column labels after 'endheader'".into()))?;
+    let mut labels: Vec<String> = label_line
+        .split('\t')
+        .map(|s| s.trim().to_string())
+        .collect();
+    if labels.len() == 1 {
+        labels = label_line.split_whitespace().map(str::to_string).collect();
+    }
+    labels.retain(|s| !s.is_empty());
+    if labels.first().map(|s| s.as_str()) != Some("time") {
+        return Err(err(format!(
+            "first column label is '{}', expected 'time'",
+            labels.first().map(String::as_str).unwrap_or("")
+        )));
+    }
+    labels.remove(0);
+    Ok(labels)
+}
+
+/// One data row (`row`, from line `line_no`): appends its values to
+/// `values` and returns its time. Every value is a finite number and the
+/// row has exactly one per label.
+fn data_row(
+    line: &str,
+    line_no: usize,
+    labels: &[String],
+    row: usize,
+    path: &Path,
+    values: &mut Vec<f64>,
+) -> Result<f64, InputError> {
+    let err = |m: String| InputError::format(path, m);
+    let n_cols = labels.len();
+    let mut fields = line.split_whitespace();
+    let t_txt = fields.next().unwrap_or("");
+    let t: f64 = t_txt.parse().map_err(|_| {
+        err(format!(
+            "line {}: time '{t_txt}' is not a number",
+            line_no + 1
+        ))
+    })?;
+    let mut count = 0;
+    for (col, f) in fields.enumerate() {
+        if col >= n_cols {
+            return Err(err(format!(
+                "line {} (time {t} s) has more values than the {n_cols} labels",
+                line_no + 1
+            )));
+        }
+        let v: f64 = parse_value(f).ok_or_else(|| {
+            err(format!(
+                "line {} (time {t} s), column '{}': '{f}' is not a number",
+                line_no + 1,
+                labels[col]
+            ))
+        })?;
+        if !v.is_finite() {
+            return Err(InputError::NonFinite {
+                path: path.to_path_buf(),
+                column: labels[col].clone(),
+                row,
+                time_s: t,
+                value: v,
+            });
+        }
+        values.push(v);
+        count += 1;
+    }
+    if count != n_cols {
+        return Err(err(format!(
+            "truncated: line {} (time {t} s) has {count} of {n_cols} values (first missing column '{}')",
+            line_no + 1,
+            labels[count]
+        )));
+    }
+    Ok(t)
 }
 
 #[cfg(test)]
