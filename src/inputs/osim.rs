@@ -124,107 +124,8 @@ impl OsimModel {
             .children()
             .find(|n| n.has_tag_name("ForceSet"))
             .ok_or_else(|| err("model has no <ForceSet>".into()))?;
-        let mut muscles = Vec::new();
-        let mut coordinate_actuators = Vec::new();
-        let mut unrecognised_forces = Vec::new();
-        let mut other_actuators = Vec::new();
-        for obj in force_set
-            .descendants()
-            .filter(|n| n.is_element() && n.attribute("name").is_some())
-        {
-            if !applies_force(obj) {
-                continue;
-            }
-            let oname = obj.attribute("name").expect("filtered").to_string();
-            if let Some(fmax) = child_text(obj, "max_isometric_force") {
-                let f = parse_num(fmax).ok_or_else(|| {
-                    err(format!(
-                        "muscle '{oname}': max_isometric_force '{fmax}' is not a number"
-                    ))
-                })?;
-                if !(f.is_finite() && f > 0.0) {
-                    return Err(err(format!(
-                        "muscle '{oname}': max_isometric_force {f} must be positive and finite"
-                    )));
-                }
-                let class = obj.tag_name().name().to_string();
-                let mut min_control = child_num(obj, "min_control").unwrap_or(0.0);
-                let max_control = child_num(obj, "max_control").unwrap_or(1.0);
-                // OpenSim refuses Thelen2003Muscle controls below its minimum_activation.
-                if class == "Thelen2003Muscle" {
-                    let floor = child_num(obj, "minimum_activation").unwrap_or(0.01);
-                    min_control = min_control.max(floor);
-                }
-                muscles.push(OsimMuscle {
-                    name: oname,
-                    class,
-                    max_isometric_force_n: f,
-                    min_control,
-                    max_control,
-                });
-            } else if obj.has_tag_name("PathActuator") {
-                let f = child_num(obj, "optimal_force").unwrap_or(1.0);
-                if !(f.is_finite() && f > 0.0) {
-                    return Err(err(format!(
-                        "PathActuator '{oname}': optimal_force {f} must be positive and finite"
-                    )));
-                }
-                muscles.push(OsimMuscle {
-                    name: oname,
-                    class: "PathActuator".into(),
-                    max_isometric_force_n: f,
-                    min_control: child_num(obj, "min_control").unwrap_or(f64::NEG_INFINITY),
-                    max_control: child_num(obj, "max_control").unwrap_or(f64::INFINITY),
-                });
-            } else if obj.has_tag_name("CoordinateActuator") {
-                let coordinate = child_text(obj, "coordinate")
-                    .unwrap_or("")
-                    .trim()
-                    .to_string();
-                if coordinate.is_empty() {
-                    continue;
-                }
-                coordinate_actuators.push(OsimCoordinateActuator {
-                    name: oname,
-                    coordinate,
-                    optimal_force: child_num(obj, "optimal_force").unwrap_or(1.0),
-                    min_control: child_num(obj, "min_control").unwrap_or(f64::NEG_INFINITY),
-                    max_control: child_num(obj, "max_control").unwrap_or(f64::INFINITY),
-                });
-            } else if is_force_object(obj) && obj.tag_name().name().ends_with("Muscle") {
-                return Err(err(format!(
-                    "muscle '{oname}' ({}) has no <max_isometric_force>",
-                    obj.tag_name().name()
-                )));
-            } else if is_force_object(obj) {
-                let class = obj.tag_name().name();
-                if OTHER_ACTUATORS.contains(&class) {
-                    other_actuators.push(format!("{oname} ({class})"));
-                } else if !PASSIVE_FORCES.contains(&class) {
-                    unrecognised_forces.push(format!("{oname} ({class})"));
-                }
-            }
-        }
-        let mut coordinates = Vec::new();
-        for joint in model.descendants().filter(is_joint) {
-            let jname = joint.attribute("name").unwrap_or("").to_string();
-            let root = joint_is_root(joint);
-            for c in joint.descendants().filter(|n| n.has_tag_name("Coordinate")) {
-                // Only the joint's own coordinates, not those of nested joints (3.x layout).
-                if c.ancestors().find(is_joint) != Some(joint) {
-                    continue;
-                }
-                let cname = c.attribute("name").unwrap_or("").to_string();
-                let rotational = coordinate_is_rotational(joint, c, &cname);
-                coordinates.push(OsimCoordinate {
-                    name: cname,
-                    joint: jname.clone(),
-                    is_root: root,
-                    locked: child_text(c, "locked").is_some_and(|t| t.trim() == "true"),
-                    rotational,
-                });
-            }
-        }
+        let forces = read_forces(force_set, path)?;
+        let coordinates = read_coordinates(model);
         let couplers = read_constraints(model, &coordinates, path)?;
         let joint_bodies = model
             .descendants()
@@ -234,20 +135,8 @@ impl OsimModel {
                 Some((j.attribute("name")?.to_string(), (p, c)))
             })
             .collect();
-        let muscle_bodies = muscles
-            .iter()
-            .map(|mu| {
-                force_set
-                    .descendants()
-                    .find(|n| {
-                        n.is_element()
-                            && n.attribute("name") == Some(mu.name.as_str())
-                            && applies_force(*n)
-                    })
-                    .map(path_bodies)
-                    .unwrap_or_default()
-            })
-            .collect();
+        let muscles = forces.muscles;
+        let muscle_bodies = muscle_bodies(force_set, &muscles);
         if muscles.is_empty() {
             return Err(err(
                 "model has no muscles (no ForceSet object with max_isometric_force)".into(),
@@ -257,11 +146,11 @@ impl OsimModel {
             path: path.to_path_buf(),
             name,
             muscles,
-            coordinate_actuators,
+            coordinate_actuators: forces.coordinate_actuators,
             coordinates,
             couplers,
-            unrecognised_forces,
-            other_actuators,
+            unrecognised_forces: forces.unrecognised,
+            other_actuators: forces.other_actuators,
             joint_bodies,
             muscle_bodies,
         })
@@ -521,6 +410,161 @@ fn joint_is_root(joint: Node) -> bool {
         }
     }
     false
+}
+
+/// What a ForceSet holds: muscles (and PathActuators), CoordinateActuators,
+/// and the names of actuators and forces that are not modelled.
+struct Forces {
+    muscles: Vec<OsimMuscle>,
+    coordinate_actuators: Vec<OsimCoordinateActuator>,
+    unrecognised: Vec<String>,
+    other_actuators: Vec<String>,
+}
+
+fn read_forces(force_set: Node, path: &Path) -> Result<Forces, InputError> {
+    let err = |m: String| InputError::format(path, m);
+    let mut muscles = Vec::new();
+    let mut coordinate_actuators = Vec::new();
+    let mut unrecognised_forces = Vec::new();
+    let mut other_actuators = Vec::new();
+    for obj in force_set
+        .descendants()
+        .filter(|n| n.is_element() && n.attribute("name").is_some())
+    {
+        if !applies_force(obj) {
+            continue;
+        }
+        let oname = obj.attribute("name").expect("filtered").to_string();
+        if let Some(fmax) = child_text(obj, "max_isometric_force") {
+            muscles.push(read_muscle(obj, oname, fmax, path)?);
+        } else if obj.has_tag_name("PathActuator") {
+            let f = child_num(obj, "optimal_force").unwrap_or(1.0);
+            if !(f.is_finite() && f > 0.0) {
+                return Err(err(format!(
+                    "PathActuator '{oname}': optimal_force {f} must be positive and finite"
+                )));
+            }
+            muscles.push(OsimMuscle {
+                name: oname,
+                class: "PathActuator".into(),
+                max_isometric_force_n: f,
+                min_control: child_num(obj, "min_control").unwrap_or(f64::NEG_INFINITY),
+                max_control: child_num(obj, "max_control").unwrap_or(f64::INFINITY),
+            });
+        } else if obj.has_tag_name("CoordinateActuator") {
+            let coordinate = child_text(obj, "coordinate")
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            if coordinate.is_empty() {
+                continue;
+            }
+            coordinate_actuators.push(OsimCoordinateActuator {
+                name: oname,
+                coordinate,
+                optimal_force: child_num(obj, "optimal_force").unwrap_or(1.0),
+                min_control: child_num(obj, "min_control").unwrap_or(f64::NEG_INFINITY),
+                max_control: child_num(obj, "max_control").unwrap_or(f64::INFINITY),
+            });
+        } else if is_force_object(obj) && obj.tag_name().name().ends_with("Muscle") {
+            return Err(err(format!(
+                "muscle '{oname}' ({}) has no <max_isometric_force>",
+                obj.tag_name().name()
+            )));
+        } else if is_force_object(obj) {
+            let class = obj.tag_name().name();
+            if OTHER_ACTUATORS.contains(&class) {
+                other_actuators.push(format!("{oname} ({class})"));
+            } else if !PASSIVE_FORCES.contains(&class) {
+                unrecognised_forces.push(format!("{oname} ({class})"));
+            }
+        }
+    }
+    Ok(Forces {
+        muscles,
+        coordinate_actuators,
+        unrecognised: unrecognised_forces,
+        other_actuators,
+    })
+}
+
+/// A muscle (a force object with `max_isometric_force`): its force must be
+/// positive and finite; Thelen2003Muscle controls start at its minimum_activation.
+fn read_muscle(
+    obj: Node,
+    oname: String,
+    fmax: &str,
+    path: &Path,
+) -> Result<OsimMuscle, InputError> {
+    let err = |m: String| InputError::format(path, m);
+    let f = parse_num(fmax).ok_or_else(|| {
+        err(format!(
+            "muscle '{oname}': max_isometric_force '{fmax}' is not a number"
+        ))
+    })?;
+    if !(f.is_finite() && f > 0.0) {
+        return Err(err(format!(
+            "muscle '{oname}': max_isometric_force {f} must be positive and finite"
+        )));
+    }
+    let class = obj.tag_name().name().to_string();
+    let mut min_control = child_num(obj, "min_control").unwrap_or(0.0);
+    let max_control = child_num(obj, "max_control").unwrap_or(1.0);
+    // OpenSim refuses Thelen2003Muscle controls below its minimum_activation.
+    if class == "Thelen2003Muscle" {
+        let floor = child_num(obj, "minimum_activation").unwrap_or(0.01);
+        min_control = min_control.max(floor);
+    }
+    Ok(OsimMuscle {
+        name: oname,
+        class,
+        max_isometric_force_n: f,
+        min_control,
+        max_control,
+    })
+}
+
+/// Every joint's own coordinates (root, locked, rotational or not).
+fn read_coordinates(model: Node) -> Vec<OsimCoordinate> {
+    let mut coordinates = Vec::new();
+    for joint in model.descendants().filter(is_joint) {
+        let jname = joint.attribute("name").unwrap_or("").to_string();
+        let root = joint_is_root(joint);
+        for c in joint.descendants().filter(|n| n.has_tag_name("Coordinate")) {
+            // Only the joint's own coordinates, not those of nested joints (3.x layout).
+            if c.ancestors().find(is_joint) != Some(joint) {
+                continue;
+            }
+            let cname = c.attribute("name").unwrap_or("").to_string();
+            let rotational = coordinate_is_rotational(joint, c, &cname);
+            coordinates.push(OsimCoordinate {
+                name: cname,
+                joint: jname.clone(),
+                is_root: root,
+                locked: child_text(c, "locked").is_some_and(|t| t.trim() == "true"),
+                rotational,
+            });
+        }
+    }
+    coordinates
+}
+
+/// Each muscle's path bodies (empty when its path names none).
+fn muscle_bodies(force_set: Node, muscles: &[OsimMuscle]) -> Vec<Vec<String>> {
+    muscles
+        .iter()
+        .map(|mu| {
+            force_set
+                .descendants()
+                .find(|n| {
+                    n.is_element()
+                        && n.attribute("name") == Some(mu.name.as_str())
+                        && applies_force(*n)
+                })
+                .map(path_bodies)
+                .unwrap_or_default()
+        })
+        .collect()
 }
 
 fn applies_force(n: Node) -> bool {
