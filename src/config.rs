@@ -522,26 +522,33 @@ impl LoadedConfig {
     }
 
     /// Every numeric key against its valid range (exit 2, key and range named).
-    fn validate_ranges(&self) -> Result<(), ConfigError> {
-        let c = &self.config;
-        let bad = |k: &str, v: String, range: &str| ConfigError::Key {
-            path: self.path.clone(),
-            key: k.into(),
-            msg: format!("{v} is outside its valid range: {range}"),
-        };
-        let positive = |k: &str, v: Option<f64>| match v {
+    fn out_of_range(&self, k: &str, v: String, range: &str) -> ConfigError {
+        self.key_error(k, format!("{v} is outside its valid range: {range}"))
+    }
+
+    fn check_positive(&self, k: &str, v: Option<f64>) -> Result<(), ConfigError> {
+        match v {
             Some(x) if !(x.is_finite() && x > 0.0) => {
-                Err(bad(k, x.to_string(), "a finite number > 0"))
+                Err(self.out_of_range(k, x.to_string(), "a finite number > 0"))
             }
             _ => Ok(()),
-        };
-        let non_negative = |k: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(bad(k, v.to_string(), "a finite number >= 0"))
-            }
-        };
+        }
+    }
+
+    fn check_non_negative(&self, k: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.out_of_range(k, v.to_string(), "a finite number >= 0"))
+        }
+    }
+
+    /// Every numeric key's valid range (the key and the range in the message).
+    fn validate_ranges(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let bad = |k: &str, v: String, range: &str| self.out_of_range(k, v, range);
+        let positive = |k: &str, v: Option<f64>| self.check_positive(k, v);
+        let non_negative = |k: &str, v: f64| self.check_non_negative(k, v);
         positive("inputs.body_mass_kg", c.inputs.body_mass_kg)?;
         positive("output.max_memory_mib", c.output.max_memory_mib)?;
         for (k, v) in [
@@ -572,6 +579,15 @@ impl LoadedConfig {
         if c.solver.max_iterations == 0 {
             return Err(bad("solver.max_iterations", "0".into(), "at least 1"));
         }
+        self.validate_reduce_ranges()?;
+        self.validate_sampling_ranges()
+    }
+
+    fn validate_reduce_ranges(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let bad = |k: &str, v: String, range: &str| self.out_of_range(k, v, range);
+        let positive = |k: &str, v: Option<f64>| self.check_positive(k, v);
+        let non_negative = |k: &str, v: f64| self.check_non_negative(k, v);
         let r = &c.reduce;
         non_negative("reduce.met_tolerance", r.met_tolerance)?;
         non_negative("reduce.convergence_threshold", r.convergence_threshold)?;
@@ -595,6 +611,13 @@ impl LoadedConfig {
                 "a non-empty name without commas, quotes or newlines",
             ));
         }
+        Ok(())
+    }
+
+    fn validate_sampling_ranges(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let bad = |k: &str, v: String, range: &str| self.out_of_range(k, v, range);
+        let positive = |k: &str, v: Option<f64>| self.check_positive(k, v);
         if let Some(s) = &c.sampling {
             positive("sampling.step_size", s.step_size)?;
             let ta = s.target_acceptance;
@@ -626,19 +649,41 @@ impl LoadedConfig {
         Ok(())
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
-        let c = &self.config;
-        let key = |k: &str, msg: String| ConfigError::Key {
+    fn key_error(&self, k: &str, msg: String) -> ConfigError {
+        ConfigError::Key {
             path: self.path.clone(),
             key: k.into(),
             msg,
-        };
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let key = |k: &str, msg: String| self.key_error(k, msg);
         if c.schema_version != SCHEMA_VERSION {
             return Err(key(
                 "schema_version",
                 format!("is {}, this build reads {SCHEMA_VERSION}", c.schema_version),
             ));
         }
+        self.validate_inputs()?;
+        self.validate_frames_and_actuators()?;
+        self.validate_ranges()?;
+        if let Some(j) = &c.joint_load {
+            if j.measured.is_some() != j.match_joint.is_some() {
+                return Err(key(
+                    "joint_load.match_joint",
+                    "set both 'measured' and 'match_joint', or neither".into(),
+                ));
+            }
+        }
+        self.validate_sampling()
+    }
+
+    /// Exactly one kind of input, with the files it needs.
+    fn validate_inputs(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let key = |k: &str, msg: String| self.key_error(k, msg);
         let i = &c.inputs;
         let kinds = [i.builtin.is_some(), i.bundle.is_some(), i.model.is_some()];
         if kinds.iter().filter(|&&k| k).count() != 1 {
@@ -666,6 +711,13 @@ impl LoadedConfig {
                 "is read only with 'inputs.model' (OpenSim files); a bundle's tau is already projected".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// The frame window and stride; muscle and reserve bounds.
+    fn validate_frames_and_actuators(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let key = |k: &str, msg: String| self.key_error(k, msg);
         if c.frames.stride == 0 {
             return Err(key("frames.stride", "must be at least 1".into()));
         }
@@ -698,15 +750,13 @@ impl LoadedConfig {
                 format!("[{rlo}, {rhi}] fixes every reserve at 0; to drop reserves set actuators.reserves = \"none\""),
             ));
         }
-        self.validate_ranges()?;
-        if let Some(j) = &c.joint_load {
-            if j.measured.is_some() != j.match_joint.is_some() {
-                return Err(key(
-                    "joint_load.match_joint",
-                    "set both 'measured' and 'match_joint', or neither".into(),
-                ));
-            }
-        }
+        Ok(())
+    }
+
+    /// Counts, thinning, radius and start fraction of `[sampling]`.
+    fn validate_sampling(&self) -> Result<(), ConfigError> {
+        let c = &self.config;
+        let key = |k: &str, msg: String| self.key_error(k, msg);
         if let Some(s) = &c.sampling {
             if s.samples_per_frame == 0 {
                 return Err(key(

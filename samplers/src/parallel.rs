@@ -219,24 +219,7 @@ where
                 }
             }));
         }
-        let mut failed = None;
-        let mut live: Vec<usize> = (0..tasks.len()).collect();
-        while !live.is_empty() && failed.is_none() {
-            live.retain(|&i| {
-                if failed.is_some() {
-                    return true;
-                }
-                match rxs[i].recv() {
-                    Ok((first, rows)) => {
-                        if let Err(e) = write(&tasks[i], first, &rows) {
-                            failed = Some(e);
-                        }
-                        true
-                    }
-                    Err(_) => false,
-                }
-            });
-        }
+        let failed = drain_round_robin(tasks, &rxs, &mut write);
         // Unblocks chains waiting on a full queue after an error.
         rxs.clear();
         let mut out = Vec::with_capacity(handles.len());
@@ -251,4 +234,36 @@ where
             None => Ok(out),
         }
     })
+}
+
+/// The writer's side of [`run_tasks_ordered`]: one batch of each live task
+/// in turn until every queue is closed, or the first error of `write`.
+fn drain_round_robin<W, E>(
+    tasks: &[Task<'_>],
+    rxs: &[std::sync::mpsc::Receiver<(u64, Vec<f64>)>],
+    write: &mut W,
+) -> Option<E>
+where
+    W: FnMut(&Task<'_>, u64, &[f64]) -> Result<(), E>,
+{
+    let mut live: Vec<usize> = (0..tasks.len()).collect();
+    while !live.is_empty() {
+        let mut failed = None;
+        live.retain(|&i| {
+            if failed.is_some() {
+                return true;
+            }
+            match rxs[i].recv() {
+                Ok((first, rows)) => {
+                    failed = write(&tasks[i], first, &rows).err();
+                    true
+                }
+                Err(_) => false,
+            }
+        });
+        if failed.is_some() {
+            return failed;
+        }
+    }
+    None
 }
