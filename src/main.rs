@@ -234,18 +234,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {
             action: ShardAction::Run { dir, index },
-        } => {
-            use musclespace::campaign::shard::{run_shard, ShardOutcome};
-            match run_shard(&dir, index, cli.progress)? {
-                ShardOutcome::AlreadyDone => println!("shard {index}: already done"),
-                ShardOutcome::Ran(r) => println!(
-                    "shard {index} ({}: frames {}..{}, chains {}..{}): {} frames sampled, {} skipped, {:.2} s wall, {:.2} s core",
-                    r.run, r.frames[0], r.frames[1], r.chains[0], r.chains[1],
-                    r.frames_sampled, r.frames_skipped, r.wall_s, r.core_s
-                ),
-            }
-            Ok(Exit::Success.into())
-        }
+        } => shard_run(&dir, index, cli.progress),
         Command::Example { out } => run_and_write(
             &example_config()?,
             &out,
@@ -413,6 +402,20 @@ fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> 
         }
         CampaignAction::Status { dir } => campaign_status(&dir),
     }
+}
+
+/// `shard run`: one shard of a campaign, unless it is done.
+fn shard_run(dir: &Path, index: usize, progress: ProgressMode) -> Result<ExitCode> {
+    use musclespace::campaign::shard::{run_shard, ShardOutcome};
+    match run_shard(dir, index, progress)? {
+        ShardOutcome::AlreadyDone => println!("shard {index}: already done"),
+        ShardOutcome::Ran(r) => println!(
+            "shard {index} ({}: frames {}..{}, chains {}..{}): {} frames sampled, {} skipped, {:.2} s wall, {:.2} s core",
+            r.run, r.frames[0], r.frames[1], r.chains[0], r.chains[1],
+            r.frames_sampled, r.frames_skipped, r.wall_s, r.core_s
+        ),
+    }
+    Ok(Exit::Success.into())
 }
 
 /// `campaign plan`: the shard manifest and, calibrated, the cost estimate.

@@ -331,6 +331,14 @@ pub fn output_files(t: &Tables, supplied: &[(String, Vec<f64>)]) -> Vec<OutputFi
             contents: joint_force_csv(t, &j),
         });
     }
+    v.extend(met_files(t, supplied));
+    v.extend(convergence_files(t));
+    v
+}
+
+/// Met_close, J_met and the fit metrics, when the run has a reference force.
+fn met_files(t: &Tables, supplied: &[(String, Vec<f64>)]) -> Vec<OutputFile> {
+    let mut v = Vec::new();
     if t.met_joint().is_some() {
         let label = &t.reference_label;
         v.push(OutputFile {
@@ -358,6 +366,12 @@ pub fn output_files(t: &Tables, supplied: &[(String, Vec<f64>)]) -> Vec<OutputFi
             contents: fit_metrics_csv(t, supplied),
         });
     }
+    v
+}
+
+/// r_i at the sample-size checkpoints, and the verdict per muscle.
+fn convergence_files(t: &Tables) -> Vec<OutputFile> {
+    let mut v = Vec::new();
     v.push(OutputFile {
         entry: entry(
             "convergence.csv",
