@@ -259,62 +259,9 @@ impl FrameReducer {
         let (smin, smax, n_draws) = self.range_upto(self.seg_count.len());
         let ratio_lp = ratios(n_draws, &smin, &smax, &ctx.range_min, &ctx.range_max);
         let ratio_box = ratios(n_draws, &smin, &smax, &ctx.box_lo, &ctx.box_hi);
-        let joints = self
-            .joints
-            .iter()
-            .enumerate()
-            .map(|(j, acc)| {
-                let f = ctx.joint_force(j, &ctx.j_act);
-                let n = acc.sums.count();
-                let (lo, hi) = if n > 0 {
-                    (acc.min_n, acc.max_n)
-                } else {
-                    (f64::NAN, f64::NAN)
-                };
-                JointSummary {
-                    name: ctx.joints[j].name.clone(),
-                    n,
-                    min_n: lo,
-                    max_n: hi,
-                    mean_n: acc.sums.mean(),
-                    sd_n: acc.sums.sd(),
-                    quantiles_n: QUANTILES.map(|q| acc.hist.quantile(q, lo, hi)),
-                    hist: acc.hist.clone(),
-                    j_act_n: (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt(),
-                }
-            })
-            .collect();
-        let met = self.met.as_ref().map(|mt| MetSummary {
-            joint: ctx.joints[mt.joint_idx].name.clone(),
-            measured_n: mt.measured_n,
-            tolerance: self.cfg.met_tolerance,
-            count: mt.count,
-            ratio_box: ratios(mt.count, &mt.min, &mt.max, &ctx.box_lo, &ctx.box_hi),
-            ratio_lp: ratios(mt.count, &mt.min, &mt.max, &ctx.range_min, &ctx.range_max),
-            j_met: mt.best.as_ref().map(|b| JMet {
-                chain_idx: b.chain_idx,
-                step: b.step,
-                force_n: b.force_n,
-                sample: b.sample.clone(),
-            }),
-        });
-        let convergence = self
-            .cfg
-            .checkpoints
-            .iter()
-            .zip(&self.prefix)
-            .enumerate()
-            .map(|(c, (&n, &per_chain))| {
-                let (lo, hi, k) = self.range_upto(c + 1);
-                CheckpointSummary {
-                    n,
-                    per_chain,
-                    n_draws: k,
-                    complete: k >= per_chain * self.cfg.n_chains as u64,
-                    ratio_lp: ratios(k, &lo, &hi, &ctx.range_min, &ctx.range_max),
-                }
-            })
-            .collect();
+        let joints = self.joint_summaries();
+        let met = self.met_summary();
+        let convergence = self.checkpoint_summaries();
         FrameSummary {
             frame_idx: ctx.frame_idx,
             time_s: ctx.time_s,
@@ -337,6 +284,75 @@ impl FrameReducer {
             met,
             convergence,
         }
+    }
+
+    /// ‖F_j‖ statistics of every reduced joint (NaN extremes without draws).
+    fn joint_summaries(&self) -> Vec<JointSummary> {
+        let ctx = &*self.ctx;
+        self.joints
+            .iter()
+            .enumerate()
+            .map(|(j, acc)| {
+                let f = ctx.joint_force(j, &ctx.j_act);
+                let n = acc.sums.count();
+                let (lo, hi) = if n > 0 {
+                    (acc.min_n, acc.max_n)
+                } else {
+                    (f64::NAN, f64::NAN)
+                };
+                JointSummary {
+                    name: ctx.joints[j].name.clone(),
+                    n,
+                    min_n: lo,
+                    max_n: hi,
+                    mean_n: acc.sums.mean(),
+                    sd_n: acc.sums.sd(),
+                    quantiles_n: QUANTILES.map(|q| acc.hist.quantile(q, lo, hi)),
+                    hist: acc.hist.clone(),
+                    j_act_n: (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt(),
+                }
+            })
+            .collect()
+    }
+
+    /// Met_close and J_met, when the frame has a reference force.
+    fn met_summary(&self) -> Option<MetSummary> {
+        let ctx = &*self.ctx;
+        self.met.as_ref().map(|mt| MetSummary {
+            joint: ctx.joints[mt.joint_idx].name.clone(),
+            measured_n: mt.measured_n,
+            tolerance: self.cfg.met_tolerance,
+            count: mt.count,
+            ratio_box: ratios(mt.count, &mt.min, &mt.max, &ctx.box_lo, &ctx.box_hi),
+            ratio_lp: ratios(mt.count, &mt.min, &mt.max, &ctx.range_min, &ctx.range_max),
+            j_met: mt.best.as_ref().map(|b| JMet {
+                chain_idx: b.chain_idx,
+                step: b.step,
+                force_n: b.force_n,
+                sample: b.sample.clone(),
+            }),
+        })
+    }
+
+    /// r_i at each sample-size checkpoint (each chain's first draws).
+    fn checkpoint_summaries(&self) -> Vec<CheckpointSummary> {
+        let ctx = &*self.ctx;
+        self.cfg
+            .checkpoints
+            .iter()
+            .zip(&self.prefix)
+            .enumerate()
+            .map(|(c, (&n, &per_chain))| {
+                let (lo, hi, k) = self.range_upto(c + 1);
+                CheckpointSummary {
+                    n,
+                    per_chain,
+                    n_draws: k,
+                    complete: k >= per_chain * self.cfg.n_chains as u64,
+                    ratio_lp: ratios(k, &lo, &hi, &ctx.range_min, &ctx.range_max),
+                }
+            })
+            .collect()
     }
 }
 
