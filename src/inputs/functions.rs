@@ -37,34 +37,7 @@ impl Function {
     /// Parses the function element (e.g. `<SimmSpline>`). Errors name the element.
     pub fn parse(node: Node) -> Result<Function, String> {
         let tag = node.tag_name().name();
-        let nums = |t: &str| -> Result<Vec<f64>, String> {
-            let text = node
-                .children()
-                .find(|c| c.has_tag_name(t))
-                .and_then(|c| c.text())
-                .ok_or_else(|| format!("{tag}: element <{t}> is missing"))?;
-            text.split_whitespace()
-                .map(|s| {
-                    parse_num(s)
-                        .filter(|v| v.is_finite())
-                        .ok_or_else(|| format!("{tag}: <{t}> value '{s}' is not a finite number"))
-                })
-                .collect()
-        };
-        let knots = || -> Result<(Vec<f64>, Vec<f64>), String> {
-            let (x, y) = (nums("x")?, nums("y")?);
-            if x.len() != y.len() || x.is_empty() {
-                return Err(format!(
-                    "{tag}: <x> has {} values and <y> {}; they must match and be non-empty",
-                    x.len(),
-                    y.len()
-                ));
-            }
-            if x.windows(2).any(|w| !(w[1] > w[0])) {
-                return Err(format!("{tag}: <x> must be strictly increasing"));
-            }
-            Ok((x, y))
-        };
+        let nums = |t: &str| child_nums(node, t);
         match tag {
             "LinearFunction" => {
                 let c = nums("coefficients")?;
@@ -94,52 +67,15 @@ impl Function {
                 Ok(Function::Polynomial(c))
             }
             "PiecewiseLinearFunction" => {
-                let (x, y) = knots()?;
+                let (x, y) = knots(node)?;
                 Ok(Function::PiecewiseLinear { x, y })
             }
-            "SimmSpline" => {
-                let (x, y) = knots()?;
-                Ok(Function::Cubic(CubicSpline::fmm(x, y)))
-            }
             // OpenSim 4.6 reads <NaturalCubicSpline> as a SimmSpline.
-            "NaturalCubicSpline" => {
-                let (x, y) = knots()?;
+            "SimmSpline" | "NaturalCubicSpline" => {
+                let (x, y) = knots(node)?;
                 Ok(Function::Cubic(CubicSpline::fmm(x, y)))
             }
-            "GCVSpline" => {
-                let (x, y) = knots()?;
-                // An integer key: parsed as one, not compared as a float.
-                let text = node
-                    .children()
-                    .find(|c| c.has_tag_name("half_order"))
-                    .and_then(|c| c.text())
-                    .unwrap_or("")
-                    .trim();
-                let m: usize = match text.parse() {
-                    Ok(m @ 1..=4) => m,
-                    _ => {
-                        return Err(format!(
-                            "GCVSpline: half_order '{text}' is not 1..4 (degree 1, 3, 5, 7)"
-                        ))
-                    }
-                };
-                let ev = nums("error_variance").map(|v| v[0]).unwrap_or(0.0);
-                // Exactly 0 is OpenSim's interpolating case (what it writes);
-                // any other value is a smoothing spline.
-                if ev != 0.0 {
-                    return Err(format!(
-                        "GCVSpline: error_variance {ev} (a smoothing spline) is not supported; only 0, the interpolating spline"
-                    ));
-                }
-                if x.len() < 2 * m {
-                    return Err(format!(
-                        "GCVSpline: half_order {m} needs at least {} points, has {}",
-                        2 * m,
-                        x.len()
-                    ));
-                }
-                NaturalSpline::new(x, y, m).map(Function::Natural)
-            }
+            "GCVSpline" => gcv_spline(node),
             "MultiplierFunction" => {
                 let scale = nums("scale")?;
                 let inner = node
@@ -478,6 +414,78 @@ fn solve_dense(mut m: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
         x[i] = (b[i] - s) / m[i * n + i];
     }
     Some(x)
+}
+
+/// The finite numbers of child element `<t>` of a function element.
+fn child_nums(node: Node, t: &str) -> Result<Vec<f64>, String> {
+    let tag = node.tag_name().name();
+    let text = node
+        .children()
+        .find(|c| c.has_tag_name(t))
+        .and_then(|c| c.text())
+        .ok_or_else(|| format!("{tag}: element <{t}> is missing"))?;
+    text.split_whitespace()
+        .map(|s| {
+            parse_num(s)
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{tag}: <{t}> value '{s}' is not a finite number"))
+        })
+        .collect()
+}
+
+/// The knots `<x>`, `<y>` of a spline or piecewise-linear function: equal,
+/// non-zero lengths, x strictly increasing.
+fn knots(node: Node) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let tag = node.tag_name().name();
+    let (x, y) = (child_nums(node, "x")?, child_nums(node, "y")?);
+    if x.len() != y.len() || x.is_empty() {
+        return Err(format!(
+            "{tag}: <x> has {} values and <y> {}; they must match and be non-empty",
+            x.len(),
+            y.len()
+        ));
+    }
+    if x.windows(2).any(|w| !(w[1] > w[0])) {
+        return Err(format!("{tag}: <x> must be strictly increasing"));
+    }
+    Ok((x, y))
+}
+
+/// A GCVSpline: interpolating (error variance 0), half order 1..4.
+fn gcv_spline(node: Node) -> Result<Function, String> {
+    let nums = |t: &str| child_nums(node, t);
+    let (x, y) = knots(node)?;
+    // An integer key: parsed as one, not compared as a float.
+    let text = node
+        .children()
+        .find(|c| c.has_tag_name("half_order"))
+        .and_then(|c| c.text())
+        .unwrap_or("")
+        .trim();
+    let m: usize = match text.parse() {
+        Ok(m @ 1..=4) => m,
+        _ => {
+            return Err(format!(
+                "GCVSpline: half_order '{text}' is not 1..4 (degree 1, 3, 5, 7)"
+            ))
+        }
+    };
+    let ev = nums("error_variance").map(|v| v[0]).unwrap_or(0.0);
+    // Exactly 0 is OpenSim's interpolating case (what it writes);
+    // any other value is a smoothing spline.
+    if ev != 0.0 {
+        return Err(format!(
+        "GCVSpline: error_variance {ev} (a smoothing spline) is not supported; only 0, the interpolating spline"
+    ));
+    }
+    if x.len() < 2 * m {
+        return Err(format!(
+            "GCVSpline: half_order {m} needs at least {} points, has {}",
+            2 * m,
+            x.len()
+        ));
+    }
+    NaturalSpline::new(x, y, m).map(Function::Natural)
 }
 
 /// An OpenSim XML number (also `Inf`, `-Infinity`, ...).
