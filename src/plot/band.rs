@@ -3,7 +3,7 @@
 //! J_act and J_met lines; y in body weights.
 
 use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
-use crate::reduce::Tables;
+use crate::reduce::{FrameSummary, Tables};
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -46,22 +46,7 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
     } else {
         vec![f64::NAN; times.len()]
     };
-    let mut y_top: f64 = 0.0;
-    let mut c_max: u64 = 0;
-    for f in &t.frames {
-        if let Some(j) = f.joints.iter().find(|j| j.name == joint) {
-            if j.max_n.is_finite() {
-                y_top = y_top.max(j.max_n / f.body_weight_n);
-            }
-            c_max = c_max.max(j.hist.counts().iter().copied().max().unwrap_or(0));
-        }
-    }
-    for v in measured.iter().chain(&j_act).chain(&j_met) {
-        if v.is_finite() {
-            y_top = y_top.max(*v);
-        }
-    }
-    let y_top = if y_top > 0.0 { y_top * 1.1 } else { 1.0 };
+    let (y_top, c_max) = extent(t, joint, [&measured, &j_act, &j_met]);
     render_png(path, (W, H), |root| {
         let (left, right) = root.split_horizontally(W - BAR_W);
         let (x0, x1) = time_range(&times);
@@ -85,34 +70,12 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
             .map_err(err)?;
         let edges = time_edges(&times);
         let scale = c_max.max(1) as f64;
-        c.draw_series(t.frames.iter().zip(&edges).flat_map(|(f, &(a, b))| {
-            let cells: Vec<_> = f
-                .joints
+        c.draw_series(
+            t.frames
                 .iter()
-                .filter(|j| j.name == joint)
-                .flat_map(|j| {
-                    let h = &j.hist;
-                    let bwn = f.body_weight_n;
-                    h.counts()
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, &c)| c > 0)
-                        .map(move |(k, &c)| {
-                            Rectangle::new(
-                                [(a, h.edge(k) / bwn), (b, h.edge(k + 1) / bwn)],
-                                viridis(c as f64 / scale).filled(),
-                            )
-                        })
-                        .chain((h.overflow() > 0).then(|| {
-                            Rectangle::new(
-                                [(a, h.max() / bwn), (b, j.max_n / bwn)],
-                                OVERFLOW.filled(),
-                            )
-                        }))
-                })
-                .collect();
-            cells
-        }))
+                .zip(&edges)
+                .flat_map(|(f, &edge)| hist_cells(f, joint, edge, scale)),
+        )
         .map_err(err)?;
         let lines: [(&str, &[f64], RGBColor); 3] = [
             (t.reference_label.as_str(), &measured, BLACK),
@@ -141,4 +104,56 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
             .map_err(err)?;
         colour_bar(&right, c_max as f64, "draws per bin", 40, 50)
     })
+}
+
+/// The y range (BW, 10 % above the highest band or line) and the largest
+/// bin count of `joint`'s bands.
+fn extent(t: &Tables, joint: &str, lines: [&[f64]; 3]) -> (f64, u64) {
+    let mut y_top: f64 = 0.0;
+    let mut c_max: u64 = 0;
+    for f in &t.frames {
+        if let Some(j) = f.joints.iter().find(|j| j.name == joint) {
+            if j.max_n.is_finite() {
+                y_top = y_top.max(j.max_n / f.body_weight_n);
+            }
+            c_max = c_max.max(j.hist.counts().iter().copied().max().unwrap_or(0));
+        }
+    }
+    for v in lines.into_iter().flatten() {
+        if v.is_finite() {
+            y_top = y_top.max(*v);
+        }
+    }
+    (if y_top > 0.0 { y_top * 1.1 } else { 1.0 }, c_max)
+}
+
+/// One frame's histogram cells (time span `(a, b)`), coloured by count /
+/// `scale`, and the grey overflow cell.
+fn hist_cells(
+    f: &FrameSummary,
+    joint: &str,
+    (a, b): (f64, f64),
+    scale: f64,
+) -> Vec<Rectangle<(f64, f64)>> {
+    f.joints
+        .iter()
+        .filter(|j| j.name == joint)
+        .flat_map(|j| {
+            let h = &j.hist;
+            let bwn = f.body_weight_n;
+            h.counts()
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| c > 0)
+                .map(move |(k, &c)| {
+                    Rectangle::new(
+                        [(a, h.edge(k) / bwn), (b, h.edge(k + 1) / bwn)],
+                        viridis(c as f64 / scale).filled(),
+                    )
+                })
+                .chain((h.overflow() > 0).then(|| {
+                    Rectangle::new([(a, h.max() / bwn), (b, j.max_n / bwn)], OVERFLOW.filled())
+                }))
+        })
+        .collect()
 }
