@@ -75,20 +75,8 @@ pub(super) fn scan(
             .iter()
             .map(|(&id, (topic, enc))| (id, topic.as_str(), enc.as_str())),
     )?;
-    let mut frame_chunks: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    let mut reference_chunks = Vec::new();
-    for (contents, i) in &chunk_contents {
-        let mut has_reference = false;
-        for &(ch, t) in contents {
-            if Some(ch) == samples_channel {
-                frame_chunks.entry(t as usize).or_default().push(*i);
-            }
-            has_reference |= Some(ch) == reference_channel;
-        }
-        if has_reference {
-            reference_chunks.push(*i);
-        }
-    }
+    let (frame_chunks, reference_chunks) =
+        chunk_lists(&chunk_contents, samples_channel, reference_channel);
     let index = Index {
         meta,
         ended,
@@ -102,6 +90,30 @@ pub(super) fn scan(
         index,
         Some(format!("{why}; recovered by linear scan: {stop}")),
     ))
+}
+
+/// Chunks per frame (samples) and the chunks holding references, from
+/// each chunk's (channel, log_time) set.
+fn chunk_lists(
+    chunk_contents: &[(BTreeSet<(u16, u64)>, usize)],
+    samples_channel: Option<u16>,
+    reference_channel: Option<u16>,
+) -> (BTreeMap<usize, Vec<usize>>, Vec<usize>) {
+    let mut frame_chunks: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    let mut reference_chunks = Vec::new();
+    for (contents, i) in chunk_contents {
+        let mut has_reference = false;
+        for &(ch, t) in contents {
+            if Some(ch) == samples_channel {
+                frame_chunks.entry(t as usize).or_default().push(*i);
+            }
+            has_reference |= Some(ch) == reference_channel;
+        }
+        if has_reference {
+            reference_chunks.push(*i);
+        }
+    }
+    (frame_chunks, reference_chunks)
 }
 
 enum Scanned {
