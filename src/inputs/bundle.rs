@@ -425,6 +425,42 @@ fn read_constraints(
     let constrained = bools(meta, "coord_constrained", n, path)?.unwrap_or_else(|| vec![false; n]);
     let mut kind: Vec<Option<String>> = vec![None; n];
     let mut notes = Vec::new();
+    read_couplers(meta, path, names, root, &mut kind)?;
+    notes.extend(ignored_constraints_note(meta, path)?);
+    for c in 0..n {
+        if locked[c] {
+            kind[c] = Some("locked".into());
+        } else if constrained[c] && kind[c].is_none() {
+            return Err(err(format!(
+                "coordinate '{}' is constrained (key 'coord_constrained') but neither locked nor the dependent of a coupler constraint",
+                names[c]
+            )));
+        }
+    }
+    let excluded: Vec<&str> = (0..n)
+        .filter(|&c| kind[c].is_some())
+        .map(|c| names[c].as_str())
+        .collect();
+    if !excluded.is_empty() {
+        notes.push(format!(
+            "locked or dependent coordinates, no equilibrium rows: {}",
+            excluded.join(", ")
+        ));
+    }
+    Ok(BundleConstraints { kind, notes })
+}
+
+/// The coupler constraints: each names known coordinates, its dependent is
+/// not a root coordinate and becomes no equilibrium row (`kind`); with any
+/// coupler the bundle must say tau is projected.
+fn read_couplers(
+    meta: &Value,
+    path: &Path,
+    names: &[String],
+    root: &[bool],
+    kind: &mut [Option<String>],
+) -> Result<(), InputError> {
+    let err = |m: String| InputError::format(path, m);
     let couplers = match meta.get("coupler_constraints") {
         None => Vec::new(),
         Some(Value::Array(a)) => a.clone(),
@@ -475,6 +511,12 @@ fn read_constraints(
                 .into(),
         ));
     }
+    Ok(())
+}
+
+/// The note on `ignored_constraints` (constraints the model does not enforce).
+fn ignored_constraints_note(meta: &Value, path: &Path) -> Result<Option<String>, InputError> {
+    let err = |m: String| InputError::format(path, m);
     // The exporter lists here the constraints that are not enforced in the model.
     match meta.get("ignored_constraints") {
         None => {}
@@ -483,10 +525,10 @@ fn read_constraints(
             let names = names
                 .ok_or_else(|| err("key 'ignored_constraints' is not a list of names".into()))?;
             if !names.is_empty() {
-                notes.push(format!(
+                return Ok(Some(format!(
                     "constraints not enforced in the model, not modelled (key 'ignored_constraints'): {}",
                     names.join(", ")
-                ));
+                )));
             }
         }
         Some(_) => {
@@ -495,27 +537,7 @@ fn read_constraints(
             ))
         }
     }
-    for c in 0..n {
-        if locked[c] {
-            kind[c] = Some("locked".into());
-        } else if constrained[c] && kind[c].is_none() {
-            return Err(err(format!(
-                "coordinate '{}' is constrained (key 'coord_constrained') but neither locked nor the dependent of a coupler constraint",
-                names[c]
-            )));
-        }
-    }
-    let excluded: Vec<&str> = (0..n)
-        .filter(|&c| kind[c].is_some())
-        .map(|c| names[c].as_str())
-        .collect();
-    if !excluded.is_empty() {
-        notes.push(format!(
-            "locked or dependent coordinates, no equilibrium rows: {}",
-            excluded.join(", ")
-        ));
-    }
-    Ok(BundleConstraints { kind, notes })
+    Ok(None)
 }
 
 /// The exporter's `muscle_dofs` must be what this reader derives: not root,
