@@ -322,54 +322,65 @@ fn read_constraints(
                     .into(),
             ));
         }
-        let independent: Vec<String> = child_text(c, "independent_coordinate_names")
-            .unwrap_or("")
-            .split_whitespace()
-            .map(str::to_string)
-            .collect();
-        let dependent = child_text(c, "dependent_coordinate_name")
-            .unwrap_or("")
-            .trim()
-            .to_string();
-        if independent.len() != 1 {
-            return Err(err(format!(
-                "needs exactly one independent coordinate, has {:?} (several are not supported)",
-                independent
-            )));
-        }
-        for name in independent.iter().chain(std::iter::once(&dependent)) {
-            if !coords.iter().any(|k| &k.name == name) {
-                return Err(err(format!("names unknown coordinate '{name}'")));
-            }
-        }
-        let func = c
-            .children()
-            .find(|n| n.has_tag_name("coupled_coordinates_function"))
-            .and_then(|f| f.children().find(|n| n.is_element()))
-            .ok_or_else(|| err("has no <coupled_coordinates_function>".into()))?;
-        let function = Function::parse(func).map_err(|m| err(m))?;
-        if function.is_constant() {
-            return Err(err(
-                "a Constant coupler function is not supported: OpenSim 4.6 does not hold the dependent \
-                 coordinate at scale·c with it (it holds the independent one); lock the dependent coordinate instead"
-                    .into(),
-            ));
-        }
-        let scale = match child_text(c, "scale_factor") {
-            None => 1.0,
-            Some(t) => parse_num(t)
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| err(format!("scale_factor '{}' is not a number", t.trim())))?,
-        };
-        out.push(OsimCoupler {
-            name: cname.clone(),
-            independent: independent[0].clone(),
-            dependent,
-            scale,
-            function,
-        });
+        out.push(read_coupler(c, &cname, coords, &err)?);
     }
     Ok(out)
+}
+
+/// One enforced CoordinateCouplerConstraint: one independent coordinate, a
+/// known dependent one, a supported function (not Constant) and its scale.
+fn read_coupler(
+    c: Node,
+    cname: &str,
+    coords: &[OsimCoordinate],
+    err: &dyn Fn(String) -> InputError,
+) -> Result<OsimCoupler, InputError> {
+    let independent: Vec<String> = child_text(c, "independent_coordinate_names")
+        .unwrap_or("")
+        .split_whitespace()
+        .map(str::to_string)
+        .collect();
+    let dependent = child_text(c, "dependent_coordinate_name")
+        .unwrap_or("")
+        .trim()
+        .to_string();
+    if independent.len() != 1 {
+        return Err(err(format!(
+            "needs exactly one independent coordinate, has {:?} (several are not supported)",
+            independent
+        )));
+    }
+    for name in independent.iter().chain(std::iter::once(&dependent)) {
+        if !coords.iter().any(|k| &k.name == name) {
+            return Err(err(format!("names unknown coordinate '{name}'")));
+        }
+    }
+    let func = c
+        .children()
+        .find(|n| n.has_tag_name("coupled_coordinates_function"))
+        .and_then(|f| f.children().find(|n| n.is_element()))
+        .ok_or_else(|| err("has no <coupled_coordinates_function>".into()))?;
+    let function = Function::parse(func).map_err(|m| err(m))?;
+    if function.is_constant() {
+        return Err(err(
+        "a Constant coupler function is not supported: OpenSim 4.6 does not hold the dependent \
+         coordinate at scale·c with it (it holds the independent one); lock the dependent coordinate instead"
+            .into(),
+    ));
+    }
+    let scale = match child_text(c, "scale_factor") {
+        None => 1.0,
+        Some(t) => parse_num(t)
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| err(format!("scale_factor '{}' is not a number", t.trim())))?,
+    };
+    Ok(OsimCoupler {
+        name: cname.to_string(),
+        independent: independent[0].clone(),
+        dependent,
+        scale,
+        function,
+    })
 }
 
 fn is_joint(n: &Node) -> bool {
