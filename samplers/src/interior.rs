@@ -89,32 +89,7 @@ pub fn chebyshev_centre(
             });
         }
     }
-    // G [z; r] ≤ h, two rows per free muscle.
-    let (mut ri, mut ci, mut vals, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut row = 0;
-    for i in (0..m).filter(|&i| basis.is_free(i)) {
-        for sign in [1.0, -1.0] {
-            for j in 0..d {
-                let nij = basis.null[j * m + i];
-                if nij != 0.0 {
-                    ri.push(row);
-                    ci.push(j);
-                    vals.push(sign * nij);
-                }
-            }
-            ri.push(row);
-            ci.push(d);
-            vals.push(basis.row_norms[i]);
-            // sign=+1: N_i z + r‖N_i‖ ≤ hi − a_p ; sign=−1: −N_i z + r‖N_i‖ ≤ a_p − lo
-            h.push(if sign > 0.0 {
-                problem.hi[i] - basis.a_p[i]
-            } else {
-                basis.a_p[i] - problem.lo[i]
-            });
-            row += 1;
-        }
-    }
-    let g = CscMatrix::new_from_triplets(row, d + 1, ri, ci, vals);
+    let (g, h, row) = chebyshev_rows(problem, basis);
     let p = CscMatrix::<f64>::zeros((d + 1, d + 1));
     let mut q = vec![0.0; d + 1];
     q[d] = -1.0;
@@ -157,6 +132,40 @@ pub fn chebyshev_centre(
         return Err(InteriorError::NoInterior { radius });
     }
     Ok((x, radius))
+}
+
+/// The Chebyshev LP's constraints G [z; r] ≤ h: two rows per free muscle
+/// (its upper and lower bound, each with the row's norm as the radius
+/// coefficient). Returns G, h and the row count.
+fn chebyshev_rows(problem: &FrameProblem, basis: &Basis) -> (CscMatrix<f64>, Vec<f64>, usize) {
+    let (m, d) = (problem.n_cols, basis.dim);
+    // G [z; r] ≤ h, two rows per free muscle.
+    let (mut ri, mut ci, mut vals, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut row = 0;
+    for i in (0..m).filter(|&i| basis.is_free(i)) {
+        for sign in [1.0, -1.0] {
+            for j in 0..d {
+                let nij = basis.null[j * m + i];
+                if nij != 0.0 {
+                    ri.push(row);
+                    ci.push(j);
+                    vals.push(sign * nij);
+                }
+            }
+            ri.push(row);
+            ci.push(d);
+            vals.push(basis.row_norms[i]);
+            // sign=+1: N_i z + r‖N_i‖ ≤ hi − a_p ; sign=−1: −N_i z + r‖N_i‖ ≤ a_p − lo
+            h.push(if sign > 0.0 {
+                problem.hi[i] - basis.a_p[i]
+            } else {
+                basis.a_p[i] - problem.lo[i]
+            });
+            row += 1;
+        }
+    }
+    let g = CscMatrix::new_from_triplets(row, d + 1, ri, ci, vals);
+    (g, h, row)
 }
 
 pub(crate) fn clamp_into(problem: &FrameProblem, x: &mut [f64]) {

@@ -358,3 +358,93 @@ fn error_types_give_their_exit_codes() {
         );
     }
 }
+
+/// Lines of every function in `text` (tests excluded): from its `fn` line
+/// to the brace that closes it, braces in strings and comments ignored.
+fn function_lengths(text: &str) -> Vec<(usize, usize, String)> {
+    let code = text.split("#[cfg(test)]").next().unwrap_or("");
+    let lines: Vec<&str> = code.lines().collect();
+    let strip = |l: &str| -> String {
+        let mut out = String::new();
+        let mut in_str = false;
+        let mut prev = ' ';
+        for ch in l.chars() {
+            if in_str {
+                if ch == '"' && prev != '\\' {
+                    in_str = false;
+                }
+            } else if ch == '"' {
+                in_str = true;
+            } else if ch == '/' && prev == '/' {
+                out.pop();
+                break;
+            } else {
+                out.push(ch);
+            }
+            prev = if prev == '\\' && ch == '\\' { ' ' } else { ch };
+        }
+        out.replace("'{'", "").replace("'}'", "")
+    };
+    let mut out = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        let t = l.trim_start();
+        let t = t
+            .strip_prefix("pub(crate) ")
+            .or(t.strip_prefix("pub(super) "))
+            .unwrap_or(t);
+        let t = t.strip_prefix("pub ").unwrap_or(t);
+        let Some(rest) = t.strip_prefix("fn ") else {
+            continue;
+        };
+        let name: String = rest
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        let (mut depth, mut started) = (0i64, false);
+        for (j, l2) in lines.iter().enumerate().skip(i) {
+            let s = strip(l2);
+            for ch in s.chars() {
+                match ch {
+                    '{' => {
+                        depth += 1;
+                        started = true;
+                    }
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if !started && s.trim_end().ends_with(';') {
+                break;
+            }
+            if started && depth == 0 {
+                out.push((j - i + 1, i + 1, name.clone()));
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// Every function of both crates is under 80 lines (a stage of work each).
+#[test]
+fn every_function_is_under_80_lines() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    rs_files(&root.join("src"), &mut files);
+    rs_files(&root.join("samplers/src"), &mut files);
+    let mut long = Vec::new();
+    let mut seen = 0;
+    for f in &files {
+        for (n, line, name) in function_lengths(&std::fs::read_to_string(f).unwrap()) {
+            seen += 1;
+            if n >= 80 {
+                long.push(format!("{}:{line} {name} ({n} lines)", f.display()));
+            }
+        }
+    }
+    assert!(seen > 300, "only {seen} functions found");
+    assert!(long.is_empty(), "functions of 80 lines or more: {long:#?}");
+    // The measure sees length: a planted 90-line function is found.
+    let planted = format!("fn planted() {{\n{}}}\n", "    let _x = 1;\n".repeat(88));
+    assert_eq!(function_lengths(&planted)[0].0, 90);
+}
