@@ -146,6 +146,8 @@ fn chebyshev_rows(problem: &FrameProblem, basis: &Basis) -> (CscMatrix<f64>, Vec
         for sign in [1.0, -1.0] {
             for j in 0..d {
                 let nij = basis.null[j * m + i];
+                // Sparsity only: an exact zero adds nothing to the row, and any
+                // nonzero (round-off included) is kept, so no value is judged here.
                 if nij != 0.0 {
                     ri.push(row);
                     ci.push(j);
