@@ -220,8 +220,10 @@ pub fn reduce_files(
     paths: &[std::path::PathBuf],
     measured: Option<&MeasuredArg>,
 ) -> Result<(Tables, Vec<String>)> {
-    let (readers, mut notes) = open_shards(paths)?;
-    let (mut cfg, mut contexts) = shard_contexts(&readers)?;
+    // Files that are not shards of one run are bad input files (exit 3).
+    use crate::stream::StreamError;
+    let (readers, mut notes) = open_shards(paths).map_err(StreamError)?;
+    let (mut cfg, mut contexts) = shard_contexts(&readers).map_err(StreamError)?;
     if let Some(m) = measured {
         apply_measured(m, &mut cfg, &mut contexts)?;
     }

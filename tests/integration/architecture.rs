@@ -341,6 +341,37 @@ fn error_types_give_their_exit_codes() {
         code(&["config".as_ref(), "check".as_ref(), bad_cfg.as_os_str()]),
         Some(Exit::Config as i32)
     );
+    // The same sample file twice is not two shards of one run.
+    let cfg = tmp.path().join("s.toml");
+    std::fs::write(
+        &cfg,
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 400\n",
+    )
+    .unwrap();
+    let run_out = tmp.path().join("o");
+    assert_eq!(
+        code(&[
+            "--progress".as_ref(),
+            "none".as_ref(),
+            "run".as_ref(),
+            cfg.as_os_str(),
+            "--out".as_ref(),
+            run_out.as_os_str()
+        ]),
+        Some(Exit::Success as i32)
+    );
+    let mcap = run_out.join("samples.mcap");
+    let twice_out = tmp.path().join("r2");
+    assert_eq!(
+        code(&[
+            "reduce".as_ref(),
+            mcap.as_os_str(),
+            mcap.as_os_str(),
+            "--out".as_ref(),
+            twice_out.as_os_str()
+        ]),
+        Some(Exit::Input as i32)
+    );
     let junk = tmp.path().join("junk.mcap");
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
     let out = tmp.path().join("r");
