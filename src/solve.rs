@@ -369,18 +369,25 @@ pub fn lp_ranges(
     Ok((mins, maxs, worst))
 }
 
-/// Solves every frame of the spec in parallel (rayon); output in frame order.
+/// Every frame's problem data (A, b, root rows), built once per run.
+pub fn frame_data(spec: &ProblemSpec, inputs: &crate::inputs::Inputs) -> Vec<FrameData> {
+    (0..spec.frames.len())
+        .into_par_iter()
+        .map(|k| spec.frame(inputs, k))
+        .collect()
+}
+
+/// Solves every frame in parallel (rayon); output in frame order.
 pub fn solve_all(
     spec: &ProblemSpec,
-    inputs: &crate::inputs::Inputs,
+    frames: &[FrameData],
     opts: &SolveOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Vec<FrameSolution> {
-    (0..spec.frames.len())
-        .into_par_iter()
-        .map(|k| {
-            let fd = spec.frame(inputs, k);
-            let sol = solve_frame(spec, &fd, opts);
+    frames
+        .par_iter()
+        .map(|fd| {
+            let sol = solve_frame(spec, fd, opts);
             progress();
             sol
         })

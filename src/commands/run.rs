@@ -138,8 +138,10 @@ pub fn solve_positions(
         refuse_unbounded(lc, &spec, s.radius)?;
     }
     spec.frames = spec.frames[positions].to_vec();
-    let solutions = crate::solve::solve_all(&spec, &inputs, &solve::options(lc), &|| {});
+    let frames = crate::solve::frame_data(&spec, &inputs);
+    let solutions = crate::solve::solve_all(&spec, &frames, &solve::options(lc), &|| {});
     Ok(SolveOutcome {
+        frames,
         inputs,
         spec,
         solutions,
@@ -159,12 +161,12 @@ pub fn prepare(
             solve::status_name(&sol.status).to_string(),
         ));
     }
-    let fd = solved.spec.frame(&solved.inputs, k);
+    let fd = &solved.frames[k];
     let problem = FrameProblem {
         n_rows: fd.n_rows,
         n_cols: fd.n_cols,
-        a: fd.a,
-        b: fd.b,
+        a: fd.a.clone(),
+        b: fd.b.clone(),
         lo: sol.lo.clone(),
         hi: sol.hi.clone(),
     };
@@ -654,7 +656,7 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
         eat(&[0]);
     }
     for (k, sol) in solved.solutions.iter().enumerate() {
-        let fd = solved.spec.frame(&solved.inputs, k);
+        let fd = &solved.frames[k];
         for v in std::iter::once(&sol.time_s)
             .chain(&fd.a)
             .chain(&fd.b)

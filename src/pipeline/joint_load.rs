@@ -5,7 +5,7 @@ use crate::config::{JointLoadConfig, LoadedConfig};
 use crate::inputs::measured::Measured;
 use crate::inputs::Inputs;
 use crate::joint_load::{j_f, j_fmatch, joint_map, LoadStatus, G_BW};
-use crate::problem::ProblemSpec;
+use crate::problem::{FrameData, ProblemSpec};
 use crate::solve::{FrameSolution, FrameStatus, SolveOptions};
 use anyhow::{bail, Result};
 use rayon::prelude::*;
@@ -29,6 +29,7 @@ pub struct JointLoadOutcome {
 pub fn compute(
     inputs: &Inputs,
     spec: &ProblemSpec,
+    frames: &[FrameData],
     solutions_act: &[FrameSolution],
     lc: &LoadedConfig,
     jl: &JointLoadConfig,
@@ -56,7 +57,14 @@ pub fn compute(
     }
     let mut solutions = vec![j_act_solution(solutions_act)];
     for joint in &jl.joints {
-        solutions.push(j_f_solution(inputs, spec, solutions_act, joint, opts));
+        solutions.push(j_f_solution(
+            inputs,
+            spec,
+            frames,
+            solutions_act,
+            joint,
+            opts,
+        ));
     }
     let mut targets_n = None;
     if let (Some(file), Some(joint)) = (&jl.measured, &jl.match_joint) {
@@ -69,7 +77,9 @@ pub fn compute(
             .iter()
             .map(|&f| meas.at(inputs.times_s[f]))
             .collect();
-        solutions.push(j_fmatch_solution(inputs, spec, joint, &targets, opts));
+        solutions.push(j_fmatch_solution(
+            inputs, spec, frames, joint, &targets, opts,
+        ));
         targets_n = Some(targets);
     }
     Ok(JointLoadOutcome {
@@ -102,6 +112,7 @@ fn j_act_solution(solutions_act: &[FrameSolution]) -> Solution {
 fn j_f_solution(
     inputs: &Inputs,
     spec: &ProblemSpec,
+    frames: &[FrameData],
     solutions_act: &[FrameSolution],
     joint: &str,
     opts: &SolveOptions,
@@ -114,7 +125,7 @@ fn j_f_solution(
                 return (s.activation.clone(), LoadStatus::NoReference);
             }
             let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-            j_f(spec, &spec.frame(inputs, k), &map, &s.activation, opts)
+            j_f(spec, &frames[k], &map, &s.activation, opts)
         })
         .collect();
     let (x, status) = per.into_iter().unzip();
@@ -129,6 +140,7 @@ fn j_f_solution(
 fn j_fmatch_solution(
     inputs: &Inputs,
     spec: &ProblemSpec,
+    frames: &[FrameData],
     joint: &str,
     targets: &[Option<f64>],
     opts: &SolveOptions,
@@ -138,7 +150,7 @@ fn j_fmatch_solution(
         .map(|k| match targets[k] {
             Some(t) if t > 0.0 => {
                 let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-                j_fmatch(spec, &spec.frame(inputs, k), &map, t, opts)
+                j_fmatch(spec, &frames[k], &map, t, opts)
             }
             _ => (
                 vec![f64::NAN; spec.n_actuators()],

@@ -4,9 +4,10 @@
 use super::joint_load::JointLoadOutcome;
 use crate::config::LoadedConfig;
 use crate::inputs::Inputs;
+use crate::problem::FrameData;
 use crate::problem::ProblemSpec;
 use crate::progress::{Progress, ProgressMode};
-use crate::solve::{solve_all, FrameSolution, FrameStatus, SolveOptions};
+use crate::solve::{frame_data, solve_all, FrameSolution, FrameStatus, SolveOptions};
 use anyhow::Result;
 
 /// The inputs, the problem and every frame's solution.
@@ -14,6 +15,9 @@ pub struct SolveOutcome {
     pub inputs: Inputs,
     pub spec: ProblemSpec,
     pub solutions: Vec<FrameSolution>,
+    /// Each frame's A, b and root rows, built once (solving, sampling and
+    /// joint loads all read them).
+    pub frames: Vec<FrameData>,
     /// J_Fj / J_Fmatch when the config has a [joint_load] table.
     pub joint_load: Option<JointLoadOutcome>,
 }
@@ -40,18 +44,21 @@ pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> 
     let (inputs, spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
     let opts = options(lc);
     let p = Progress::new(progress, "solve", spec.frames.len() as u64);
-    let solutions = solve_all(&spec, &inputs, &opts, &|| p.tick());
+    let frames = frame_data(&spec, &inputs);
+    let solutions = solve_all(&spec, &frames, &opts, &|| p.tick());
     p.finish();
     let mut out = SolveOutcome {
         inputs,
         spec,
         solutions,
+        frames,
         joint_load: None,
     };
     if let Some(jl) = &lc.config.joint_load {
         out.joint_load = Some(super::joint_load::compute(
             &out.inputs,
             &out.spec,
+            &out.frames,
             &out.solutions,
             lc,
             jl,
