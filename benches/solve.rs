@@ -5,7 +5,7 @@
 
 use musclespace::config::LoadedConfig;
 use musclespace::problem::{FrameData, ProblemSpec};
-use musclespace::solve::{bounds_in_force, j_act, lp_ranges, SolveOptions};
+use musclespace::static_opt::{bounds_in_force, j_act, lp_ranges, SolveOptions};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

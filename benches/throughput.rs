@@ -4,8 +4,8 @@
 //! and both (a chain streaming into the writer). Needs ../shared/fixtures.
 //! Run: `cargo bench --bench throughput`. Under `cargo test` each runs once.
 
-use musclespace::commands::run::{prepare, Prepared};
 use musclespace::config::LoadedConfig;
+use musclespace::pipeline::sample::{prepare, Prepared};
 use musclespace::progress::ProgressMode;
 use musclespace::stream::{Precision, RunMetadata, SampleWriter, WriterOptions};
 use musclespace_samplers::{run_chain, stream, ChainConfig, CollectSink, SampleSink, Walk};

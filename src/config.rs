@@ -55,7 +55,7 @@ pub struct ReduceTomlConfig {
     pub met_tolerance: f64,
     /// Label of the reference force in tables and plots; "measured" only
     /// when it is measured data (default "reference").
-    #[serde(default = "crate::reduce::default_reference_label")]
+    #[serde(default = "crate::reducers::default_reference_label")]
     pub reference_label: String,
     /// Sample sizes N for the convergence table (prefixes of the run).
     pub checkpoints: Option<Vec<u64>>,
@@ -76,7 +76,7 @@ impl Default for ReduceTomlConfig {
             measured_unit: newton(),
             met_joint: None,
             met_tolerance: met_tolerance(),
-            reference_label: crate::reduce::default_reference_label(),
+            reference_label: crate::reducers::default_reference_label(),
             checkpoints: None,
             convergence_threshold: convergence_threshold(),
             force_max_bw: force_max_bw(),

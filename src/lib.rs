@@ -6,20 +6,21 @@
 #![deny(dead_code)]
 
 pub mod campaign;
+pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod error;
 pub mod example;
 pub mod exit;
 pub mod inputs;
-pub mod joint_load;
+pub mod joint_force;
 pub mod load;
 pub mod output;
 pub mod pipeline;
 pub mod plot;
 pub mod problem;
 pub mod progress;
-pub mod reduce;
+pub mod reducers;
 pub mod resources;
-pub mod solve;
+pub mod static_opt;
 pub mod stream;

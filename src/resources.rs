@@ -116,7 +116,7 @@ pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
     let per_chain = (s.samples_per_frame as f64 / c).ceil();
     let store = cfg.output.store_samples;
     // Tasks whose sinks are alive at once: a group of frames (see
-    // `commands::run::sample_chains`); all chains of a frame at least.
+    // `pipeline::sample::sample_chains`); all chains of a frame at least.
     let group_frames = if store {
         (STREAM_WIDTH as f64 / c).floor().max(1.0)
     } else {

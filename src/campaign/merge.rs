@@ -6,7 +6,7 @@ use super::plan::Manifest;
 use super::shard::{states, ShardState};
 use super::Layout;
 use crate::output::write_atomic;
-use crate::reduce::{FrameContext, ReduceConfig, Reduction, Tables};
+use crate::reducers::{FrameContext, ReduceConfig, Reduction, Tables};
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -241,7 +241,7 @@ pub fn runs_csv(m: &Manifest) -> String {
 /// Mean over frames (with draws) of each muscle's r_i, from `f`.
 fn mean_ratio(
     t: &Tables,
-    f: impl Fn(&crate::reduce::FrameSummary) -> Option<Vec<f64>>,
+    f: impl Fn(&crate::reducers::FrameSummary) -> Option<Vec<f64>>,
 ) -> Vec<f64> {
     let m = t.muscle_names.len();
     let (mut sum, mut n) = (vec![0.0; m], vec![0usize; m]);

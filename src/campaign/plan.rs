@@ -3,8 +3,8 @@
 
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
-use crate::commands::run::{chain_samples, prepare, solve_positions, walk_of};
 use crate::config::{LoadedConfig, RunSpec};
+use crate::pipeline::sample::{chain_samples, prepare, solve_positions, walk_of};
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{run_tasks, ChainConfig, DiagnosticsSink, Task};
 use serde::{Deserialize, Serialize};

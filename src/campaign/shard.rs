@@ -8,9 +8,10 @@
 
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
-use crate::commands::run::{diagnostics_csv, sample_into, solve_positions, Sampled};
+use crate::commands::run::{diagnostics_csv, sample_into, Sampled};
 use crate::config::RunSpec;
 use crate::output::write_atomic;
+use crate::pipeline::sample::solve_positions;
 use crate::progress::ProgressMode;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -301,7 +302,7 @@ fn compute(
     let skipped = out
         .frames
         .iter()
-        .filter(|f| matches!(f, crate::commands::run::FrameRun::Skipped(_)))
+        .filter(|f| matches!(f, crate::pipeline::sample::FrameRun::Skipped(_)))
         .count();
     let rec = ShardRecord {
         index: sh.index,

@@ -1,7 +1,7 @@
 //! Joint-load part of `musclespace solve`: J_Fj per listed joint, J_Fmatch
 //! against a measured force, contact forces of every solution, peak changes.
 
-use crate::joint_load::{joint_map, LoadStatus};
+use crate::joint_force::{joint_map, LoadStatus};
 use crate::output::{write_atomic, write_frame_table};
 use crate::pipeline::SolveOutcome;
 use anyhow::Result;
@@ -68,7 +68,7 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
                 } else {
                     [f64::NAN; 3]
                 };
-                let mag = crate::joint_load::norm3(f);
+                let mag = crate::joint_force::norm3(f);
                 csv.push_str(&format!(
                     "{:?},{},{j},{:?},{:?},{:?},{mag:?},{:?},{}\n",
                     times[k],

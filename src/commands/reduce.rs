@@ -4,8 +4,8 @@
 use crate::commands::solve::SolveOutcome;
 use crate::config::{LoadedConfig, ReduceTomlConfig};
 use crate::inputs::measured::Measured;
-use crate::joint_load::{spanning, G_BW};
-use crate::reduce::{
+use crate::joint_force::G_BW;
+use crate::reducers::{
     ForceBins, FrameContext, FrameReducer, JointMap, ReduceConfig, Reduction, Tables,
 };
 use anyhow::{bail, Result};
@@ -56,7 +56,8 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
     Ok((0..maps.names.len())
         .filter(|&j| {
             out.spec.frames.iter().any(|&f| {
-                spanning(maps.g_block(f, j, m_all), m_all, &out.spec.muscle_idx, na).contains(&true)
+                maps.spans(f, j, m_all, &out.spec.muscle_idx, na)
+                    .contains(&true)
             })
         })
         .map(|j| maps.names[j].clone())
@@ -103,20 +104,8 @@ pub fn contexts(
                 .iter()
                 .map(|name| {
                     let jm = inputs.joints.as_ref().expect("joints imply maps");
-                    let m_all = inputs.n_muscles();
                     let j = jm.joint(name).expect("checked");
-                    let g6 = jm.g_block(f, j, m_all);
-                    let mut g = vec![0.0; 3 * m];
-                    for r in 0..3 {
-                        for (c, &mi) in spec.muscle_idx.iter().enumerate() {
-                            g[r * m + c] = g6[r * m_all + mi];
-                        }
-                    }
-                    JointMap {
-                        name: name.clone(),
-                        f0: jm.f0_force(f, j),
-                        g,
-                    }
+                    jm.frame_map(f, j, inputs.n_muscles(), &spec.muscle_idx)
                 })
                 .collect();
             FrameContext {
@@ -170,9 +159,9 @@ pub fn write_tables_with(
             over_run.muscle_names = all.muscle_names.to_vec();
         }
     }
-    let files = crate::reduce::write::output_files(&over_run, supplied);
+    let files = crate::reducers::write::output_files(&over_run, supplied);
     let plots = crate::plot::write_plots(t, dir)?;
-    crate::reduce::write::write_dir(dir, &files, &plots)?;
+    crate::reducers::write::write_dir(dir, &files, &plots)?;
     Ok(())
 }
 
@@ -382,7 +371,7 @@ fn apply_measured(
     cfg.reference_label = m
         .label
         .clone()
-        .unwrap_or_else(crate::reduce::default_reference_label);
+        .unwrap_or_else(crate::reducers::default_reference_label);
     Ok(())
 }
 

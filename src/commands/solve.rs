@@ -2,7 +2,7 @@
 
 use crate::config::LoadedConfig;
 use crate::output::{write_frame_table, write_json};
-use crate::solve::FrameStatus;
+use crate::static_opt::FrameStatus;
 
 pub use crate::pipeline::{options, solve, SolveOutcome};
 use anyhow::{Context, Result};
@@ -146,11 +146,7 @@ fn finite(v: f64) -> Option<f64> {
 }
 
 pub fn status_name(s: &FrameStatus) -> &'static str {
-    match s {
-        FrameStatus::Optimal => "optimal",
-        FrameStatus::Infeasible { .. } => "infeasible",
-        FrameStatus::NumericalTrouble { .. } => "numerical_trouble",
-    }
+    s.name()
 }
 
 /// One line per frame that is not optimal, for the terminal.

@@ -4,12 +4,15 @@
 
 pub mod bundle;
 pub mod functions;
+mod joint_maps;
 pub mod kinematics;
 pub mod measured;
 pub mod npy;
 pub mod opensim;
 pub mod osim;
 pub mod sto;
+
+pub use joint_maps::{JointMap, JointMaps, SPAN_RTOL};
 
 #[derive(Debug, Clone)]
 pub struct Muscle {
@@ -28,35 +31,6 @@ pub struct Reserve {
     pub optimal_force: f64,
     pub min_control: f64,
     pub max_control: f64,
-}
-
-/// Affine joint-reaction maps: reaction = f0 + G·F (F muscle tensions, N).
-#[derive(Debug, Clone)]
-pub struct JointMaps {
-    pub names: Vec<String>,
-    pub child_bodies: Vec<String>,
-    /// T × J × 6 (Fx,Fy,Fz N; Mx,My,Mz N·m), on the child body, in its frame.
-    pub f0: Vec<f64>,
-    /// T × J × 6 × m.
-    pub g: Vec<f64>,
-}
-
-impl JointMaps {
-    /// Index of joint `name`.
-    pub fn joint(&self, name: &str) -> Option<usize> {
-        self.names.iter().position(|n| n == name)
-    }
-    /// The 6 × m block of joint `j` at input frame `f` (row-major: Fx, Fy,
-    /// Fz, Mx, My, Mz rows, one column per input muscle; m = `n_muscles`).
-    pub fn g_block(&self, f: usize, j: usize, n_muscles: usize) -> &[f64] {
-        let base = (f * self.names.len() + j) * 6;
-        &self.g[base * n_muscles..(base + 6) * n_muscles]
-    }
-    /// The force at zero muscle force of joint `j` at input frame `f`, N.
-    pub fn f0_force(&self, f: usize, j: usize) -> [f64; 3] {
-        let base = (f * self.names.len() + j) * 6;
-        [self.f0[base], self.f0[base + 1], self.f0[base + 2]]
-    }
 }
 
 #[derive(Debug, Clone)]

@@ -4,9 +4,9 @@
 use crate::config::{JointLoadConfig, LoadedConfig};
 use crate::inputs::measured::Measured;
 use crate::inputs::Inputs;
-use crate::joint_load::{j_f, j_fmatch, joint_map, LoadStatus, G_BW};
+use crate::joint_force::{j_f, j_fmatch, joint_map, LoadStatus, G_BW};
 use crate::problem::{FrameData, ProblemSpec};
-use crate::solve::{FrameSolution, FrameStatus, SolveOptions};
+use crate::static_opt::{FrameSolution, FrameStatus, SolveOptions};
 use anyhow::{bail, Result};
 use rayon::prelude::*;
 

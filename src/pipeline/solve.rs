@@ -7,7 +7,7 @@ use crate::inputs::Inputs;
 use crate::problem::FrameData;
 use crate::problem::ProblemSpec;
 use crate::progress::{Progress, ProgressMode};
-use crate::solve::{frame_data, solve_all, FrameSolution, FrameStatus, SolveOptions};
+use crate::static_opt::{frame_data, solve_all, FrameSolution, FrameStatus, SolveOptions};
 use anyhow::Result;
 
 /// The inputs, the problem and every frame's solution.

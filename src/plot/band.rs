@@ -3,7 +3,7 @@
 //! J_act and J_met lines; y in body weights.
 
 use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
-use crate::reduce::{FrameSummary, Tables};
+use crate::reducers::{FrameSummary, Tables};
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;

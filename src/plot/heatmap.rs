@@ -2,8 +2,8 @@
 //! (time × distance bin).
 
 use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
-use crate::reduce::write::RatioRef;
-use crate::reduce::Tables;
+use crate::reducers::write::RatioRef;
+use crate::reducers::Tables;
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;

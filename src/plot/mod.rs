@@ -16,8 +16,8 @@ pub use band::joint_force_band;
 pub use heatmap::{distance_heatmap, range_ratio_heatmap};
 pub use lines::force_trajectories;
 
-use crate::reduce::write::{joint_file_name, ManifestEntry, RatioRef};
-use crate::reduce::Tables;
+use crate::reducers::write::{joint_file_name, ManifestEntry, RatioRef};
+use crate::reducers::Tables;
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;
@@ -177,7 +177,7 @@ pub(crate) fn render_png(
 }
 
 /// Writes every plot for `t` into `dir`; returns their manifest lines (pass
-/// them to [`crate::reduce::write::write_dir`]).
+/// them to [`crate::reducers::write::write_dir`]).
 pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
     std::fs::create_dir_all(dir).map_err(|e| anyhow!("creating {}: {e}", dir.display()))?;
     let mut out = Vec::new();

@@ -214,14 +214,15 @@ fn no_import_cycles_between_modules() {
     // layers before it.
     const LAYERS: &[&[&str]] = &[
         &["error", "output", "progress"],
-        &["inputs", "stream", "reduce"],
+        &["inputs", "stream", "reducers"],
         &["config"],
         &["example", "problem", "load"],
-        &["solve"],
-        &["joint_load"],
+        &["static_opt"],
+        &["joint_force"],
         &["pipeline"],
         &["plot", "resources", "exit", "commands"],
         &["campaign"],
+        &["cli"],
         &[""],
     ];
     let layer = |m: &str| {

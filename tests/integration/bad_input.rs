@@ -5,7 +5,7 @@ use crate::closed_form::tiny_bundle;
 use crate::fixtures::config;
 use musclespace::commands::solve::solve;
 use musclespace::progress::ProgressMode;
-use musclespace::solve::FrameStatus;
+use musclespace::static_opt::FrameStatus;
 use std::path::Path;
 
 const MODEL: &str = r#"<?xml version="1.0" encoding="UTF-8" ?>

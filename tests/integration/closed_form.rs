@@ -5,7 +5,7 @@ use crate::fixtures::config;
 use musclespace::commands::solve::{solve, write};
 use musclespace::inputs::npy::to_bytes;
 use musclespace::progress::ProgressMode;
-use musclespace::solve::FrameStatus;
+use musclespace::static_opt::FrameStatus;
 use std::path::Path;
 
 /// Writes a bundle with one root coordinate (`pelvis_tx`, zero moment arms)

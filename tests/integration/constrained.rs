@@ -5,7 +5,7 @@
 use crate::fixtures::{bundle_config, config, fixture, npy};
 use musclespace::commands::solve::solve;
 use musclespace::progress::ProgressMode;
-use musclespace::solve::FrameStatus;
+use musclespace::static_opt::FrameStatus;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -4,7 +4,7 @@
 
 use crate::fixtures::{config, fixture};
 use musclespace::commands::solve::solve;
-use musclespace::joint_load::LoadStatus;
+use musclespace::joint_force::LoadStatus;
 use musclespace::progress::ProgressMode;
 use std::process::Command;
 

@@ -5,7 +5,7 @@ use crate::fixtures::{bundle_config, config, fixture};
 use musclespace::commands::joint_load::magnitude;
 use musclespace::commands::solve::solve;
 use musclespace::inputs::npy::to_bytes;
-use musclespace::joint_load::{j_f, j_fmatch, joint_map, LoadStatus};
+use musclespace::joint_force::{j_f, j_fmatch, joint_map, LoadStatus};
 use musclespace::progress::ProgressMode;
 use std::path::Path;
 
@@ -150,7 +150,7 @@ fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
         // The target is reachable (the midpoint reaches it), so it is never
         // "out of reach"; the solution is at least as good as the midpoint
         // under Eq 5.1, and within 1 % of the target unless w2·R outweighs it.
-        let obj = |v: &[f64]| musclespace::joint_load::j_fmatch_objective(spec, &map, target, v);
+        let obj = |v: &[f64]| musclespace::joint_force::j_fmatch_objective(spec, &map, target, v);
         assert!(
             obj(&x) <= obj(&mid) * (1.0 + 1e-9),
             "frame {k}: objective {} above the midpoint's {}",
@@ -274,7 +274,7 @@ fn j_fmatch_far_above_the_maximum_is_out_of_reach_by_its_bounds() {
     for k in 0..spec.frames.len() {
         let map = joint_map(inputs, spec, k, "knee_r").unwrap();
         let fd = spec.frame(inputs, k);
-        let (lo, hi) = musclespace::joint_load::force_bounds(spec, &fd, &map, &opts).unwrap();
+        let (lo, hi) = musclespace::joint_force::force_bounds(spec, &fd, &map, &opts).unwrap();
         let f_act = map.magnitude(&out.solutions[k].activation);
         assert!(
             lo <= f_act * (1.0 + 1e-6) && f_act <= hi * (1.0 + 1e-9),
@@ -312,8 +312,11 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
         for k in 0..spec.frames.len() {
             let fd = spec.frame(inputs, k);
             let tmap = joint_map(inputs, spec, k, target).unwrap();
-            for (v, tb) in [musclespace::joint_load::TIE_BREAK, 0.0].iter().enumerate() {
-                let (x, _) = musclespace::joint_load::j_f_with(
+            for (v, tb) in [musclespace::joint_force::TIE_BREAK, 0.0]
+                .iter()
+                .enumerate()
+            {
+                let (x, _) = musclespace::joint_force::j_f_with(
                     spec,
                     &fd,
                     &tmap,
@@ -344,7 +347,7 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
         100.0 * worst[0],
         100.0 * worst[1]
     );
-    // Stated bound (src/joint_load.rs TIE_BREAK): 0.1 % targeted, 1 % non-targeted.
+    // Stated bound (src/joint_force.rs TIE_BREAK): 0.1 % targeted, 1 % non-targeted.
     assert!(
         worst[0] < 0.001,
         "targeted peaks move by {:.2} %",
@@ -361,7 +364,7 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
 /// changes the verdict the way it must (never "reached" beyond it).
 #[test]
 fn scp_settings_are_validated_and_govern_the_verdict() {
-    use musclespace::joint_load::{j_fmatch_with, ScpSettings};
+    use musclespace::joint_force::{j_fmatch_with, ScpSettings};
     let d = ScpSettings::default();
     assert!(d.validate().is_ok());
     let bad = [

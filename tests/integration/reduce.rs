@@ -3,8 +3,8 @@
 //! J_met / RMSE / R² on constructed cases, convergence prefixes, plot files.
 
 use musclespace::plot;
-use musclespace::reduce::write::{self, RatioRef};
-use musclespace::reduce::{
+use musclespace::reducers::write::{self, RatioRef};
+use musclespace::reducers::{
     fit_metrics, r_squared, rmse, DistanceBins, FrameContext, FrameReducer, JointMap, ReduceConfig,
     Reduction, Tables,
 };

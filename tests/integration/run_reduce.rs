@@ -179,7 +179,7 @@ fn frames_without_samples_keep_nan_rows_in_the_reduced_tables() {
         .filter(|&k| {
             matches!(
                 out.frames[k],
-                musclespace::commands::run::FrameRun::Skipped(_)
+                musclespace::pipeline::sample::FrameRun::Skipped(_)
             )
         })
         .collect();

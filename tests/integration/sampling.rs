@@ -2,9 +2,10 @@
 //! output is independent of thread count and of how frames are split.
 
 use crate::fixtures::{bundle_config, config, fixture};
-use musclespace::commands::run::{diagnostics_csv, prepare, run, walk_of};
+use musclespace::commands::run::diagnostics_csv;
 use musclespace::commands::solve::solve;
 use musclespace::config::WalkKind;
+use musclespace::pipeline::sample::{prepare, run, walk_of};
 use musclespace::progress::ProgressMode;
 use musclespace_samplers::{run_tasks, ChainConfig, CollectSink, Task};
 
@@ -172,12 +173,15 @@ fn frame_without_interior_is_skipped_and_reported() {
     let out = run(&lc, ProgressMode::None).unwrap();
     assert!(matches!(
         out.frames[0],
-        musclespace::commands::run::FrameRun::Sampled { .. }
+        musclespace::pipeline::sample::FrameRun::Sampled { .. }
     ));
     match &out.frames[1] {
-        musclespace::commands::run::FrameRun::Skipped(why) => {
+        musclespace::pipeline::sample::FrameRun::Skipped(why) => {
             assert!(
-                matches!(why, musclespace::commands::run::SkipReason::NoInterior(_)),
+                matches!(
+                    why,
+                    musclespace::pipeline::sample::SkipReason::NoInterior(_)
+                ),
                 "{why}"
             )
         }
@@ -196,7 +200,8 @@ fn frame_without_interior_is_skipped_and_reported() {
 /// same frames converge by the stated targets.
 #[test]
 fn short_runs_are_flagged_and_the_defaults_converge() {
-    use musclespace::commands::run::{FrameRun, FrameVerdict, RHAT_MAX};
+    use musclespace::commands::run::{FrameVerdict, RHAT_MAX};
+    use musclespace::pipeline::sample::FrameRun;
     let base =
         "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstart_s = 1.0\nend_s = 1.1\n";
     let tmp = tempfile::tempdir().unwrap();
@@ -242,6 +247,6 @@ fn the_minimal_config_runs() {
     let out = run(&lc, ProgressMode::None).unwrap();
     assert!(matches!(
         out.frames[0],
-        musclespace::commands::run::FrameRun::Sampled { .. }
+        musclespace::pipeline::sample::FrameRun::Sampled { .. }
     ));
 }

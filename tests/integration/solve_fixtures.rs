@@ -4,7 +4,7 @@
 use crate::fixtures::{bundle_config, config, fixture, npy};
 use musclespace::commands::solve::solve;
 use musclespace::progress::ProgressMode;
-use musclespace::solve::FrameStatus;
+use musclespace::static_opt::FrameStatus;
 
 /// Solves the whole gait cycle and checks J_act against the fixture's SO
 /// activations (`tol` per muscle and frame), equilibrium (1e-6·‖τ‖∞) for

@@ -7,7 +7,7 @@
 //!
 //! - J_Fj (Eq 4.4-4.5): min w1·‖F_j(x)‖/‖F_j(x_act)‖ + w2·R(x), R = Σ over
 //!   actuators not spanning j of x_i² / m, a second-order-cone program.
-//!   "Spans j" is [`spanning`]: |G| above [`SPAN_RTOL`] of the joint's largest
+//!   "Spans j" is [`crate::inputs::JointMaps::spans`]: |G| above [`crate::inputs::SPAN_RTOL`] of the joint's largest
 //!   entry, so round-off in exported maps does not count. Reserves count as
 //!   not spanning, so the load is not moved onto them; the spanning
 //!   actuators get a small regulariser weight ([`TIE_BREAK`]).
@@ -18,24 +18,26 @@
 
 use crate::inputs::Inputs;
 use crate::problem::{FrameData, ProblemSpec};
-use crate::solve::{csc, settings, SolveOptions};
+use crate::static_opt::{csc, settings, SolveOptions};
 use clarabel::solver::{DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
 /// Gravity used for body weight, as in the thesis (BW = mass · 9.81 N).
 pub const G_BW: f64 = 9.81;
 
-/// A joint's affine force map for one frame, over the problem's actuators.
+/// A joint's force map for one frame in the form the optimizations need:
+/// the one [`crate::inputs::JointMap`] scaled to N per unit activation over the problem's
+/// actuators (reserve columns 0), with the spanning flags.
 #[derive(Debug, Clone)]
-pub struct JointMap {
+pub struct ActuatorMap {
     pub name: String,
     pub f0: [f64; 3],
     /// 3 × n_actuators, row-major, N per unit activation.
     pub g: Vec<f64>,
-    /// Actuators whose activation changes this joint's force.
+    /// Actuators whose activation changes this joint's force ([`crate::inputs::JointMaps::spans`]).
     pub spans: Vec<bool>,
 }
 
-impl JointMap {
+impl ActuatorMap {
     pub fn force(&self, x: &[f64]) -> [f64; 3] {
         let k = x.len();
         let mut f = self.f0;
@@ -58,48 +60,24 @@ pub fn norm3(f: [f64; 3]) -> f64 {
 }
 
 /// The map of joint `name` at problem frame `k`, or None without reaction maps.
-pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> Option<JointMap> {
+pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> Option<ActuatorMap> {
     let jm = inputs.joints.as_ref()?;
     let j = jm.joint(name)?;
-    let m_all = inputs.n_muscles();
-    let f = spec.frames[k];
-    let g6 = jm.g_block(f, j, m_all);
-    let na = spec.n_actuators();
+    let (m_all, f, na) = (inputs.n_muscles(), spec.frames[k], spec.n_actuators());
+    let map = jm.frame_map(f, j, m_all, &spec.muscle_idx);
+    let m = spec.muscle_idx.len();
     let mut g = vec![0.0; 3 * na];
     for r in 0..3 {
         for (c, &mi) in spec.muscle_idx.iter().enumerate() {
-            g[r * na + c] = g6[r * m_all + mi] * inputs.muscles[mi].max_force_n;
+            g[r * na + c] = map.g[r * m + c] * inputs.muscles[mi].max_force_n;
         }
     }
-    let spans = spanning(g6, m_all, &spec.muscle_idx, na);
-    Some(JointMap {
-        name: name.to_string(),
-        f0: jm.f0_force(f, j),
+    Some(ActuatorMap {
+        spans: jm.spans(f, j, m_all, &spec.muscle_idx, na),
+        name: map.name,
+        f0: map.f0,
         g,
-        spans,
     })
-}
-
-/// A muscle spans a joint when some entry of its reaction-map column (all six
-/// rows, N or N·m per N of tension) exceeds this fraction of the joint's
-/// largest entry. Exported maps carry round-off of about 1e-13 N/N for
-/// muscles that do not cross the joint; crossing muscles have entries of
-/// order 0.01-1.
-pub const SPAN_RTOL: f64 = 1e-8;
-
-/// Which problem actuators span a joint, from its 6 × m_all map `g6` (one
-/// frame): the one rule J_Fj, J_Fmatch and the reducers use. Reserves (the
-/// columns past the muscles) never span.
-pub fn spanning(g6: &[f64], m_all: usize, muscle_idx: &[usize], n_actuators: usize) -> Vec<bool> {
-    let scale = g6.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let tol = SPAN_RTOL * scale;
-    (0..n_actuators)
-        .map(|c| {
-            muscle_idx
-                .get(c)
-                .is_some_and(|&mi| scale > 0.0 && (0..6).any(|r| g6[r * m_all + mi].abs() > tol))
-        })
-        .collect()
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -136,7 +114,7 @@ fn solve_qp_cone(
     p_diag: &[f64],
     p_dense: Option<&[f64]>,
     q: &[f64],
-    cone: Option<&JointMap>,
+    cone: Option<&ActuatorMap>,
     opts: &SolveOptions,
 ) -> Result<Vec<f64>, String> {
     let k = fd.n_cols;
@@ -206,7 +184,7 @@ fn solve_qp_cone(
 
 /// Weights of R(x): 1/m for actuators that do not span the joint,
 /// `tie_break`/m for those that do.
-fn r_weights(map: &JointMap, n_muscles: usize, tie_break: f64) -> Vec<f64> {
+fn r_weights(map: &ActuatorMap, n_muscles: usize, tie_break: f64) -> Vec<f64> {
     map.spans
         .iter()
         .map(|&s| if s { tie_break } else { 1.0 } / n_muscles as f64)
@@ -229,7 +207,7 @@ pub const W2: f64 = 1.0;
 pub fn j_f(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     x_act: &[f64],
     opts: &SolveOptions,
 ) -> (Vec<f64>, LoadStatus) {
@@ -240,7 +218,7 @@ pub fn j_f(
 pub fn j_f_with(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     x_act: &[f64],
     opts: &SolveOptions,
     tie_break: f64,
@@ -333,7 +311,7 @@ impl ScpSettings {
 pub fn j_fmatch(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     target_n: f64,
     opts: &SolveOptions,
 ) -> (Vec<f64>, LoadStatus) {
@@ -345,7 +323,7 @@ pub fn j_fmatch(
 pub fn j_fmatch_with(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     target_n: f64,
     opts: &SolveOptions,
     scp: &ScpSettings,
@@ -391,7 +369,7 @@ pub fn j_fmatch_with(
 fn scp_descend(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     target_n: f64,
     opts: &SolveOptions,
     scp: &ScpSettings,
@@ -438,7 +416,7 @@ fn scp_descend(
 /// The QP of one SCP step at `x`: dense P, linear term q and the diagonal
 /// (regulariser and proximal weights).
 fn scp_qp(
-    map: &JointMap,
+    map: &ActuatorMap,
     w: &[f64],
     x: &[f64],
     target_n: f64,
@@ -468,7 +446,7 @@ fn scp_qp(
 }
 
 /// The J_Fmatch objective (Eq 5.1): w1·((F_exp − ‖F_j(x)‖)/F_exp)² + w2·R(x).
-pub fn j_fmatch_objective(spec: &ProblemSpec, map: &JointMap, target_n: f64, x: &[f64]) -> f64 {
+pub fn j_fmatch_objective(spec: &ProblemSpec, map: &ActuatorMap, target_n: f64, x: &[f64]) -> f64 {
     let w = r_weights(map, spec.n_muscles(), TIE_BREAK);
     let e = (target_n - map.magnitude(x)) / target_n;
     W1 * e * e + W2 * w.iter().zip(x).map(|(wi, xi)| wi * xi * xi).sum::<f64>()
@@ -479,7 +457,7 @@ pub fn j_fmatch_objective(spec: &ProblemSpec, map: &JointMap, target_n: f64, x: 
 pub fn force_bounds(
     spec: &ProblemSpec,
     fd: &FrameData,
-    map: &JointMap,
+    map: &ActuatorMap,
     opts: &SolveOptions,
 ) -> Result<(f64, f64), String> {
     let k = fd.n_cols;

@@ -5,17 +5,7 @@
 //! reducers built from the same context and config on different shards or
 //! processes merge exactly.
 
-/// Affine joint-contact map of one joint at one frame (science.md §3):
-/// `F_j = f0 + G · (a ∘ Fmax)`, a 3-vector in N.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct JointMap {
-    /// Joint name (used in file names and headers).
-    pub name: String,
-    /// Force at zero muscle force, N.
-    pub f0: [f64; 3],
-    /// `3 × n_muscles` row-major, N of joint force per N of muscle force.
-    pub g: Vec<f64>,
-}
+use crate::inputs::JointMap;
 
 /// Per-frame inputs of the reducers.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

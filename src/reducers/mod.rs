@@ -28,9 +28,9 @@ mod state;
 mod summary;
 pub mod write;
 
+pub use crate::inputs::JointMap;
 pub use context::{
-    default_reference_label, DistanceBins, ForceBins, FrameContext, JointMap, ReduceConfig,
-    ReduceError,
+    default_reference_label, DistanceBins, ForceBins, FrameContext, ReduceConfig, ReduceError,
 };
 pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
 pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};

@@ -33,6 +33,17 @@ pub enum FrameStatus {
     },
 }
 
+impl FrameStatus {
+    /// The status as files name it (its serde tag).
+    pub fn name(&self) -> &'static str {
+        match self {
+            FrameStatus::Optimal => "optimal",
+            FrameStatus::Infeasible { .. } => "infeasible",
+            FrameStatus::NumericalTrouble { .. } => "numerical_trouble",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Unbalanced {
     pub coordinate: String,

@@ -1,0 +1,190 @@
+//! The terminal side of the commands: output locks and `run.json`, what a
+//! command prints, and its exit code. The computation is in `pipeline`,
+//! the files in `commands`; `main.rs` parses arguments and dispatches here.
+
+pub mod campaign;
+mod reduce;
+
+pub use reduce::reduce;
+
+use crate::commands::solve;
+use crate::config::LoadedConfig;
+use crate::exit::Exit;
+use crate::progress::ProgressMode;
+use anyhow::Result;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+pub fn default_out(config: &Path) -> PathBuf {
+    let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+    Path::new("out").join(stem)
+}
+
+pub fn example_config() -> Result<LoadedConfig> {
+    Ok(LoadedConfig::from_str(
+        crate::example::EXAMPLE_CONFIG,
+        Path::new("builtin:configs/example.toml"),
+        Path::new("."),
+    )?)
+}
+
+/// `config check`: the problem size, notes, and the resource plan (refused
+/// when it cannot fit).
+pub fn config_check(
+    config: &Path,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+) -> Result<ExitCode> {
+    let lc = LoadedConfig::load(config)?;
+    let (inputs, spec) = crate::load::problem(&lc)?;
+    let out = out.unwrap_or_else(|| default_out(config));
+    let plan = resource_plan(&lc, &inputs, &spec, threads);
+    println!(
+        "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
+        config.display(),
+        spec.frames.len(),
+        inputs.times_s[spec.frames[0]],
+        inputs.times_s[*spec.frames.last().expect("non-empty")],
+        spec.n_muscles(),
+        spec.n_rows(),
+        spec.coord_names.join(", "),
+        spec.reserves.len(),
+        spec.root_names.len(),
+        spec.root_names.join(", ")
+    );
+    for n in &inputs.notes {
+        println!("note: {n}");
+    }
+    for line in plan.lines() {
+        println!("{line}");
+    }
+    crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
+    Ok(Exit::Success.into())
+}
+
+pub fn solve(
+    lc: &LoadedConfig,
+    out: &Path,
+    progress: ProgressMode,
+    force: bool,
+) -> Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    announce(out, progress);
+    let outcome = solve::solve(lc, progress)?;
+    crate::output::claim_output(out, "solve", &lc.text, None, force)?;
+    solve::write(&outcome, lc, out)?;
+    for n in &outcome.inputs.notes {
+        eprintln!("note: {n}");
+    }
+    for line in solve::report_problems(&outcome) {
+        eprintln!("warning: {line}");
+    }
+    let bad = outcome.n_not_optimal();
+    crate::output::finish_output(out, "solve", &lc.text, None, bad == 0)?;
+    println!(
+        "solved {} frames ({} muscles, {} coordinates) in {:.2} s: {} optimal, {} not; results in {}",
+        outcome.solutions.len(),
+        outcome.spec.n_muscles(),
+        outcome.spec.n_rows(),
+        started.elapsed().as_secs_f64(),
+        outcome.solutions.len() - bad,
+        bad,
+        out.display()
+    );
+    Ok(Exit::partial_unless(bad == 0).into())
+}
+
+pub fn run(
+    lc: &LoadedConfig,
+    out: &Path,
+    progress: ProgressMode,
+    threads_set: bool,
+    force: bool,
+) -> Result<ExitCode> {
+    let started = std::time::Instant::now();
+    // Bad inputs are input errors (exit 3), and a plan that cannot fit a
+    // config error (exit 2), before the folder is created or touched.
+    let (inputs, spec) = crate::load::problem(lc)?;
+    let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
+    let plan = resource_plan(lc, &inputs, &spec, if threads_set { None } else { threads });
+    drop((inputs, spec));
+    crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    let seed = lc.config.sampling.as_ref().map(|s| s.seed);
+    crate::output::claim_output(out, "run", &lc.text, seed, force)?;
+    announce(out, progress);
+    if progress != ProgressMode::None {
+        for line in plan.lines() {
+            eprintln!("{line}");
+        }
+    }
+    let outcome = match threads {
+        // The config's thread count applies unless --threads was given.
+        Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()?
+            .install(|| crate::commands::run::run_to_dir(lc, out, progress))?,
+        _ => crate::commands::run::run_to_dir(lc, out, progress)?,
+    };
+    for line in crate::commands::run::frame_lines(&outcome) {
+        println!("{line}");
+    }
+    for n in &outcome.solved.inputs.notes {
+        eprintln!("note: {n}");
+    }
+    for line in solve::report_problems(&outcome.solved) {
+        eprintln!("warning: {line}");
+    }
+    let skipped = outcome
+        .frames
+        .iter()
+        .filter(|f| matches!(f, crate::pipeline::sample::FrameRun::Skipped(_)))
+        .count();
+    println!(
+        "sampled {} of {} frames ({} actuators) in {:.2} s; diagnostics in {}",
+        outcome.frames.len() - skipped,
+        outcome.frames.len(),
+        outcome.solved.spec.n_actuators(),
+        started.elapsed().as_secs_f64(),
+        out.join("diagnostics.csv").display()
+    );
+    // Draws beyond the equality tolerance make the run partial, like a skipped frame.
+    let drifted = outcome.frames.iter().any(|f| match f {
+        crate::pipeline::sample::FrameRun::Sampled {
+            diagnostics,
+            reports,
+            ..
+        } => crate::commands::run::FrameVerdict::of(diagnostics, reports).residual_failures > 0,
+        _ => false,
+    });
+    if let Some(peak) = crate::resources::peak_rss() {
+        eprintln!(
+            "peak memory: {:.1} MiB (planned at most {:.1} MiB)",
+            peak as f64 / 1048576.0,
+            plan.memory_bytes() as f64 / 1048576.0
+        );
+    }
+    println!("{}", crate::commands::run::convergence_line(&outcome));
+    crate::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
+    Ok(Exit::partial_unless(skipped == 0 && !drifted).into())
+}
+
+/// The plan of a run of `lc` with `threads` (None: the global pool's).
+fn resource_plan(
+    lc: &LoadedConfig,
+    inputs: &crate::inputs::Inputs,
+    spec: &crate::problem::ProblemSpec,
+    threads: Option<usize>,
+) -> crate::resources::Plan {
+    let size = crate::resources::ProblemSize::of(inputs, spec);
+    let threads = threads.unwrap_or_else(rayon::current_num_threads);
+    crate::resources::plan(&lc.config, size, threads)
+}
+
+/// With progress on, says where the output goes (once its lock is held).
+fn announce(out: &Path, progress: ProgressMode) {
+    if progress != ProgressMode::None {
+        eprintln!("writing into {} (locked)", out.display());
+    }
+}

@@ -1,0 +1,479 @@
+//! Sampling of solved frames: each frame's polytope, basis and chain
+//! starts ([`prepare`]), then its chains in frame groups on the rayon pool,
+//! feeding diagnostics, the online reducers and an optional sample writer
+//! ([`RunTargets`]) in (frame, chain) order, so every output is identical
+//! for any thread count.
+
+use super::solve::SolveOutcome;
+use crate::config::{LoadedConfig, RunSpec, SamplingConfig, StartKind, WalkKind};
+use crate::progress::{Progress, ProgressMode};
+use crate::reducers::{FrameReducer, Reduction};
+use crate::static_opt::FrameStatus;
+use crate::stream::{Precision, SampleWriter};
+use anyhow::{bail, Result};
+use musclespace_samplers::{
+    chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
+    Basis, ChainConfig, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink,
+    Start, StepSize, Task, Walk, STREAM_WIDTH,
+};
+
+/// What happened to one frame's sampling.
+#[derive(Debug, Clone)]
+pub enum FrameRun {
+    Sampled {
+        diagnostics: FrameDiagnostics,
+        reports: Vec<ChainReport>,
+        dim: usize,
+        rank: usize,
+        condition: f64,
+    },
+    /// Not sampled, and why.
+    Skipped(SkipReason),
+}
+
+/// Why a frame was not sampled. Displayed in `diagnostics.csv` and the
+/// run's frame lines.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SkipReason {
+    /// J_act is not optimal (its status name).
+    NotOptimal(String),
+    /// The frame's polytope is malformed.
+    BadPolytope(String),
+    /// No null-space basis.
+    Basis(String),
+    /// The polytope has no interior (a point, or empty at the tolerance).
+    NoInterior(String),
+    /// No feasible start point (for one chain, or for all).
+    Start { chain: Option<u64>, why: String },
+}
+
+impl std::fmt::Display for SkipReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SkipReason::NotOptimal(s) => write!(f, "not sampled: J_act is {s}"),
+            SkipReason::BadPolytope(e) => write!(f, "bad polytope: {e}"),
+            SkipReason::Basis(e) => write!(f, "null-space basis: {e}"),
+            SkipReason::NoInterior(e) => write!(f, "no interior: {e}"),
+            SkipReason::Start {
+                chain: Some(c),
+                why,
+            } => write!(f, "start point of chain {c}: {why}"),
+            SkipReason::Start { chain: None, why } => write!(f, "start point: {why}"),
+        }
+    }
+}
+
+pub struct RunOutcome {
+    pub solved: SolveOutcome,
+    pub frames: Vec<FrameRun>,
+}
+
+/// One frame ready to sample.
+pub struct Prepared {
+    pub k: usize,
+    pub problem: FrameProblem,
+    pub basis: Basis,
+    /// Start point of every chain of the frame (index = chain).
+    pub starts: Vec<Vec<f64>>,
+}
+
+pub fn walk_of(s: &SamplingConfig) -> Walk {
+    match s.walk {
+        WalkKind::RandomWalk => Walk::RandomWalk {
+            step: match s.step_size {
+                Some(v) => StepSize::Fixed(v),
+                None => StepSize::Tuned {
+                    target_acceptance: s.target_acceptance,
+                },
+            },
+        },
+        WalkKind::HitAndRun => Walk::HitAndRun,
+        WalkKind::CoordinateHitAndRun => Walk::CoordinateHitAndRun {
+            rounding: s.rounding,
+        },
+    }
+}
+
+/// Draws of chain `c` so that the chains of a frame emit `total` in all.
+pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
+    total / chains as u64 + u64::from((c as u64) < total % chains as u64)
+}
+
+pub fn refuse_unbounded(
+    lc: &LoadedConfig,
+    spec: &crate::problem::ProblemSpec,
+    radius: Option<f64>,
+) -> Result<()> {
+    match spec.unbounded_for_sampling(radius) {
+        None => Ok(()),
+        Some((key, msg)) => Err(crate::config::ConfigError::Key {
+            path: lc.path.clone(),
+            key,
+            msg,
+        }
+        .into()),
+    }
+}
+
+/// Solves only the frames at `positions` (indices into the config's frame
+/// list): frames are independent, so each solution equals the whole run's.
+/// `[joint_load]` is not computed (samples do not depend on it).
+pub fn solve_positions(
+    lc: &LoadedConfig,
+    positions: std::ops::Range<usize>,
+) -> Result<SolveOutcome> {
+    let (inputs, mut spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
+    let n = spec.frames.len();
+    if positions.start >= positions.end || positions.end > n {
+        bail!(
+            "frame positions {}..{} are outside the run's {n} frames",
+            positions.start,
+            positions.end
+        );
+    }
+    if let Some(s) = &lc.config.sampling {
+        refuse_unbounded(lc, &spec, s.radius)?;
+    }
+    spec.frames = spec.frames[positions].to_vec();
+    let frames = crate::static_opt::frame_data(&spec, &inputs);
+    let solutions =
+        crate::static_opt::solve_all(&spec, &frames, &super::solve::options(lc), &|| {});
+    Ok(SolveOutcome {
+        frames,
+        inputs,
+        spec,
+        solutions,
+        joint_load: None,
+    })
+}
+
+/// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
+pub fn prepare(
+    solved: &SolveOutcome,
+    s: &SamplingConfig,
+    k: usize,
+) -> Result<Prepared, SkipReason> {
+    let sol = &solved.solutions[k];
+    if sol.status != FrameStatus::Optimal {
+        return Err(SkipReason::NotOptimal(sol.status.name().to_string()));
+    }
+    let fd = &solved.frames[k];
+    let problem = FrameProblem {
+        n_rows: fd.n_rows,
+        n_cols: fd.n_cols,
+        a: fd.a.clone(),
+        b: fd.b.clone(),
+        lo: sol.lo.clone(),
+        hi: sol.hi.clone(),
+    };
+    problem
+        .validate()
+        .map_err(|e| SkipReason::BadPolytope(e.to_string()))?;
+    let basis = Basis::new(&problem).map_err(|e| SkipReason::Basis(e.to_string()))?;
+    let (cheb, _r) =
+        chebyshev_centre(&problem, &basis).map_err(|e| SkipReason::NoInterior(e.to_string()))?;
+    let frame_idx = solved.spec.frames[k] as u64;
+    if s.start == StartKind::Dispersed {
+        let starts = (0..s.chains_per_frame as u64)
+            .map(|c| {
+                let mut rng = start_stream(s.seed, frame_idx, c);
+                dispersed_start(&problem, &basis, &cheb, &mut rng).map_err(|e| SkipReason::Start {
+                    chain: Some(c),
+                    why: e.to_string(),
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        return Ok(Prepared {
+            k,
+            problem,
+            basis,
+            starts,
+        });
+    }
+    let start = match s.start {
+        StartKind::Dispersed => unreachable!("handled above"),
+        StartKind::Chebyshev => Start::Chebyshev,
+        StartKind::TowardChebyshev => Start::Toward {
+            point: sol.activation.clone(),
+            fraction: s.start_fraction,
+        },
+        StartKind::Metabolica => Start::MetabolicaNudge {
+            point: sol.activation.clone(),
+            nudge: s.start_nudge,
+        },
+    };
+    let start = resolve_start(&problem, &basis, &cheb, &start).map_err(|e| SkipReason::Start {
+        chain: None,
+        why: e.to_string(),
+    })?;
+    Ok(Prepared {
+        k,
+        problem,
+        basis,
+        starts: vec![start; s.chains_per_frame as usize],
+    })
+}
+
+/// Per-chain sink of a run: diagnostics and the online reducers. Stored
+/// draws go to the writer through the ordered stream, never buffered here.
+pub struct RunSink {
+    pub diag: DiagnosticsSink,
+    pub reducer: Option<FrameReducer>,
+    pub round_f32: bool,
+}
+
+impl SampleSink for RunSink {
+    type Error = std::convert::Infallible;
+    fn batch(
+        &mut self,
+        f: usize,
+        c: usize,
+        first_step: u64,
+        samples: &[f64],
+    ) -> Result<bool, Self::Error> {
+        self.diag.batch(f, c, first_step, samples)?;
+        if let Some(r) = &mut self.reducer {
+            if self.round_f32 {
+                let rounded: Vec<f64> = samples.iter().map(|&v| v as f32 as f64).collect();
+                r.batch(f, c, first_step, &rounded)?;
+            } else {
+                r.batch(f, c, first_step, samples)?;
+            }
+        }
+        Ok(true)
+    }
+}
+
+/// Where a run's samples go besides the diagnostics.
+pub struct RunTargets<'a> {
+    pub reduction: Option<&'a mut Reduction>,
+    pub writer: Option<&'a mut SampleWriter>,
+    /// Reducers see the samples at the stored precision, so that reducing
+    /// the file later gives identical results.
+    pub precision: Precision,
+}
+
+/// Runs the sampling with diagnostics only.
+pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
+    let spec = RunSpec::new(lc)?;
+    let solved = super::solve::solve(lc, ProgressMode::None)?;
+    sample(
+        &spec,
+        solved,
+        progress,
+        RunTargets {
+            reduction: None,
+            writer: None,
+            precision: Precision::F64,
+        },
+    )
+}
+
+/// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
+pub fn sample(
+    spec: &RunSpec,
+    solved: SolveOutcome,
+    progress: ProgressMode,
+    targets: RunTargets,
+) -> Result<RunOutcome> {
+    let n_chains = spec.sampling.chains_per_frame;
+    sample_chains(spec, solved, progress, targets, 0..n_chains)
+}
+
+/// [`sample`] restricted to the chains `chains` of every frame (a campaign
+/// shard). Chain `c` keeps its global RNG stream and its draw count
+/// `chain_samples(samples_per_frame, chains_per_frame, c)`, so the chains of
+/// any split are those of the whole run. Diagnostics cover these chains only.
+pub fn sample_chains(
+    spec: &RunSpec,
+    solved: SolveOutcome,
+    progress: ProgressMode,
+    mut targets: RunTargets,
+    chains: std::ops::Range<u32>,
+) -> Result<RunOutcome> {
+    let s = spec.sampling;
+    let chains = chains.start.min(s.chains_per_frame)..chains.end.min(s.chains_per_frame);
+    let n_frames = solved.solutions.len();
+    let p = Progress::new(progress, "sample", n_frames as u64);
+    let n_chains = (chains.end - chains.start).max(1) as usize;
+    // Stored draws are streamed in a fixed interleaved order over the tasks
+    // of a group, so a storing group is a fixed STREAM_WIDTH tasks (never
+    // the thread count: the file must not depend on it). Without storage,
+    // about two tasks per thread balance the pool.
+    let group = if targets.writer.is_some() {
+        (STREAM_WIDTH / n_chains).max(1)
+    } else {
+        (2 * rayon::current_num_threads()).div_ceil(n_chains).max(1)
+    };
+    let mut frames = Vec::with_capacity(n_frames);
+    for start in (0..n_frames).step_by(group) {
+        let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
+        let prepared: Vec<Result<Prepared, SkipReason>> = {
+            use rayon::prelude::*;
+            ks.par_iter().map(|&k| prepare(&solved, s, k)).collect()
+        };
+        let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
+        let cfgs = chain_configs(s, &ok, chains.clone());
+        let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
+        let outputs = run_group(s, solved.spec.n_actuators(), &tasks, &mut targets)?;
+        // R-hat and ESS in parallel over the group's frames.
+        let runs: Vec<Result<FrameRun>> = {
+            use rayon::prelude::*;
+            prepared
+                .par_iter()
+                .zip(&ks)
+                .map(|(pk, &k)| frame_run(pk, solved.spec.frames[k], &outputs))
+                .collect()
+        };
+        for fr in runs {
+            frames.push(fr?);
+            p.tick();
+        }
+    }
+    p.finish();
+    Ok(RunOutcome { solved, frames })
+}
+
+/// One chain config per (frame, chain): thinning and burn-in follow the
+/// frame's dimension, the draw count the chain (remainder to the first).
+fn chain_configs(
+    s: &SamplingConfig,
+    ok: &[&Prepared],
+    chains: std::ops::Range<u32>,
+) -> Vec<ChainConfig> {
+    let walk = walk_of(s);
+    ok.iter()
+        .flat_map(|p| {
+            let d = p.basis.dim;
+            chains.clone().map(move |c| {
+                let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
+                ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
+            })
+        })
+        .collect()
+}
+
+/// The group's tasks in (frame, chain) order, with `cfgs` in the same order.
+fn group_tasks<'a>(
+    frame_of: &[usize],
+    ok: &[&'a Prepared],
+    chains: std::ops::Range<u32>,
+    cfgs: &'a [ChainConfig],
+) -> Vec<Task<'a>> {
+    ok.iter()
+        .flat_map(|&p| chains.clone().map(move |c| (p, c as usize)))
+        .zip(cfgs)
+        .map(|((p, c), cfg)| Task {
+            frame_idx: frame_of[p.k],
+            chain_idx: c,
+            problem: &p.problem,
+            basis: &p.basis,
+            start: &p.starts[c],
+            cfg,
+        })
+        .collect()
+}
+
+/// Runs a group's tasks into their sinks; stored draws are streamed to the
+/// writer (tasks in (frame, chain) order; a frame with more than
+/// STREAM_WIDTH chains in consecutive blocks of them). The reducers are
+/// merged into the run's in task order.
+fn run_group(
+    s: &SamplingConfig,
+    m: usize,
+    tasks: &[Task],
+    targets: &mut RunTargets,
+) -> Result<Vec<musclespace_samplers::TaskOutput<RunSink>>> {
+    let reduction = targets.reduction.as_deref();
+    let round_f32 = targets.precision == Precision::F32;
+    let make_sink = |f, _| RunSink {
+        diag: DiagnosticsSink::new(m),
+        reducer: reduction.and_then(|r| r.sink(f)),
+        round_f32,
+    };
+    let outputs = match targets.writer.as_deref_mut() {
+        Some(w) => {
+            let threads = rayon::current_num_threads();
+            let mut outs = Vec::with_capacity(tasks.len());
+            for block in tasks.chunks(STREAM_WIDTH) {
+                outs.extend(run_tasks_ordered(
+                    block,
+                    s.seed,
+                    threads,
+                    &make_sink,
+                    |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
+                )?);
+            }
+            outs
+        }
+        None => run_tasks(tasks, s.seed, &make_sink),
+    };
+    if let Some(red) = targets.reduction.as_deref_mut() {
+        for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
+            red.add(r);
+        }
+    }
+    Ok(outputs)
+}
+
+/// A frame's outcome from its chains' outputs: R-hat and ESS over its
+/// chains, or why it was skipped.
+fn frame_run(
+    prepared: &Result<Prepared, SkipReason>,
+    f: usize,
+    outputs: &[musclespace_samplers::TaskOutput<RunSink>],
+) -> Result<FrameRun> {
+    let pr = match prepared {
+        Err(why) => return Ok(FrameRun::Skipped(why.clone())),
+        Ok(pr) => pr,
+    };
+    let mine: Vec<_> = outputs.iter().filter(|o| o.frame_idx == f).collect();
+    let mut reports = Vec::new();
+    for o in &mine {
+        match &o.report {
+            Ok(r) => reports.push(r.clone()),
+            Err(e) => bail!("frame {f} chain {}: {e}", o.chain_idx),
+        }
+    }
+    let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
+    Ok(FrameRun::Sampled {
+        diagnostics: FrameDiagnostics::from_chains(&sinks),
+        reports,
+        dim: pr.basis.dim,
+        rank: pr.basis.rank,
+        condition: pr.basis.condition,
+    })
+}
+
+/// FNV-1a over the problem every chain sees (names, times, A, b, bounds):
+/// two files with the same hash sampled the same polytopes.
+pub fn inputs_hash(solved: &SolveOutcome) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for n in solved
+        .spec
+        .actuator_names()
+        .iter()
+        .chain(&solved.spec.coord_names)
+    {
+        eat(n.as_bytes());
+        eat(&[0]);
+    }
+    for (k, sol) in solved.solutions.iter().enumerate() {
+        let fd = &solved.frames[k];
+        for v in std::iter::once(&sol.time_s)
+            .chain(&fd.a)
+            .chain(&fd.b)
+            .chain(&sol.lo)
+            .chain(&sol.hi)
+        {
+            eat(&v.to_le_bytes());
+        }
+    }
+    format!("fnv1a64:{h:016x}")
+}
