@@ -10,3 +10,12 @@ fi
 python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore -r tools/requirements.txt
 cargo test --workspace --all-targets
 python3 -m pytest tests/tools -q -p no:cacheprovider
+# The Python package: its wheel built by maturin, installed into a fresh
+# venv, tested against the CLI's release binary (same draws bit for bit).
+cargo build --release --bin musclespace
+rm -rf target/pyvenv target/wheels
+python3 -m venv target/pyvenv
+target/pyvenv/bin/pip install --quiet --disable-pip-version-check -r python/requirements-test.txt
+target/pyvenv/bin/maturin build --release -m python/Cargo.toml -o target/wheels
+target/pyvenv/bin/pip install --quiet --disable-pip-version-check target/wheels/musclespace-*.whl
+target/pyvenv/bin/python -m pytest tests/python -q -p no:cacheprovider

@@ -178,7 +178,7 @@ fn main() -> ExitCode {
         }
     }
     match run(cli) {
-        Ok(code) => code,
+        Ok(code) => code.into(),
         Err(e) => {
             eprintln!("error: {e:#}");
             Exit::of_error(&e).into()
@@ -186,13 +186,13 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(cli: Cli) -> Result<ExitCode> {
+fn run(cli: Cli) -> Result<Exit> {
     match cli.command {
         Command::Config {
             action: ConfigAction::Template,
         } => {
             print!("{TEMPLATE}");
-            Ok(Exit::Success.into())
+            Ok(Exit::Success)
         }
         Command::Config {
             action: ConfigAction::Check { config, out },
@@ -258,7 +258,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
-fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<ExitCode> {
+fn campaign(action: CampaignAction, progress: ProgressMode) -> Result<Exit> {
     use musclespace::cli::campaign;
     match action {
         CampaignAction::Plan {

@@ -4,10 +4,9 @@ use crate::exit::Exit;
 use crate::progress::ProgressMode;
 use anyhow::Result;
 use std::path::Path;
-use std::process::ExitCode;
 
 /// `shard run`: one shard of a campaign, unless it is done.
-pub fn shard_run(dir: &Path, index: usize, progress: ProgressMode) -> Result<ExitCode> {
+pub fn shard_run(dir: &Path, index: usize, progress: ProgressMode) -> Result<Exit> {
     use crate::campaign::shard::{run_shard, ShardOutcome};
     match run_shard(dir, index, progress)? {
         ShardOutcome::AlreadyDone => println!("shard {index}: already done"),
@@ -17,11 +16,11 @@ pub fn shard_run(dir: &Path, index: usize, progress: ProgressMode) -> Result<Exi
             r.frames_sampled, r.frames_skipped, r.wall_s, r.core_s
         ),
     }
-    Ok(Exit::Success.into())
+    Ok(Exit::Success)
 }
 
 /// `campaign plan`: the shard manifest and, calibrated, the cost estimate.
-pub fn plan(campaign: &Path, out: &Path, no_calibrate: bool) -> Result<ExitCode> {
+pub fn plan(campaign: &Path, out: &Path, no_calibrate: bool) -> Result<Exit> {
     use crate::campaign::plan;
     let p = plan::plan(campaign, out, !no_calibrate)?;
     let m = &p.manifest;
@@ -42,11 +41,11 @@ pub fn plan(campaign: &Path, out: &Path, no_calibrate: bool) -> Result<ExitCode>
             e.calibration_steps
         );
     }
-    Ok(Exit::Success.into())
+    Ok(Exit::Success)
 }
 
 /// `campaign run`: every shard that is not done, here, then the merge.
-pub fn run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<ExitCode> {
+pub fn run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<Exit> {
     use crate::campaign::run_all;
     let o = run_all(dir, progress, !no_merge)?;
     for (k, s) in &o.ran {
@@ -67,14 +66,14 @@ pub fn run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<ExitCod
         }
     );
     Ok(if o.failed.is_empty() {
-        Exit::Success.into()
+        Exit::Success
     } else {
-        Exit::Other.into()
+        Exit::Other
     })
 }
 
 /// `campaign status`: every shard's state from the files, and the queue.
-pub fn status(dir: &Path) -> Result<ExitCode> {
+pub fn status(dir: &Path) -> Result<Exit> {
     use crate::campaign::{plan, shard, slurm};
     let m = plan::Manifest::load(dir)?;
     let st = shard::states(&m, dir);
@@ -121,11 +120,11 @@ pub fn status(dir: &Path) -> Result<ExitCode> {
             shard::ShardState::Failed(_) | shard::ShardState::Damaged(_)
         )
     });
-    Ok(Exit::partial_unless(!failed).into())
+    Ok(Exit::partial_unless(!failed))
 }
 
 /// `campaign submit`: the array of shards that are not done and the merge job.
-pub fn submit(dir: &Path, o: &crate::campaign::slurm::SubmitOptions) -> Result<ExitCode> {
+pub fn submit(dir: &Path, o: &crate::campaign::slurm::SubmitOptions) -> Result<Exit> {
     let s = crate::campaign::slurm::submit(dir, o)?;
     match &s.array_job {
         Some(a) => println!(
@@ -134,16 +133,16 @@ pub fn submit(dir: &Path, o: &crate::campaign::slurm::SubmitOptions) -> Result<E
         ),
         None => println!("every shard is done; submitted merge job {}", s.merge_job),
     }
-    Ok(Exit::Success.into())
+    Ok(Exit::Success)
 }
 
 /// `campaign merge`: every run's results from its shards.
-pub fn merge(dir: &Path) -> Result<ExitCode> {
+pub fn merge(dir: &Path) -> Result<Exit> {
     let o = crate::campaign::merge::merge(dir)?;
     println!(
         "merged {} runs into {}; per-shard summary in summary.csv",
         o.runs.len(),
         dir.join("results").display()
     );
-    Ok(Exit::Success.into())
+    Ok(Exit::Success)
 }

@@ -13,7 +13,6 @@ use crate::exit::Exit;
 use crate::progress::ProgressMode;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 pub fn default_out(config: &Path) -> PathBuf {
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
@@ -30,11 +29,7 @@ pub fn example_config() -> Result<LoadedConfig> {
 
 /// `config check`: the problem size, notes, and the resource plan (refused
 /// when it cannot fit).
-pub fn config_check(
-    config: &Path,
-    out: Option<PathBuf>,
-    threads: Option<usize>,
-) -> Result<ExitCode> {
+pub fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>) -> Result<Exit> {
     let lc = LoadedConfig::load(config)?;
     let (inputs, spec) = crate::load::problem(&lc)?;
     let out = out.unwrap_or_else(|| default_out(config));
@@ -59,15 +54,10 @@ pub fn config_check(
         println!("{line}");
     }
     crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, &out)?;
-    Ok(Exit::Success.into())
+    Ok(Exit::Success)
 }
 
-pub fn solve(
-    lc: &LoadedConfig,
-    out: &Path,
-    progress: ProgressMode,
-    force: bool,
-) -> Result<ExitCode> {
+pub fn solve(lc: &LoadedConfig, out: &Path, progress: ProgressMode, force: bool) -> Result<Exit> {
     let started = std::time::Instant::now();
     let _lock = crate::output::OutputLock::acquire(out)?;
     announce(out, progress);
@@ -92,7 +82,7 @@ pub fn solve(
         bad,
         out.display()
     );
-    Ok(Exit::partial_unless(bad == 0).into())
+    Ok(Exit::partial_unless(bad == 0))
 }
 
 pub fn run(
@@ -101,7 +91,7 @@ pub fn run(
     progress: ProgressMode,
     threads_set: bool,
     force: bool,
-) -> Result<ExitCode> {
+) -> Result<Exit> {
     let started = std::time::Instant::now();
     // Bad inputs are input errors (exit 3), and a plan that cannot fit a
     // config error (exit 2), before the folder is created or touched.
@@ -167,7 +157,7 @@ pub fn run(
     }
     println!("{}", crate::commands::run::convergence_line(&outcome));
     crate::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
-    Ok(Exit::partial_unless(skipped == 0 && !drifted).into())
+    Ok(Exit::partial_unless(skipped == 0 && !drifted))
 }
 
 /// The plan of a run of `lc` with `threads` (None: the global pool's).

@@ -1,6 +1,5 @@
 //! `musclespace reduce`.
 
-use super::ExitCode;
 use crate::exit::Exit;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
@@ -12,7 +11,7 @@ pub fn reduce(
     m: Option<crate::commands::reduce::MeasuredArg>,
     trajectories: &[String],
     force: bool,
-) -> Result<ExitCode> {
+) -> Result<Exit> {
     use crate::commands::reduce::{
         reduce_files, run_frames_of, supplied_trajectory, write_tables_with, RunFrames,
     };
@@ -65,5 +64,5 @@ pub fn reduce(
     // An incomplete file or frames short of their draws: partial (exit 4).
     let partial = !notes.is_empty();
     crate::output::finish_output(out, "reduce", &what, None, !partial)?;
-    Ok(Exit::partial_unless(!partial).into())
+    Ok(Exit::partial_unless(!partial))
 }

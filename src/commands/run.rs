@@ -289,7 +289,9 @@ pub fn sample_into(
         .transpose()?;
     let targets = RunTargets {
         reduction: Some(&mut reduction),
-        writer: writer.as_mut(),
+        writer: writer
+            .as_mut()
+            .map(|w| w as &mut dyn crate::pipeline::sample::DrawWriter),
         precision: lc.config.output.precision,
     };
     let result = sample_chains(spec, solved, progress, targets, chains).and_then(|out| {

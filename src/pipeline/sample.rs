@@ -122,19 +122,30 @@ pub fn solve_positions(
     lc: &LoadedConfig,
     positions: std::ops::Range<usize>,
 ) -> Result<SolveOutcome> {
-    let (inputs, mut spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
-    let n = spec.frames.len();
-    if positions.start >= positions.end || positions.end > n {
+    if positions.start >= positions.end {
         bail!(
-            "frame positions {}..{} are outside the run's {n} frames",
+            "frame positions {}..{} are an empty range",
             positions.start,
             positions.end
         );
     }
+    solve_frames(lc, &positions.collect::<Vec<_>>())
+}
+
+/// [`solve_positions`] for any ascending, distinct list of positions.
+pub fn solve_frames(lc: &LoadedConfig, positions: &[usize]) -> Result<SolveOutcome> {
+    let (inputs, mut spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
+    let n = spec.frames.len();
+    if let Some(&p) = positions.iter().find(|&&p| p >= n) {
+        bail!("frame position {p} is outside the run's {n} frames (0..{n})");
+    }
+    if positions.is_empty() || positions.windows(2).any(|w| w[0] >= w[1]) {
+        bail!("frame positions must be a non-empty ascending list without repeats");
+    }
     if let Some(s) = &lc.config.sampling {
         refuse_unbounded(lc, &spec, s.radius)?;
     }
-    spec.frames = spec.frames[positions].to_vec();
+    spec.frames = positions.iter().map(|&p| spec.frames[p]).collect();
     let frames = crate::static_opt::frame_data(&spec, &inputs);
     let solutions =
         crate::static_opt::solve_all(&spec, &frames, &super::solve::options(lc), &|| {});
@@ -244,10 +255,36 @@ impl SampleSink for RunSink {
     }
 }
 
+/// Where stored draws go, one batch at a time, in the stream's fixed order
+/// (a sample file, or a consumer in memory such as the Python iterator).
+pub trait DrawWriter {
+    /// `rows` is row-major, `rows.len() / n_actuators` draws of chain
+    /// `chain_idx` of frame `frame_idx`, from chain step `first_step` on.
+    fn write_batch(
+        &mut self,
+        frame_idx: usize,
+        chain_idx: usize,
+        first_step: u64,
+        rows: &[f64],
+    ) -> Result<()>;
+}
+
+impl DrawWriter for SampleWriter {
+    fn write_batch(
+        &mut self,
+        frame_idx: usize,
+        chain_idx: usize,
+        first_step: u64,
+        rows: &[f64],
+    ) -> Result<()> {
+        SampleWriter::write_batch(self, frame_idx, chain_idx, first_step, rows)
+    }
+}
+
 /// Where a run's samples go besides the diagnostics.
 pub struct RunTargets<'a> {
     pub reduction: Option<&'a mut Reduction>,
-    pub writer: Option<&'a mut SampleWriter>,
+    pub writer: Option<&'a mut dyn DrawWriter>,
     /// Reducers see the samples at the stored precision, so that reducing
     /// the file later gives identical results.
     pub precision: Precision,

@@ -167,7 +167,7 @@ pub(crate) fn sq_dist4(x: &[f64], y: &[f64]) -> f64 {
 
 /// `f0 + GS · a` with `gs = G ∘ Fmax` (`3 × m` row-major).
 #[inline]
-pub(crate) fn joint_force_kernel(f0: &[f64; 3], gs: &[f64], a: &[f64]) -> [f64; 3] {
+pub fn joint_force_kernel(f0: &[f64; 3], gs: &[f64], a: &[f64]) -> [f64; 3] {
     let m = a.len();
     assert_eq!(gs.len(), 3 * m);
     [

@@ -30,7 +30,8 @@ pub mod write;
 
 pub use crate::inputs::JointMap;
 pub use context::{
-    default_reference_label, DistanceBins, ForceBins, FrameContext, ReduceConfig, ReduceError,
+    default_reference_label, joint_force_kernel, DistanceBins, ForceBins, FrameContext,
+    ReduceConfig, ReduceError,
 };
 pub use fit::{fit_metrics, r_squared, rmse, FitMetrics};
 pub use frame::{ratios, FrameReducer, QUANTILES, ZERO_WIDTH};
