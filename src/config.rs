@@ -319,10 +319,29 @@ fn max_iter() -> u32 {
 pub enum WalkKind {
     RandomWalk,
     HitAndRun,
-    /// The default: the fastest walk this engine measures (steps benchmark:
-    /// 159 ns at 5 × 43 against 0.78 µs for hit-and-run).
-    #[default]
     CoordinateHitAndRun,
+    /// Billiard walk, accelerated form (reflections with columns of N Nᵀ).
+    Billiard,
+    /// The default: per frame, the walk this engine measures fastest for
+    /// its dimension ([`WalkKind::resolve`]).
+    #[default]
+    Auto,
+}
+
+impl WalkKind {
+    /// The walk `auto` runs at null-space dimension `d`. From `cargo bench
+    /// -p musclespace-samplers --bench ess` (min-ESS per CPU-second): the
+    /// billiard walk leads coordinate hit-and-run 5× at d = 38, 10-12× at
+    /// d = 79 and 45× at d = 270, in the full box and with a radius; at
+    /// d = 1 coordinate hit-and-run draws the segment exactly (independent
+    /// uniform draws, one per step), which no walk beats.
+    pub fn resolve(self, d: usize) -> WalkKind {
+        match self {
+            WalkKind::Auto if d <= 1 => WalkKind::CoordinateHitAndRun,
+            WalkKind::Auto => WalkKind::Billiard,
+            w => w,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -351,7 +370,8 @@ pub struct SamplingConfig {
     /// Steps per kept draw; absent: one sweep, d steps (d = the frame's
     /// null-space dimension).
     pub thin: Option<u64>,
-    /// Steps discarded first; absent: [`BURN_IN_SWEEPS`] sweeps, d steps each.
+    /// Steps discarded first; absent: [`BURN_IN_SWEEPS`] sweeps, d steps
+    /// each (billiard: [`BILLIARD_BURN_IN_PER_DIM`]·d trajectories).
     pub burn_in: Option<u64>,
     pub seed: u64,
     pub radius: Option<f64>,
@@ -379,21 +399,38 @@ pub const MAX_CHAINS_PER_FRAME: u32 = 4096;
 /// Default burn-in, in sweeps of d steps.
 pub const BURN_IN_SWEEPS: u64 = 1000;
 
+/// Default billiard burn-in, in trajectories per null-space dimension. One
+/// trajectory (mean length: the diameter estimate) decorrelates about as
+/// much as d to 4·d coordinate sweeps (`cargo bench -p
+/// musclespace-samplers --bench ess`: 0.17-0.25 ESS per draw at d = 38-270,
+/// against 0.01-0.06 per coordinate sweep), so 20·d trajectories
+/// outlast the 1000 sweeps of the other walks.
+pub const BILLIARD_BURN_IN_PER_DIM: u64 = 20;
+
 impl SamplingConfig {
-    /// Thinning for a frame of null-space dimension `d`.
+    /// Thinning for a frame of null-space dimension `d`: one sweep of d
+    /// steps, or one trajectory for the billiard walk.
     pub fn thin_for(&self, d: usize) -> u64 {
-        self.thin.unwrap_or((d as u64).max(1))
+        let sweep = match self.walk.resolve(d) {
+            WalkKind::Billiard => 1,
+            _ => (d as u64).max(1),
+        };
+        self.thin.unwrap_or(sweep)
     }
     /// Burn-in steps for a frame of null-space dimension `d`.
     pub fn burn_in_for(&self, d: usize) -> u64 {
-        self.burn_in.unwrap_or(BURN_IN_SWEEPS * (d as u64).max(1))
+        let per_dim = match self.walk.resolve(d) {
+            WalkKind::Billiard => BILLIARD_BURN_IN_PER_DIM,
+            _ => BURN_IN_SWEEPS,
+        };
+        self.burn_in.unwrap_or(per_dim * (d as u64).max(1))
     }
 }
 
 /// Draws per frame when `sampling.samples_per_frame` is absent.
 pub const DEFAULT_SAMPLES_PER_FRAME: u64 = 20_000;
 /// `sampling.walk` when absent (campaign files name walks as text).
-pub const DEFAULT_WALK: &str = "coordinate-hit-and-run";
+pub const DEFAULT_WALK: &str = "auto";
 
 fn samples_per_frame() -> u64 {
     DEFAULT_SAMPLES_PER_FRAME

@@ -7,7 +7,7 @@
 //! engine allocates (tested against the measured peak); the process and
 //! its libraries add a baseline on top.
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, WalkKind};
 use musclespace_samplers::diagnostics_sink::DIAG_CAP;
 use musclespace_samplers::{ChainConfig, Walk, STREAM_QUEUE, STREAM_WIDTH};
 use std::path::Path;
@@ -129,6 +129,10 @@ pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
     let kept = per_chain.min(DIAG_CAP as f64);
     let diag = tasks * (kept * m * 8.0 + 3.0 * m * 8.0) + 4.0 * c * kept * 8.0;
     memory.push(item("diagnostics", diag));
+    // The billiard walk keeps the m × m projector N Nᵀ per chain.
+    if matches!(s.walk, WalkKind::Billiard | WalkKind::Auto) {
+        memory.push(item("walk state", tasks * m * m * 8.0));
+    }
     // Reducers: per chain and one merged per frame; the distance histogram
     // is at most 4096 bins.
     let checkpoints = cfg

@@ -55,6 +55,8 @@ fn main() {
             Walk::CoordinateHitAndRun { rounding: true },
         ),
         ("hit-and-run", Walk::HitAndRun),
+        ("billiard", Walk::Billiard { accelerated: true }),
+        ("billiard, plain", Walk::Billiard { accelerated: false }),
         (
             "random walk, tuned 0.25",
             Walk::RandomWalk {

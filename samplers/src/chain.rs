@@ -11,7 +11,9 @@
 use crate::interior::inscribed_radius;
 use crate::rng::Xoshiro256PlusPlus;
 use crate::sink::SampleSink;
-use crate::walk::{CoordinateKernel, Geometry, HitAndRunKernel, Kernel, RandomWalkKernel, Walk};
+use crate::walk::{
+    BilliardKernel, CoordinateKernel, Geometry, HitAndRunKernel, Kernel, RandomWalkKernel, Walk,
+};
 use crate::{Basis, FrameProblem};
 use thiserror::Error;
 
@@ -81,6 +83,9 @@ pub struct ChainReport {
     pub step_size: Option<f64>,
     /// Coordinate hit-and-run: rounding was applied.
     pub rounded: bool,
+    /// Billiard walk: the mean trajectory length τ (activation units),
+    /// frozen at the end of burn-in.
+    pub trajectory_length: Option<f64>,
     /// Largest `‖A x − b‖∞` over the emitted draws (each one is checked).
     pub max_emitted_residual: f64,
     /// Largest bound violation `max(lo − x, x − hi, 0)` over the emitted draws.
@@ -173,6 +178,10 @@ pub fn run_chain<S: SampleSink>(
             let k = CoordinateKernel::new(geo, &basis.null, z0, rounding);
             drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
         }
+        Walk::Billiard { accelerated } => {
+            let k = BilliardKernel::new(geo, &basis.null, start_x, accelerated);
+            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+        }
     }
 }
 
@@ -252,6 +261,7 @@ fn drive<K: Kernel, S: SampleSink>(
     }
     rep.step_size = kernel.step_size();
     rep.rounded = kernel.rounded();
+    rep.trajectory_length = kernel.trajectory_length();
     Ok(rep)
 }
 

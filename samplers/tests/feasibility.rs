@@ -65,7 +65,7 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
 
     #[test]
-    fn random_frames_basis_and_draws_feasible(seed in any::<u64>(), n in 1usize..5, extra in 2usize..10, w in 0usize..5) {
+    fn random_frames_basis_and_draws_feasible(seed in any::<u64>(), n in 1usize..5, extra in 2usize..10, w in 0usize..7) {
         let m = n + extra;
         let (problem, x0) = random_problem(seed, n, m);
         let basis = Basis::new(&problem).unwrap();

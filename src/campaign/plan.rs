@@ -285,7 +285,7 @@ fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
         return Ok([load_s, solve_s, 0.0, 1.0]);
     };
     let half = CALIBRATION_STEPS / 2;
-    let cfg = ChainConfig::new(walk_of(&s), half, 1, half);
+    let cfg = ChainConfig::new(walk_of(&s, p.basis.dim), half, 1, half);
     let task = Task {
         frame_idx: solved.spec.frames[0],
         chain_idx: 0,

@@ -77,8 +77,9 @@ pub struct Prepared {
     pub starts: Vec<Vec<f64>>,
 }
 
-pub fn walk_of(s: &SamplingConfig) -> Walk {
-    match s.walk {
+/// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
+pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
+    match s.walk.resolve(d) {
         WalkKind::RandomWalk => Walk::RandomWalk {
             step: match s.step_size {
                 Some(v) => StepSize::Fixed(v),
@@ -88,9 +89,10 @@ pub fn walk_of(s: &SamplingConfig) -> Walk {
             },
         },
         WalkKind::HitAndRun => Walk::HitAndRun,
-        WalkKind::CoordinateHitAndRun => Walk::CoordinateHitAndRun {
+        WalkKind::CoordinateHitAndRun | WalkKind::Auto => Walk::CoordinateHitAndRun {
             rounding: s.rounding,
         },
+        WalkKind::Billiard => Walk::Billiard { accelerated: true },
     }
 }
 
@@ -378,10 +380,10 @@ fn chain_configs(
     ok: &[&Prepared],
     chains: std::ops::Range<u32>,
 ) -> Vec<ChainConfig> {
-    let walk = walk_of(s);
     ok.iter()
         .flat_map(|p| {
             let d = p.basis.dim;
+            let walk = walk_of(s, d);
             chains.clone().map(move |c| {
                 let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
                 ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))

@@ -39,12 +39,17 @@ fn mean_and_se(chains: &[Vec<f64>], m: usize, batches_per_chain: usize) -> (Vec<
 }
 
 #[test]
-fn three_walks_agree_on_a_real_gait2392_frame() {
+fn every_walk_agrees_on_a_real_gait2392_frame() {
     let Some(dir) = fixture("gait2392_walk") else {
         return;
     };
     let mut per_walk = Vec::new();
-    for walk in ["hit-and-run", "coordinate-hit-and-run", "random-walk"] {
+    for walk in [
+        "hit-and-run",
+        "coordinate-hit-and-run",
+        "random-walk",
+        "billiard",
+    ] {
         // Mid-stance frame, right leg, 0.1 activation radius.
         let lc = bundle_config(
             &dir,
@@ -59,9 +64,10 @@ fn three_walks_agree_on_a_real_gait2392_frame() {
         let m = p.problem.n_cols;
         let (n, thin) = match s.walk {
             WalkKind::RandomWalk => (20_000, 200),
+            WalkKind::Billiard => (20_000, 1),
             _ => (20_000, 20),
         };
-        let cfg = ChainConfig::new(walk_of(&s), n, thin, 20_000);
+        let cfg = ChainConfig::new(walk_of(&s, p.basis.dim), n, thin, 20_000);
         let tasks: Vec<Task> = (0..4)
             .map(|c| Task {
                 frame_idx: 0,
@@ -83,8 +89,9 @@ fn three_walks_agree_on_a_real_gait2392_frame() {
     }
     let m = per_walk[0].2;
     let mut worst = 0.0f64;
-    for a in 0..3 {
-        for b in a + 1..3 {
+    let n_walks = per_walk.len();
+    for a in 0..n_walks {
+        for b in a + 1..n_walks {
             let ((wa, (ma, sa), _), (wb, (mb, sb), _)) = (&per_walk[a], &per_walk[b]);
             for i in 0..m {
                 let z = (ma[i] - mb[i]).abs() / (sa[i].powi(2) + sb[i].powi(2)).sqrt().max(1e-12);

@@ -10,6 +10,9 @@
 //! - [`Walk::CoordinateHitAndRun`]: the same along one column of `N` at a
 //!   time, chosen uniformly at random each step (a random-scan mixture of
 //!   reversible kernels is reversible; a fixed cycle would not be).
+//! - [`Walk::Billiard`]: uniform direction, exponential trajectory length,
+//!   specular reflection at the bounds (Polyak & Gryazina 2014); see
+//!   `walk/billiard.rs`.
 //!
 //! Every kernel keeps `x` (m-vector) and its own `z` in step; `x` is updated
 //! incrementally in O(m) per step (O(m·d) for the full-direction walks) and
@@ -18,10 +21,13 @@
 //! fixed ones are constants of the frame. Drift of `A x = b` is removed by
 //! a periodic refresh `x = a_p + N z`, called by the chain driver.
 
+mod billiard;
 mod coordinate;
 mod hit_and_run;
 mod random_walk;
 
+pub(crate) use billiard::BilliardKernel;
+pub use billiard::REFLECTIONS_PER_DIM;
 pub(crate) use coordinate::CoordinateKernel;
 pub(crate) use hit_and_run::HitAndRunKernel;
 pub(crate) use random_walk::RandomWalkKernel;
@@ -76,6 +82,13 @@ pub enum Walk {
         /// covariance of `z` at the end of burn-in (see `walk/coordinate.rs`).
         rounding: bool,
     },
+    /// Billiard walk: trajectories of exponential length with specular
+    /// reflections at the bounds.
+    Billiard {
+        /// Reflect with columns of `N Nᵀ` (O(m) per reflection) instead of
+        /// recomputing `N w` (O(m·d)); same chain up to round-off.
+        accelerated: bool,
+    },
 }
 
 /// A Markov kernel with its private state `z` (the chain driver owns `x`).
@@ -95,6 +108,10 @@ pub(crate) trait Kernel {
     /// Whether rounding was applied (coordinate hit-and-run only).
     fn rounded(&self) -> bool {
         false
+    }
+    /// Mean trajectory length (billiard walk only).
+    fn trajectory_length(&self) -> Option<f64> {
+        None
     }
 }
 

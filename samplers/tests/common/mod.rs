@@ -125,5 +125,7 @@ pub fn walks() -> Vec<(&'static str, Walk)> {
             "coordinate hit-and-run rounded",
             Walk::CoordinateHitAndRun { rounding: true },
         ),
+        ("billiard", Walk::Billiard { accelerated: true }),
+        ("billiard plain", Walk::Billiard { accelerated: false }),
     ]
 }

@@ -1,0 +1,199 @@
+//! Billiard walk (Polyak & Gryazina 2014) in the null-space form. A step
+//! draws a uniform direction `v = N w` (`w` uniform on the unit sphere) and
+//! a length `L ~ Exp(mean τ)`, then travels `L` in the polytope, reflecting
+//! specularly at every bound it meets; past `max_reflections` the step is
+//! rejected (the chain stays). The trajectory map preserves volume and is
+//! time-reversible, so the uniform distribution is stationary (the rejection
+//! is symmetric: the reversed path meets the same bounds).
+//!
+//! Reflection at bound `i` of activation `x_i`: the bound's normal in `z`
+//! is row `N_i`, so `w ← w − 2 (N_i·w / ‖N_i‖²) N_iᵀ`; in activation space,
+//! with `P = N Nᵀ`, `v ← v − 2 (v_i / P_ii) P_{:,i}`. The accelerated form
+//! keeps `v` in activation space and reflects with a column of `P`: O(m) per
+//! reflection instead of O(m·d) for recomputing `N w` (the plain form).
+//!
+//! `τ` is the largest chord length seen (a diameter estimate): from the start
+//! point along every basis column, then along every burn-in direction; it is
+//! frozen at the end of burn-in.
+
+use super::{mat_vec, Geometry, Kernel};
+use crate::rng::Xoshiro256PlusPlus;
+use rand::RngExt;
+use rand_distr::StandardNormal;
+
+/// Reflections per step before the step is rejected, per dimension.
+pub const REFLECTIONS_PER_DIM: usize = 50;
+
+pub(crate) struct BilliardKernel<'a> {
+    geo: Geometry<'a>,
+    dirs: &'a [f64],
+    accelerated: bool,
+    /// Columns `P_{:,i}` of `N Nᵀ` for free `i` (m × m, column-major;
+    /// accelerated form only).
+    proj: Vec<f64>,
+    /// `‖N_i‖² = P_ii`.
+    norm2: Vec<f64>,
+    w: Vec<f64>,
+    v: Vec<f64>,
+    x0: Vec<f64>,
+    tau: f64,
+    tuning: bool,
+    max_reflections: usize,
+}
+
+impl<'a> BilliardKernel<'a> {
+    pub fn new(geo: Geometry<'a>, dirs: &'a [f64], x: &[f64], accelerated: bool) -> Self {
+        let (m, d) = (geo.m, geo.d);
+        let row = |i: usize| (0..d).map(move |j| dirs[j * m + i]);
+        let norm2: Vec<f64> = (0..m).map(|i| row(i).map(|v| v * v).sum()).collect();
+        let mut proj = Vec::new();
+        if accelerated {
+            proj = vec![0.0; m * m];
+            for &i in &geo.free {
+                for k in 0..m {
+                    proj[i * m + k] = row(i).zip(row(k)).map(|(a, b)| a * b).sum();
+                }
+            }
+        }
+        // A diameter estimate without randomness: the longest basis chord.
+        let mut tau = 0.0f64;
+        for col in dirs.chunks_exact(m) {
+            let (lo, hi) = geo.chord(x, col);
+            if (hi - lo).is_finite() {
+                tau = tau.max(hi - lo);
+            }
+        }
+        BilliardKernel {
+            geo,
+            dirs,
+            accelerated,
+            proj,
+            norm2,
+            w: vec![0.0; d],
+            v: vec![0.0; m],
+            x0: vec![0.0; m],
+            tau,
+            tuning: true,
+            max_reflections: REFLECTIONS_PER_DIM * d.max(1),
+        }
+    }
+
+    /// Time to the first bound along `v` and its index. The bound just
+    /// reflected at is not special: `v` now leaves it, so only its opposite
+    /// bound counts (skipping the muscle would let it overshoot that one).
+    fn first_hit(&self, x: &[f64]) -> (f64, usize) {
+        let (mut t_min, mut at) = (f64::INFINITY, usize::MAX);
+        for &i in &self.geo.free {
+            let vi = self.v[i];
+            let t = if vi > 0.0 {
+                (self.geo.hi[i] - x[i]) / vi
+            } else if vi < 0.0 {
+                (self.geo.lo[i] - x[i]) / vi
+            } else {
+                continue;
+            };
+            if t < t_min {
+                (t_min, at) = (t.max(0.0), i);
+            }
+        }
+        (t_min, at)
+    }
+
+    fn reflect(&mut self, i: usize) {
+        let m = self.geo.m;
+        if self.accelerated {
+            let c = 2.0 * self.v[i] / self.norm2[i];
+            for (vk, &pk) in self.v.iter_mut().zip(&self.proj[i * m..(i + 1) * m]) {
+                *vk -= c * pk;
+            }
+        } else {
+            let dot: f64 = (0..self.geo.d)
+                .map(|j| self.dirs[j * m + i] * self.w[j])
+                .sum();
+            let c = 2.0 * dot / self.norm2[i];
+            for (j, wj) in self.w.iter_mut().enumerate() {
+                *wj -= c * self.dirs[j * m + i];
+            }
+            mat_vec(self.dirs, m, &self.w, &mut self.v);
+        }
+    }
+
+    /// A uniform direction `w` and `v = N w`; false when `w` is 0.
+    fn direction(&mut self, rng: &mut Xoshiro256PlusPlus) -> bool {
+        let mut n2 = 0.0;
+        for wj in self.w.iter_mut() {
+            *wj = rng.sample(StandardNormal);
+            n2 += *wj * *wj;
+        }
+        if !(n2 > 0.0) {
+            return false;
+        }
+        let inv = 1.0 / n2.sqrt();
+        self.w.iter_mut().for_each(|wj| *wj *= inv);
+        mat_vec(self.dirs, self.geo.m, &self.w, &mut self.v);
+        true
+    }
+}
+
+impl Kernel for BilliardKernel<'_> {
+    fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool {
+        if !self.direction(rng) {
+            return false;
+        }
+        if self.tuning {
+            let (lo, hi) = self.geo.chord(x, &self.v);
+            if (hi - lo).is_finite() {
+                self.tau = self.tau.max(hi - lo);
+            }
+        }
+        // 1 − U is in (0, 1], so the log is finite.
+        let mut left = -self.tau * (1.0 - rng.random::<f64>()).ln();
+        self.x0.copy_from_slice(x);
+        for r in 0..=self.max_reflections {
+            let (t, i) = self.first_hit(x);
+            if left <= t {
+                self.geo.move_along(x, &self.v, left);
+                return true;
+            }
+            if r == self.max_reflections {
+                break;
+            }
+            self.geo.move_along(x, &self.v, t);
+            // On the bound exactly: round-off must not leave it inside or out.
+            x[i] = if self.v[i] > 0.0 {
+                self.geo.hi[i]
+            } else {
+                self.geo.lo[i]
+            };
+            left -= t;
+            self.reflect(i);
+        }
+        x.copy_from_slice(&self.x0);
+        false
+    }
+
+    fn refresh(&mut self, x: &mut [f64]) {
+        // z = Nᵀ (x − a_p) is the orthogonal projection onto A x = b (N orthonormal).
+        let m = self.geo.m;
+        let z: Vec<f64> = self
+            .dirs
+            .chunks_exact(m)
+            .map(|col| {
+                col.iter()
+                    .zip(x.iter())
+                    .zip(self.geo.a_p)
+                    .map(|((n, xi), a)| n * (xi - a))
+                    .sum()
+            })
+            .collect();
+        self.geo.recompute(self.dirs, &z, x);
+    }
+
+    fn finish_burn_in(&mut self) {
+        self.tuning = false;
+    }
+
+    fn trajectory_length(&self) -> Option<f64> {
+        Some(self.tau)
+    }
+}
