@@ -45,23 +45,36 @@ impl<'a> BilliardKernel<'a> {
     pub fn new(geo: Geometry<'a>, dirs: &'a [f64], x: &[f64], accelerated: bool) -> Self {
         let (m, d) = (geo.m, geo.d);
         let row = |i: usize| (0..d).map(move |j| dirs[j * m + i]);
-        let norm2: Vec<f64> = (0..m).map(|i| row(i).map(|v| v * v).sum()).collect();
+        let mut norm2: Vec<f64> = (0..m).map(|i| row(i).map(|v| v * v).sum()).collect();
         let mut proj = Vec::new();
         if accelerated {
+            // P_{:,i} = Σ_j N_ij N_{:,j}: contiguous columns, so it vectorises.
             proj = vec![0.0; m * m];
             for &i in &geo.free {
-                for k in 0..m {
-                    proj[i * m + k] = row(i).zip(row(k)).map(|(a, b)| a * b).sum();
+                let col = &mut proj[i * m..(i + 1) * m];
+                for (j, nj) in dirs.chunks_exact(m).enumerate() {
+                    let nij = dirs[j * m + i];
+                    col.iter_mut().zip(nj).for_each(|(p, &n)| *p += nij * n);
                 }
+                // The reflection divides by the P_ii it subtracts: v_i flips exactly.
+                norm2[i] = col[i];
             }
         }
-        // A diameter estimate without randomness: the longest basis chord.
+        // A diameter estimate without randomness: the longest basis chord;
+        // the widest free box side if the start gives none (a vertex start).
         let mut tau = 0.0f64;
         for col in dirs.chunks_exact(m) {
             let (lo, hi) = geo.chord(x, col);
             if (hi - lo).is_finite() {
                 tau = tau.max(hi - lo);
             }
+        }
+        if !(tau > 0.0) {
+            tau = geo
+                .free
+                .iter()
+                .map(|&i| geo.hi[i] - geo.lo[i])
+                .fold(0.0, f64::max);
         }
         BilliardKernel {
             geo,
@@ -92,8 +105,9 @@ impl<'a> BilliardKernel<'a> {
             } else {
                 continue;
             };
+            // x is in the box (clamped), so t ≥ 0.
             if t < t_min {
-                (t_min, at) = (t.max(0.0), i);
+                (t_min, at) = (t, i);
             }
         }
         (t_min, at)
@@ -173,20 +187,18 @@ impl Kernel for BilliardKernel<'_> {
     }
 
     fn refresh(&mut self, x: &mut [f64]) {
-        // z = Nᵀ (x − a_p) is the orthogonal projection onto A x = b (N orthonormal).
+        // z = Nᵀ (x − a_p) is the orthogonal projection onto A x = b (N
+        // orthonormal); `w` is scratch here (each step redraws it).
         let m = self.geo.m;
-        let z: Vec<f64> = self
-            .dirs
-            .chunks_exact(m)
-            .map(|col| {
-                col.iter()
-                    .zip(x.iter())
-                    .zip(self.geo.a_p)
-                    .map(|((n, xi), a)| n * (xi - a))
-                    .sum()
-            })
-            .collect();
-        self.geo.recompute(self.dirs, &z, x);
+        for (wj, col) in self.w.iter_mut().zip(self.dirs.chunks_exact(m)) {
+            *wj = col
+                .iter()
+                .zip(x.iter())
+                .zip(self.geo.a_p)
+                .map(|((n, xi), a)| n * (xi - a))
+                .sum();
+        }
+        self.geo.recompute(self.dirs, &self.w, x);
     }
 
     fn finish_burn_in(&mut self) {

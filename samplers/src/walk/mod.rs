@@ -14,7 +14,8 @@
 //!   specular reflection at the bounds (Polyak & Gryazina 2014); see
 //!   `walk/billiard.rs`.
 //!
-//! Every kernel keeps `x` (m-vector) and its own `z` in step; `x` is updated
+//! Every kernel keeps `x` (m-vector) and, but for the billiard walk (whose
+//! refresh projects `x` itself: `z = Nᵀ (x − a_p)`), its own `z` in step; `x` is updated
 //! incrementally in O(m) per step (O(m·d) for the full-direction walks) and
 //! clamped into `[lo, hi]` so round-off never leaves the box. Only *free*
 //! muscles (`‖N_i‖ > 1e-12`, see [`crate::Basis::is_free`]) bound the chords;
