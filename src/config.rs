@@ -497,27 +497,6 @@ pub enum ConfigError {
     Invalid { path: PathBuf, msg: String },
 }
 
-/// A config that samples: built once per command, the one place a missing
-/// `[sampling]` table is an error; everything downstream takes it.
-#[derive(Debug, Clone, Copy)]
-pub struct RunSpec<'a> {
-    pub lc: &'a LoadedConfig,
-    pub sampling: &'a SamplingConfig,
-}
-
-impl<'a> RunSpec<'a> {
-    pub fn new(lc: &'a LoadedConfig) -> Result<Self, ConfigError> {
-        match &lc.config.sampling {
-            Some(sampling) => Ok(RunSpec { lc, sampling }),
-            None => Err(ConfigError::Key {
-                path: lc.path.clone(),
-                key: "sampling".into(),
-                msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
-            }),
-        }
-    }
-}
-
 /// A parsed config plus the folder its relative paths resolve against.
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {

@@ -16,7 +16,7 @@
 //!   step rejection (no accepted step raises the objective). Whether a missed
 //!   target is out of reach is decided by [`force_bounds`].
 
-use crate::inputs::Inputs;
+use crate::inputs::{Inputs, JointMaps};
 use crate::problem::{FrameData, ProblemSpec};
 use crate::static_opt::{csc, settings, SolveOptions};
 use clarabel::solver::{DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
@@ -59,10 +59,21 @@ pub fn norm3(f: [f64; 3]) -> f64 {
     (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt()
 }
 
-/// The map of joint `name` at problem frame `k`, or None without reaction maps.
+/// The map of joint `name` at problem frame `k`, or None without reaction
+/// maps or without that joint.
 pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> Option<ActuatorMap> {
     let jm = inputs.joints.as_ref()?;
-    let j = jm.joint(name)?;
+    Some(actuator_map(inputs, jm, spec, k, jm.joint(name)?))
+}
+
+/// The map of joint index `j` of `jm` (the inputs' reaction maps) at problem frame `k`.
+pub fn actuator_map(
+    inputs: &Inputs,
+    jm: &JointMaps,
+    spec: &ProblemSpec,
+    k: usize,
+    j: usize,
+) -> ActuatorMap {
     let (m_all, f, na) = (inputs.n_muscles(), spec.frames[k], spec.n_actuators());
     let map = jm.frame_map(f, j, m_all, &spec.muscle_idx);
     let m = spec.muscle_idx.len();
@@ -72,12 +83,12 @@ pub fn joint_map(inputs: &Inputs, spec: &ProblemSpec, k: usize, name: &str) -> O
             g[r * na + c] = map.g[r * m + c] * inputs.muscles[mi].max_force_n;
         }
     }
-    Some(ActuatorMap {
+    ActuatorMap {
         spans: jm.spans(f, j, m_all, &spec.muscle_idx, na),
         name: map.name,
         f0: map.f0,
         g,
-    })
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]

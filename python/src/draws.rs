@@ -4,8 +4,9 @@ use crate::problem::Problem;
 use crate::py_err;
 use crate::solve::positions;
 use anyhow::Result;
-use musclespace::config::{LoadedConfig, RunSpec};
+use musclespace::config::LoadedConfig;
 use musclespace::pipeline::sample::{self as ps, DrawWriter, FrameRun, RunTargets};
+use musclespace::pipeline::RunSpec;
 use musclespace::progress::ProgressMode;
 use musclespace::stream::{Precision, SampleReader as Reader};
 use numpy::ndarray::{Array2, Array3};
@@ -76,7 +77,7 @@ fn run_into(
     writer: &mut dyn DrawWriter,
 ) -> Result<Vec<FrameRun>> {
     let spec = RunSpec::new(lc)?;
-    let solved = ps::solve_frames(lc, pos)?;
+    let solved = ps::solve_frames(&spec.solve, pos)?;
     let targets = RunTargets {
         reduction: None,
         writer: Some(writer),

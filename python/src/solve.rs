@@ -85,10 +85,9 @@ fn joint_loads<'py>(py: Python<'py>, out: &SolveOutcome) -> PyResult<Bound<'py, 
             .collect();
         e.set_item("status", st)?;
         let f = PyDict::new(py);
-        for j in &jo.report_joints {
-            let v =
-                (0..s.x.len()).map(|k| musclespace::commands::joint_load::magnitude(out, s, k, j));
-            f.set_item(j, Array1::from_iter(v).into_pyarray(py))?;
+        for j in &jo.report {
+            let v = (0..s.x.len()).map(|k| j.magnitude(s, k));
+            f.set_item(&j.name, Array1::from_iter(v).into_pyarray(py))?;
         }
         e.set_item("force_n", f)?;
         d.set_item(&s.label, e)?;
@@ -114,13 +113,14 @@ pub fn solve<'py>(
     let pool = crate::pool(threads)?;
     let all = frames.is_none();
     let pos = positions(problem, frames);
+    let spec = pipeline::SolveSpec::new(&problem.lc);
     let out = py
         .detach(|| {
             pool.install(|| {
                 if all {
-                    pipeline::solve(&problem.lc, ProgressMode::None)
+                    pipeline::solve(&spec, ProgressMode::None)
                 } else {
-                    pipeline::sample::solve_frames(&problem.lc, &pos)
+                    pipeline::sample::solve_frames(&spec, &pos)
                 }
             })
         })

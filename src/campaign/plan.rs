@@ -3,8 +3,9 @@
 
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
-use crate::config::{LoadedConfig, RunSpec};
+use crate::config::LoadedConfig;
 use crate::pipeline::sample::{chain_samples, prepare, solve_positions, walk_of};
+use crate::pipeline::RunSpec;
 use anyhow::{bail, Context, Result};
 use musclespace_samplers::{run_tasks, ChainConfig, DiagnosticsSink, Task};
 use serde::{Deserialize, Serialize};
@@ -263,7 +264,8 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
 /// [load seconds, solve seconds per frame, seconds per chain step, null-space
 /// dimension] on the middle frame (the dimension sets default thin and burn-in).
 fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
-    let s = RunSpec::new(lc)?.sampling.clone();
+    let spec = RunSpec::new(lc)?;
+    let s = spec.sampling;
     let t = Instant::now();
     crate::load::problem(lc).map_err(anyhow::Error::from)?;
     let load_s = t.elapsed().as_secs_f64();
@@ -272,7 +274,7 @@ fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
     let mut found = None;
     for k in (0..n_frames).map(|i| (n_frames / 2 + i) % n_frames).take(8) {
         let t = Instant::now();
-        let solved = solve_positions(lc, k..k + 1)?;
+        let solved = solve_positions(&spec.solve, k..k + 1)?;
         if solve_s.is_nan() {
             solve_s = (t.elapsed().as_secs_f64() - load_s).max(0.0);
         }

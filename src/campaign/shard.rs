@@ -9,9 +9,9 @@
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
 use crate::commands::run::{diagnostics_csv, sample_into, Sampled};
-use crate::config::RunSpec;
 use crate::output::write_atomic;
 use crate::pipeline::sample::solve_positions;
+use crate::pipeline::RunSpec;
 use crate::progress::ProgressMode;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -272,7 +272,7 @@ fn compute(
     let run = &m.runs[sh.run];
     let lc = m.run_config(dir, sh.run)?;
     let spec = RunSpec::new(&lc)?;
-    let solved = solve_positions(&lc, sh.frames[0]..sh.frames[1])?;
+    let solved = solve_positions(&spec.solve, sh.frames[0]..sh.frames[1])?;
     let samples = tmp.join("samples.mcap");
     let Sampled {
         out,

@@ -95,13 +95,14 @@ pub fn run(
     let started = std::time::Instant::now();
     // Bad inputs are input errors (exit 3), and a plan that cannot fit a
     // config error (exit 2), before the folder is created or touched.
+    let run_spec = crate::pipeline::RunSpec::new(lc)?;
     let (inputs, spec) = crate::load::problem(lc)?;
-    let threads = lc.config.sampling.as_ref().and_then(|s| s.threads);
+    let threads = run_spec.sampling.threads;
     let plan = resource_plan(lc, &inputs, &spec, if threads_set { None } else { threads });
     drop((inputs, spec));
     crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
     let _lock = crate::output::OutputLock::acquire(out)?;
-    let seed = lc.config.sampling.as_ref().map(|s| s.seed);
+    let seed = Some(run_spec.sampling.seed);
     crate::output::claim_output(out, "run", &lc.text, seed, force)?;
     announce(out, progress);
     if progress != ProgressMode::None {
@@ -114,8 +115,8 @@ pub fn run(
         Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()?
-            .install(|| crate::commands::run::run_to_dir(lc, out, progress))?,
-        _ => crate::commands::run::run_to_dir(lc, out, progress)?,
+            .install(|| crate::commands::run::run_spec_to_dir(&run_spec, out, progress))?,
+        _ => crate::commands::run::run_spec_to_dir(&run_spec, out, progress)?,
     };
     for line in crate::commands::run::frame_lines(&outcome) {
         println!("{line}");

@@ -1,41 +1,32 @@
 //! Joint-load part of `musclespace solve`: J_Fj per listed joint, J_Fmatch
 //! against a measured force, contact forces of every solution, peak changes.
 
-use crate::joint_force::{joint_map, LoadStatus};
+use crate::joint_force::LoadStatus;
 use crate::output::{write_atomic, write_frame_table};
 use crate::pipeline::SolveOutcome;
 use anyhow::Result;
 
-pub use crate::pipeline::joint_load::{JointLoadOutcome, Solution};
+pub use crate::pipeline::joint_load::{JointLoadOutcome, ReportJoint, Solution};
 use std::path::Path;
-
-/// ‖F_j‖ (N) of solution `s` at frame k; NaN where the solution is missing.
-pub fn magnitude(out: &SolveOutcome, s: &Solution, k: usize, joint: &str) -> f64 {
-    let map = joint_map(&out.inputs, &out.spec, k, joint).expect("joint checked");
-    if s.x[k].iter().any(|v| !v.is_finite()) {
-        return f64::NAN;
-    }
-    map.magnitude(&s.x[k])
-}
 
 /// Peak ‖F_j‖ over frames for each solution and report joint, with the change
 /// vs J_act in % (Eq 4.7): rows (solution, joint, peak_n, peak_bw, change_pct).
 pub fn peaks(out: &SolveOutcome, jo: &JointLoadOutcome) -> Vec<(String, String, f64, f64, f64)> {
     let n = out.spec.frames.len();
-    let peak = |s: &Solution, j: &str| {
+    let peak = |s: &Solution, j: &ReportJoint| {
         (0..n)
-            .map(|k| magnitude(out, s, k, j))
+            .map(|k| j.magnitude(s, k))
             .filter(|v| v.is_finite())
             .fold(f64::NAN, f64::max)
     };
     let mut rows = Vec::new();
-    for j in &jo.report_joints {
+    for j in &jo.report {
         let base = peak(&jo.solutions[0], j);
         for s in &jo.solutions {
             let p = peak(s, j);
             rows.push((
                 s.label.clone(),
-                j.clone(),
+                j.name.clone(),
                 p,
                 p / jo.body_weight_n,
                 (p - base) / base * 100.0,
@@ -61,18 +52,14 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
     let mut csv = String::from("time,solution,joint,fx,fy,fz,magnitude_n,magnitude_bw,status\n");
     for k in 0..spec.frames.len() {
         for s in &jo.solutions {
-            for j in &jo.report_joints {
-                let map = joint_map(&out.inputs, spec, k, j).expect("joint checked");
-                let f = if s.x[k].iter().all(|v| v.is_finite()) {
-                    map.force(&s.x[k])
-                } else {
-                    [f64::NAN; 3]
-                };
+            for j in &jo.report {
+                let f = j.force(s, k);
                 let mag = crate::joint_force::norm3(f);
                 csv.push_str(&format!(
-                    "{:?},{},{j},{:?},{:?},{:?},{mag:?},{:?},{}\n",
+                    "{:?},{},{},{:?},{:?},{:?},{mag:?},{:?},{}\n",
                     times[k],
                     s.label,
+                    j.name,
                     f[0],
                     f[1],
                     f[2],
@@ -93,7 +80,7 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
         peaks_markdown(out, jo).as_bytes(),
     )?;
     let panels: Vec<(String, Vec<(String, Vec<f64>)>)> = jo
-        .report_joints
+        .report
         .iter()
         .map(|j| {
             let series = jo
@@ -101,12 +88,12 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
                 .iter()
                 .map(|s| {
                     let v = (0..spec.frames.len())
-                        .map(|k| magnitude(out, s, k, j) / jo.body_weight_n)
+                        .map(|k| j.magnitude(s, k) / jo.body_weight_n)
                         .collect();
                     (s.label.clone(), v)
                 })
                 .collect();
-            (j.clone(), series)
+            (j.name.clone(), series)
         })
         .collect();
     crate::plot::force_trajectories(&times, &panels, &dir.join("contact_forces.png"))
@@ -117,15 +104,15 @@ pub fn write(out: &SolveOutcome, jo: &JointLoadOutcome, dir: &Path) -> Result<()
 pub fn peaks_markdown(out: &SolveOutcome, jo: &JointLoadOutcome) -> String {
     let rows = peaks(out, jo);
     let mut s = String::from("| solution |");
-    for j in &jo.report_joints {
+    for j in jo.report.iter().map(|j| &j.name) {
         s.push_str(&format!(" {j} peak [BW] | {j} change |"));
     }
     s.push_str("\n|---|");
-    s.push_str(&"---:|---:|".repeat(jo.report_joints.len()));
+    s.push_str(&"---:|---:|".repeat(jo.report.len()));
     s.push('\n');
     for sol in &jo.solutions {
         s.push_str(&format!("| {} |", sol.label));
-        for j in &jo.report_joints {
+        for j in jo.report.iter().map(|j| &j.name) {
             let r = rows
                 .iter()
                 .find(|r| r.0 == sol.label && &r.1 == j)

@@ -2,9 +2,10 @@
 //! solve (online, during `run`) and the finished tables and plots.
 
 use crate::commands::solve::SolveOutcome;
-use crate::config::{LoadedConfig, ReduceTomlConfig};
+use crate::config::ReduceTomlConfig;
 use crate::inputs::measured::Measured;
 use crate::joint_force::G_BW;
+use crate::pipeline::ReduceSpec;
 use crate::reducers::{
     ForceBins, FrameContext, FrameReducer, JointMap, ReduceConfig, Reduction, Tables,
 };
@@ -32,8 +33,9 @@ pub fn reduce_config(
     c
 }
 
-/// Joints to reduce: configured, or every joint a selected muscle crosses.
-pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec<String>> {
+/// Joints to reduce (indices into the inputs' reaction maps, none without
+/// maps): configured, or every joint a selected muscle crosses.
+pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec<usize>> {
     let Some(maps) = &out.inputs.joints else {
         if rc.joints.as_ref().is_some_and(|j| !j.is_empty()) {
             bail!("config key 'reduce.joints': the inputs have no joint-reaction maps");
@@ -41,15 +43,17 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
         return Ok(Vec::new());
     };
     if let Some(list) = &rc.joints {
+        let mut idx = Vec::with_capacity(list.len());
         for (i, j) in list.iter().enumerate() {
-            if !maps.names.contains(j) {
+            let Some(k) = maps.joint(j) else {
                 bail!(
                     "config key 'reduce.joints[{i}]': unknown joint '{j}' (the inputs have {})",
                     maps.names.join(", ")
                 );
-            }
+            };
+            idx.push(k);
         }
-        return Ok(list.clone());
+        return Ok(idx);
     }
     // "Crosses" is the one spanning rule (round-off in exported maps does not count).
     let (m_all, na) = (out.inputs.n_muscles(), out.spec.n_actuators());
@@ -60,22 +64,25 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
                     .contains(&true)
             })
         })
-        .map(|j| maps.names[j].clone())
         .collect())
 }
 
 /// Per-frame contexts of the frames in `sampled` (indices into the spec's frames).
 pub fn contexts(
     out: &SolveOutcome,
-    lc: &LoadedConfig,
+    rs: &ReduceSpec,
     sampled: &[usize],
 ) -> Result<(Vec<FrameContext>, Option<String>)> {
-    let rc = &lc.config.reduce;
+    let rc = rs.reduce;
     let (inputs, spec) = (&out.inputs, &out.spec);
-    let joints = joints_to_reduce(out, rc)?;
+    let idx = joints_to_reduce(out, rc)?;
+    let joints: Vec<String> = match &inputs.joints {
+        Some(jm) => idx.iter().map(|&j| jm.names[j].clone()).collect(),
+        None => Vec::new(),
+    };
     let bw = inputs.body_mass_kg.map(|m| m * G_BW);
-    let measured = match &rc.measured {
-        Some(p) => Some(Measured::read(&lc.resolve(p), rc.measured_unit, bw)?),
+    let measured = match &rs.measured {
+        Some(m) => Some(Measured::read(&m.file, m.unit, bw)?),
         None => None,
     };
     let met_joint = match (&rc.met_joint, &measured) {
@@ -100,14 +107,13 @@ pub fn contexts(
         .map(|&k| {
             let s = &out.solutions[k];
             let f = spec.frames[k];
-            let maps: Vec<JointMap> = joints
-                .iter()
-                .map(|name| {
-                    let jm = inputs.joints.as_ref().expect("joints imply maps");
-                    let j = jm.joint(name).expect("checked");
-                    jm.frame_map(f, j, inputs.n_muscles(), &spec.muscle_idx)
-                })
-                .collect();
+            let maps: Vec<JointMap> = match &inputs.joints {
+                Some(jm) => idx
+                    .iter()
+                    .map(|&j| jm.frame_map(f, j, inputs.n_muscles(), &spec.muscle_idx))
+                    .collect(),
+                None => Vec::new(),
+            };
             FrameContext {
                 frame_idx: f,
                 time_s: s.time_s,

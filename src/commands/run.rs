@@ -6,11 +6,10 @@
 //! is identical for any thread count.
 
 use crate::commands::solve;
-use crate::config::{LoadedConfig, RunSpec};
+use crate::config::LoadedConfig;
 use crate::output::write_atomic;
-use crate::pipeline::sample::{
-    inputs_hash, refuse_unbounded, sample_chains, FrameRun, RunOutcome, RunTargets,
-};
+use crate::pipeline::sample::{inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets};
+use crate::pipeline::RunSpec;
 use crate::pipeline::SolveOutcome;
 use crate::progress::ProgressMode;
 use crate::reducers::Reduction;
@@ -211,16 +210,20 @@ pub fn convergence_line(out: &RunOutcome) -> String {
 /// `samples.mcap` (unless `output.store_samples = false`) and the online
 /// reductions in `reduced/` (tables, plots, manifest).
 pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
-    let spec = RunSpec::new(lc)?;
-    let solved = solve::solve(lc, ProgressMode::None)?;
-    refuse_unbounded(lc, &solved.spec, spec.sampling.radius)?;
+    run_spec_to_dir(&RunSpec::new(lc)?, dir, progress)
+}
+
+/// [`run_to_dir`] for a spec already built.
+pub fn run_spec_to_dir(spec: &RunSpec, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
+    let lc = spec.lc;
+    let solved = crate::pipeline::solve(&spec.solve, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // The deterministic results go to disk before sampling starts, so a
     // killed run keeps them.
     solve::write(&solved, lc, dir)?;
     let samples = dir.join("samples.mcap");
     let Sampled { out, reduction, .. } = sample_into(
-        &spec,
+        spec,
         solved,
         0..spec.sampling.chains_per_frame,
         lc.config.output.store_samples.then_some(samples.as_path()),
@@ -275,11 +278,11 @@ pub fn sample_into(
     let sampled: Vec<usize> = (0..solved.solutions.len())
         .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
         .collect();
-    let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, lc, &sampled)?;
+    let (contexts, met_joint) = crate::commands::reduce::contexts(&solved, &spec.reduce, &sampled)?;
     // n_chains is the run's chains per frame, not a shard's: checkpoint
     // prefixes (ceil(N / C) draws per chain) stay those of the whole run.
     let rcfg = crate::commands::reduce::reduce_config(
-        &lc.config.reduce,
+        spec.reduce.reduce,
         met_joint,
         spec.sampling.chains_per_frame as usize,
     );

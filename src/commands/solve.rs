@@ -2,12 +2,18 @@
 
 use crate::config::LoadedConfig;
 use crate::output::{write_frame_table, write_json};
+use crate::progress::ProgressMode;
 use crate::static_opt::FrameStatus;
 
-pub use crate::pipeline::{options, solve, SolveOutcome};
+pub use crate::pipeline::SolveOutcome;
 use anyhow::{Context, Result};
 use serde_json::json;
 use std::path::Path;
+
+/// The `solve` command's computation: its spec built once from `lc`.
+pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> {
+    crate::pipeline::solve(&crate::pipeline::SolveSpec::new(lc), progress)
+}
 
 pub fn write(out: &SolveOutcome, lc: &LoadedConfig, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -135,7 +141,7 @@ fn summary_json(out: &SolveOutcome, lc: &LoadedConfig) -> serde_json::Value {
         "coordinates": spec.coord_names,
         "root_coordinates": spec.root_names,
         "reserves": spec.reserves.iter().map(|r| json!({"name": r.name, "coordinate": spec.coord_names[r.row], "optimal_force": r.optimal_force})).collect::<Vec<_>>(),
-        "activation_radius": options(lc).radius,
+        "activation_radius": crate::pipeline::SolveSpec::new(lc).options.radius,
         "counts": {"frames": out.solutions.len(), "optimal": count("optimal"), "infeasible": count("infeasible"), "numerical_trouble": count("numerical_trouble")},
         "frames": frames,
     })

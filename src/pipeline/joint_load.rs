@@ -1,10 +1,10 @@
 //! Joint-load solutions over all frames: J_Fj per listed joint and
 //! J_Fmatch against a measured force, beside J_act.
 
-use crate::config::{JointLoadConfig, LoadedConfig};
+use super::spec::{JointLoadSpec, MeasuredSpec};
 use crate::inputs::measured::Measured;
-use crate::inputs::Inputs;
-use crate::joint_force::{j_f, j_fmatch, joint_map, LoadStatus, G_BW};
+use crate::inputs::{Inputs, JointMaps};
+use crate::joint_force::{actuator_map, j_f, j_fmatch, ActuatorMap, LoadStatus, G_BW};
 use crate::problem::{FrameData, ProblemSpec};
 use crate::static_opt::{FrameSolution, FrameStatus, SolveOptions};
 use anyhow::{bail, Result};
@@ -17,12 +17,51 @@ pub struct Solution {
     pub status: Vec<LoadStatus>,
 }
 
+/// A reported joint and its map at every frame (N per unit activation).
+pub struct ReportJoint {
+    pub name: String,
+    pub maps: Vec<ActuatorMap>,
+}
+
+impl ReportJoint {
+    /// F_j (N) of solution `s` at frame k; NaN where the solution is missing.
+    pub fn force(&self, s: &Solution, k: usize) -> [f64; 3] {
+        if s.x[k].iter().all(|v| v.is_finite()) {
+            self.maps[k].force(&s.x[k])
+        } else {
+            [f64::NAN; 3]
+        }
+    }
+    /// ‖F_j‖ (N) of solution `s` at frame k; NaN where the solution is missing.
+    pub fn magnitude(&self, s: &Solution, k: usize) -> f64 {
+        crate::joint_force::norm3(self.force(s, k))
+    }
+}
+
 pub struct JointLoadOutcome {
-    pub report_joints: Vec<String>,
+    pub report: Vec<ReportJoint>,
     pub body_weight_n: f64,
     /// J_act first, then J_F<joint> per joint, then J_Fmatch if requested.
     pub solutions: Vec<Solution>,
     pub targets_n: Option<Vec<Option<f64>>>,
+}
+
+impl JointLoadOutcome {
+    /// The reported joint `name`, if it is reported.
+    pub fn joint(&self, name: &str) -> Option<&ReportJoint> {
+        self.report.iter().find(|r| r.name == name)
+    }
+}
+
+/// Joint `name`'s index in `maps`, or an error naming config key `key`.
+fn resolve(maps: &JointMaps, key: &str, name: &str) -> Result<usize> {
+    match maps.joint(name) {
+        Some(j) => Ok(j),
+        None => bail!(
+            "config key '{key}': unknown joint '{name}' (the inputs have {})",
+            maps.names.join(", ")
+        ),
+    }
 }
 
 /// J_Fj per joint of `jl` and J_Fmatch, from the J_act `solutions`.
@@ -31,8 +70,7 @@ pub fn compute(
     spec: &ProblemSpec,
     frames: &[FrameData],
     solutions_act: &[FrameSolution],
-    lc: &LoadedConfig,
-    jl: &JointLoadConfig,
+    jl: &JointLoadSpec,
     opts: &SolveOptions,
 ) -> Result<JointLoadOutcome> {
     let Some(maps) = &inputs.joints else {
@@ -41,49 +79,55 @@ pub fn compute(
     let Some(mass) = inputs.body_mass_kg else {
         bail!("[joint_load] needs the body mass: set inputs.body_mass_kg");
     };
-    let report_joints = jl.report.clone().unwrap_or_else(|| jl.joints.clone());
-    for (key, list) in [
-        ("joint_load.joints", &jl.joints),
-        ("joint_load.report", &report_joints),
-    ] {
-        for (i, j) in list.iter().enumerate() {
-            if !maps.names.contains(j) {
-                bail!(
-                    "config key '{key}[{i}]': unknown joint '{j}' (the inputs have {})",
-                    maps.names.join(", ")
-                );
-            }
-        }
+    let per_frame = |j: usize| -> Vec<ActuatorMap> {
+        (0..spec.frames.len())
+            .map(|k| actuator_map(inputs, maps, spec, k, j))
+            .collect()
+    };
+    let mut minimised = Vec::new();
+    for (i, name) in jl.joints.iter().enumerate() {
+        let j = resolve(maps, &format!("joint_load.joints[{i}]"), name)?;
+        minimised.push((name, per_frame(j)));
+    }
+    let mut report = Vec::new();
+    for (i, name) in jl.report.iter().enumerate() {
+        let j = resolve(maps, &format!("joint_load.report[{i}]"), name)?;
+        report.push(ReportJoint {
+            name: name.clone(),
+            maps: per_frame(j),
+        });
     }
     let mut solutions = vec![j_act_solution(solutions_act)];
-    for joint in &jl.joints {
-        solutions.push(j_f_solution(
-            inputs,
-            spec,
-            frames,
-            solutions_act,
-            joint,
-            opts,
-        ));
+    for (name, jmaps) in &minimised {
+        solutions.push(j_f_solution(spec, frames, solutions_act, name, jmaps, opts));
     }
     let mut targets_n = None;
-    if let (Some(file), Some(joint)) = (&jl.measured, &jl.match_joint) {
-        if !maps.names.contains(joint) {
+    if let Some(MeasuredSpec {
+        file,
+        unit,
+        joint: Some(joint),
+    }) = &jl.matching
+    {
+        let Some(j) = maps.joint(joint) else {
             bail!("config key 'joint_load.match_joint': unknown joint '{joint}'");
-        }
-        let meas = Measured::read(&lc.resolve(file), jl.measured_unit, Some(mass * G_BW))?;
+        };
+        let meas = Measured::read(file, *unit, Some(mass * G_BW))?;
         let targets: Vec<Option<f64>> = spec
             .frames
             .iter()
             .map(|&f| meas.at(inputs.times_s[f]))
             .collect();
         solutions.push(j_fmatch_solution(
-            inputs, spec, frames, joint, &targets, opts,
+            spec,
+            frames,
+            &per_frame(j),
+            &targets,
+            opts,
         ));
         targets_n = Some(targets);
     }
     Ok(JointLoadOutcome {
-        report_joints,
+        report,
         body_weight_n: mass * G_BW,
         solutions,
         targets_n,
@@ -108,13 +152,13 @@ fn j_act_solution(solutions_act: &[FrameSolution]) -> Solution {
     }
 }
 
-/// J_Fj for `joint` on every frame (J_act where it is not optimal).
+/// J_Fj for `joint` (its map per frame) on every frame (J_act where it is not optimal).
 fn j_f_solution(
-    inputs: &Inputs,
     spec: &ProblemSpec,
     frames: &[FrameData],
     solutions_act: &[FrameSolution],
     joint: &str,
+    maps: &[ActuatorMap],
     opts: &SolveOptions,
 ) -> Solution {
     let per: Vec<(Vec<f64>, LoadStatus)> = (0..spec.frames.len())
@@ -124,8 +168,7 @@ fn j_f_solution(
             if s.status != FrameStatus::Optimal {
                 return (s.activation.clone(), LoadStatus::NoReference);
             }
-            let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-            j_f(spec, &frames[k], &map, &s.activation, opts)
+            j_f(spec, &frames[k], &maps[k], &s.activation, opts)
         })
         .collect();
     let (x, status) = per.into_iter().unzip();
@@ -136,22 +179,19 @@ fn j_f_solution(
     }
 }
 
-/// J_Fmatch of `joint` against `targets` (N per frame; none: failed frame).
+/// J_Fmatch of the joint with per-frame `maps` against `targets` (N per
+/// frame; none: failed frame).
 fn j_fmatch_solution(
-    inputs: &Inputs,
     spec: &ProblemSpec,
     frames: &[FrameData],
-    joint: &str,
+    maps: &[ActuatorMap],
     targets: &[Option<f64>],
     opts: &SolveOptions,
 ) -> Solution {
     let per: Vec<(Vec<f64>, LoadStatus)> = (0..spec.frames.len())
         .into_par_iter()
         .map(|k| match targets[k] {
-            Some(t) if t > 0.0 => {
-                let map = joint_map(inputs, spec, k, joint).expect("joint checked");
-                j_fmatch(spec, &frames[k], &map, t, opts)
-            }
+            Some(t) if t > 0.0 => j_fmatch(spec, &frames[k], &maps[k], t, opts),
             _ => (
                 vec![f64::NAN; spec.n_actuators()],
                 LoadStatus::Failed("no measured force at this frame".into()),

@@ -5,5 +5,7 @@
 pub mod joint_load;
 pub mod sample;
 mod solve;
+pub mod spec;
 
-pub use solve::{options, solve, SolveOutcome};
+pub use solve::{solve, SolveOutcome};
+pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunSpec, SolveSpec};

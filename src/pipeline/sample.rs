@@ -5,7 +5,8 @@
 //! for any thread count.
 
 use super::solve::SolveOutcome;
-use crate::config::{LoadedConfig, RunSpec, SamplingConfig, StartKind, WalkKind};
+use super::spec::{RunSpec, SolveSpec};
+use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
 use crate::progress::{Progress, ProgressMode};
 use crate::reducers::{FrameReducer, Reduction};
 use crate::static_opt::FrameStatus;
@@ -101,27 +102,11 @@ pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
     total / chains as u64 + u64::from((c as u64) < total % chains as u64)
 }
 
-pub fn refuse_unbounded(
-    lc: &LoadedConfig,
-    spec: &crate::problem::ProblemSpec,
-    radius: Option<f64>,
-) -> Result<()> {
-    match spec.unbounded_for_sampling(radius) {
-        None => Ok(()),
-        Some((key, msg)) => Err(crate::config::ConfigError::Key {
-            path: lc.path.clone(),
-            key,
-            msg,
-        }
-        .into()),
-    }
-}
-
 /// Solves only the frames at `positions` (indices into the config's frame
 /// list): frames are independent, so each solution equals the whole run's.
 /// `[joint_load]` is not computed (samples do not depend on it).
 pub fn solve_positions(
-    lc: &LoadedConfig,
+    spec: &SolveSpec,
     positions: std::ops::Range<usize>,
 ) -> Result<SolveOutcome> {
     if positions.start >= positions.end {
@@ -131,12 +116,12 @@ pub fn solve_positions(
             positions.end
         );
     }
-    solve_frames(lc, &positions.collect::<Vec<_>>())
+    solve_frames(spec, &positions.collect::<Vec<_>>())
 }
 
 /// [`solve_positions`] for any ascending, distinct list of positions.
-pub fn solve_frames(lc: &LoadedConfig, positions: &[usize]) -> Result<SolveOutcome> {
-    let (inputs, mut spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
+pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutcome> {
+    let (inputs, mut spec) = crate::load::problem(solve.lc).map_err(anyhow::Error::from)?;
     let n = spec.frames.len();
     if let Some(&p) = positions.iter().find(|&&p| p >= n) {
         bail!("frame position {p} is outside the run's {n} frames (0..{n})");
@@ -144,13 +129,10 @@ pub fn solve_frames(lc: &LoadedConfig, positions: &[usize]) -> Result<SolveOutco
     if positions.is_empty() || positions.windows(2).any(|w| w[0] >= w[1]) {
         bail!("frame positions must be a non-empty ascending list without repeats");
     }
-    if let Some(s) = &lc.config.sampling {
-        refuse_unbounded(lc, &spec, s.radius)?;
-    }
+    super::solve::refuse_unbounded(solve, &spec)?;
     spec.frames = positions.iter().map(|&p| spec.frames[p]).collect();
     let frames = crate::static_opt::frame_data(&spec, &inputs);
-    let solutions =
-        crate::static_opt::solve_all(&spec, &frames, &super::solve::options(lc), &|| {});
+    let solutions = crate::static_opt::solve_all(&spec, &frames, &solve.options, &|| {});
     Ok(SolveOutcome {
         frames,
         inputs,
@@ -295,7 +277,7 @@ pub struct RunTargets<'a> {
 /// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
     let spec = RunSpec::new(lc)?;
-    let solved = super::solve::solve(lc, ProgressMode::None)?;
+    let solved = super::solve::solve(&spec.solve, ProgressMode::None)?;
     sample(
         &spec,
         solved,

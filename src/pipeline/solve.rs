@@ -2,12 +2,12 @@
 //! ranges, plus J_Fj / J_Fmatch when the config asks for them.
 
 use super::joint_load::JointLoadOutcome;
-use crate::config::LoadedConfig;
+use super::spec::SolveSpec;
 use crate::inputs::Inputs;
 use crate::problem::FrameData;
 use crate::problem::ProblemSpec;
 use crate::progress::{Progress, ProgressMode};
-use crate::static_opt::{frame_data, solve_all, FrameSolution, FrameStatus, SolveOptions};
+use crate::static_opt::{frame_data, solve_all, FrameSolution, FrameStatus};
 use anyhow::Result;
 
 /// The inputs, the problem and every frame's solution.
@@ -31,39 +31,48 @@ impl SolveOutcome {
     }
 }
 
-pub fn options(lc: &LoadedConfig) -> SolveOptions {
-    SolveOptions {
-        tolerance: lc.config.solver.tolerance,
-        max_iterations: lc.config.solver.max_iterations,
-        radius: lc.config.sampling.as_ref().and_then(|s| s.radius),
-        ranges: true,
-    }
-}
-
-pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> {
-    let (inputs, spec) = crate::load::problem(lc).map_err(anyhow::Error::from)?;
-    let opts = options(lc);
-    let p = Progress::new(progress, "solve", spec.frames.len() as u64);
-    let frames = frame_data(&spec, &inputs);
-    let solutions = solve_all(&spec, &frames, &opts, &|| p.tick());
+/// Solves every frame of `spec`'s config; with `spec.sampling_radius`, a
+/// frame that radius leaves unbounded is refused before any solve.
+pub fn solve(spec: &SolveSpec, progress: ProgressMode) -> Result<SolveOutcome> {
+    let (inputs, problem) = crate::load::problem(spec.lc).map_err(anyhow::Error::from)?;
+    refuse_unbounded(spec, &problem)?;
+    let p = Progress::new(progress, "solve", problem.frames.len() as u64);
+    let frames = frame_data(&problem, &inputs);
+    let solutions = solve_all(&problem, &frames, &spec.options, &|| p.tick());
     p.finish();
     let mut out = SolveOutcome {
         inputs,
-        spec,
+        spec: problem,
         solutions,
         frames,
         joint_load: None,
     };
-    if let Some(jl) = &lc.config.joint_load {
+    if let Some(jl) = &spec.joint_load {
         out.joint_load = Some(super::joint_load::compute(
             &out.inputs,
             &out.spec,
             &out.frames,
             &out.solutions,
-            lc,
             jl,
-            &opts,
+            &spec.options,
         )?);
     }
     Ok(out)
+}
+
+/// Refuses a problem that sampling at `spec.sampling_radius` cannot bound
+/// (exit 2, naming the key); nothing when the solve does not feed a run.
+pub fn refuse_unbounded(spec: &SolveSpec, problem: &ProblemSpec) -> Result<()> {
+    let Some(radius) = spec.sampling_radius else {
+        return Ok(());
+    };
+    match problem.unbounded_for_sampling(radius) {
+        None => Ok(()),
+        Some((key, msg)) => Err(crate::config::ConfigError::Key {
+            path: spec.lc.path.clone(),
+            key,
+            msg,
+        }
+        .into()),
+    }
 }

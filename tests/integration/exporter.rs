@@ -68,7 +68,7 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
     let jo = first.joint_load.as_ref().unwrap();
     let mut meas = String::from("time,force\n");
     for k in 0..first.spec.frames.len() {
-        let f = musclespace::commands::joint_load::magnitude(&first, &jo.solutions[0], k, "knee_r");
+        let f = jo.joint("knee_r").unwrap().magnitude(&jo.solutions[0], k);
         meas.push_str(&format!("{:?},{:?}\n", first.solutions[k].time_s, 1.1 * f));
     }
     std::fs::write(tmp.path().join("knee.csv"), meas).unwrap();
@@ -85,7 +85,7 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
     let mut reached = 0;
     for k in 0..out.spec.frames.len() {
         let target = jo.targets_n.as_ref().unwrap()[k].unwrap();
-        let got = musclespace::commands::joint_load::magnitude(&out, fm, k, "knee_r");
+        let got = jo.joint("knee_r").unwrap().magnitude(fm, k);
         match &fm.status[k] {
             LoadStatus::Optimal => {
                 assert!(

@@ -2,7 +2,6 @@
 //! reachable / unreachable constructed target.
 
 use crate::fixtures::{bundle_config, config, fixture};
-use musclespace::commands::joint_load::magnitude;
 use musclespace::commands::solve::solve;
 use musclespace::inputs::npy::to_bytes;
 use musclespace::joint_force::{j_f, j_fmatch, joint_map, LoadStatus};
@@ -51,8 +50,8 @@ fn gait2392_j_f_is_feasible_and_never_above_j_act() {
                     );
                 }
                 let (fa, ff) = (
-                    magnitude(&out, &jo.solutions[0], k, joint),
-                    magnitude(&out, s, k, joint),
+                    jo.joint(joint).unwrap().magnitude(&jo.solutions[0], k),
+                    jo.joint(joint).unwrap().magnitude(s, k),
                 );
                 assert!(
                     ff <= fa * (1.0 + 1e-6) + 1e-6,
@@ -112,10 +111,10 @@ fn tiny_problem_has_the_closed_form_minimum() {
             (x[0] - a1).abs() < 1e-6 && (x[1] - a2).abs() < 1e-6,
             "frame {k}: {x:?} vs [{a1}, {a2}]"
         );
-        let f = magnitude(&out, &jo.solutions[1], k, "knee");
+        let f = jo.joint("knee").unwrap().magnitude(&jo.solutions[1], k);
         assert!((f - (100.0 + s + 2.0 * f2)).abs() < 1e-3, "frame {k}: {f}");
         // J_act splits equally (equal arms), so its force is higher.
-        assert!(magnitude(&out, &jo.solutions[0], k, "knee") > f + 1.0);
+        assert!(jo.joint("knee").unwrap().magnitude(&jo.solutions[0], k) > f + 1.0);
     }
 }
 
@@ -130,7 +129,7 @@ fn j_fmatch_reaches_a_feasible_target_and_flags_an_unreachable_one() {
     );
     let out = solve(&lc, ProgressMode::None).unwrap();
     let jo = out.joint_load.as_ref().unwrap();
-    let opts = musclespace::commands::solve::options(&lc);
+    let opts = musclespace::pipeline::SolveSpec::new(&lc).options;
     let (spec, inputs) = (&out.spec, &out.inputs);
     let mut worst = 0.0f64;
     let mut reached = 0;
@@ -269,7 +268,7 @@ fn j_fmatch_far_above_the_maximum_is_out_of_reach_by_its_bounds() {
         "[frames]\nstride = 50\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[joint_load]\njoints = [\"knee_r\"]\n",
     );
     let out = solve(&lc, ProgressMode::None).unwrap();
-    let opts = musclespace::commands::solve::options(&lc);
+    let opts = musclespace::pipeline::SolveSpec::new(&lc).options;
     let (spec, inputs) = (&out.spec, &out.inputs);
     for k in 0..spec.frames.len() {
         let map = joint_map(inputs, spec, k, "knee_r").unwrap();
@@ -304,7 +303,7 @@ fn tie_break_moves_the_peaks_by_less_than_its_stated_bound() {
         "[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[actuators]\nmuscle_bounds = [0.0, 1.0]\n",
     );
     let out = solve(&lc, ProgressMode::None).unwrap();
-    let opts = musclespace::commands::solve::options(&lc);
+    let opts = musclespace::pipeline::SolveSpec::new(&lc).options;
     let (spec, inputs) = (&out.spec, &out.inputs);
     let mut worst = [0.0f64; 2];
     for target in joints {
@@ -405,7 +404,7 @@ fn scp_settings_are_validated_and_govern_the_verdict() {
         "[frames]\nstride = 25\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n",
     );
     let out = solve(&lc, ProgressMode::None).unwrap();
-    let opts = musclespace::commands::solve::options(&lc);
+    let opts = musclespace::pipeline::SolveSpec::new(&lc).options;
     let (spec, inputs) = (&out.spec, &out.inputs);
     let map = joint_map(inputs, spec, 1, "knee_r").unwrap();
     let fd = spec.frame(inputs, 1);

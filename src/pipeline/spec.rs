@@ -1,0 +1,124 @@
+//! One validated spec per command, built once from a [`LoadedConfig`]:
+//! everything downstream reads these, never the raw config tables, so a
+//! missing table or an unpaired key is decided here and nowhere else.
+
+use crate::config::{ConfigError, JointLoadConfig, LoadedConfig, ReduceTomlConfig, SamplingConfig};
+use crate::inputs::measured::ForceUnit;
+use crate::static_opt::SolveOptions;
+use std::path::PathBuf;
+
+/// A measured joint force: its file (resolved against the config's folder),
+/// its unit, and the joint it belongs to (None: chosen from the inputs).
+#[derive(Debug, Clone)]
+pub struct MeasuredSpec {
+    pub file: PathBuf,
+    pub unit: ForceUnit,
+    pub joint: Option<String>,
+}
+
+/// `[joint_load]`: the joints J_Fj minimises, the joints reported, and the
+/// J_Fmatch target (file and joint always set together).
+#[derive(Debug, Clone)]
+pub struct JointLoadSpec {
+    pub joints: Vec<String>,
+    pub report: Vec<String>,
+    pub matching: Option<MeasuredSpec>,
+}
+
+impl JointLoadSpec {
+    fn new(lc: &LoadedConfig, jl: &JointLoadConfig) -> Self {
+        let matching = match (&jl.measured, &jl.match_joint) {
+            (Some(file), Some(joint)) => Some(MeasuredSpec {
+                file: lc.resolve(file),
+                unit: jl.measured_unit,
+                joint: Some(joint.clone()),
+            }),
+            // `LoadedConfig::validate` refuses one without the other.
+            _ => None,
+        };
+        JointLoadSpec {
+            joints: jl.joints.clone(),
+            report: jl.report.clone().unwrap_or_else(|| jl.joints.clone()),
+            matching,
+        }
+    }
+}
+
+/// What `solve` (and every command that solves first) needs.
+#[derive(Debug, Clone)]
+pub struct SolveSpec<'a> {
+    pub lc: &'a LoadedConfig,
+    pub options: SolveOptions,
+    pub joint_load: Option<JointLoadSpec>,
+    /// The activation radius sampling will use, when the solve feeds a run:
+    /// frames that radius leaves unbounded are refused before solving.
+    pub sampling_radius: Option<Option<f64>>,
+}
+
+impl<'a> SolveSpec<'a> {
+    pub fn new(lc: &'a LoadedConfig) -> Self {
+        let c = &lc.config;
+        SolveSpec {
+            lc,
+            options: SolveOptions {
+                tolerance: c.solver.tolerance,
+                max_iterations: c.solver.max_iterations,
+                radius: c.sampling.as_ref().and_then(|s| s.radius),
+                ranges: true,
+            },
+            joint_load: c.joint_load.as_ref().map(|jl| JointLoadSpec::new(lc, jl)),
+            sampling_radius: None,
+        }
+    }
+}
+
+/// What the reducers need from `[reduce]`, its measured file resolved.
+#[derive(Debug, Clone)]
+pub struct ReduceSpec<'a> {
+    pub reduce: &'a ReduceTomlConfig,
+    pub measured: Option<MeasuredSpec>,
+}
+
+impl<'a> ReduceSpec<'a> {
+    pub fn new(lc: &'a LoadedConfig) -> Self {
+        let r = &lc.config.reduce;
+        ReduceSpec {
+            reduce: r,
+            measured: r.measured.as_ref().map(|p| MeasuredSpec {
+                file: lc.resolve(p),
+                unit: r.measured_unit,
+                joint: r.met_joint.clone(),
+            }),
+        }
+    }
+}
+
+/// A config that samples: built once per command, the one place a missing
+/// `[sampling]` table is an error; everything downstream takes it.
+#[derive(Debug, Clone)]
+pub struct RunSpec<'a> {
+    pub lc: &'a LoadedConfig,
+    pub sampling: &'a SamplingConfig,
+    pub solve: SolveSpec<'a>,
+    pub reduce: ReduceSpec<'a>,
+}
+
+impl<'a> RunSpec<'a> {
+    pub fn new(lc: &'a LoadedConfig) -> Result<Self, ConfigError> {
+        let Some(sampling) = &lc.config.sampling else {
+            return Err(ConfigError::Key {
+                path: lc.path.clone(),
+                key: "sampling".into(),
+                msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
+            });
+        };
+        let mut solve = SolveSpec::new(lc);
+        solve.sampling_radius = Some(sampling.radius);
+        Ok(RunSpec {
+            lc,
+            sampling,
+            solve,
+            reduce: ReduceSpec::new(lc),
+        })
+    }
+}
