@@ -4,10 +4,14 @@
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
 use crate::config::LoadedConfig;
-use crate::pipeline::sample::{chain_samples, prepare, solve_positions, walk_of};
+use crate::pipeline::sample::{
+    chain_samples, sample_chains, solve_positions, FrameRun, RunTargets,
+};
 use crate::pipeline::RunSpec;
+use crate::pipeline::SolveOutcome;
+use crate::progress::ProgressMode;
+use crate::stream::Precision;
 use anyhow::{bail, Context, Result};
-use musclespace_samplers::{run_tasks, ChainConfig, DiagnosticsSink, Task};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -265,41 +269,56 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
 /// dimension] on the middle frame (the dimension sets default thin and burn-in).
 fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
     let spec = RunSpec::new(lc)?;
-    let s = spec.sampling;
     let t = Instant::now();
     crate::load::problem(lc).map_err(anyhow::Error::from)?;
     let load_s = t.elapsed().as_secs_f64();
     // The middle frame, or the next one that can be sampled.
     let mut solve_s = f64::NAN;
-    let mut found = None;
     for k in (0..n_frames).map(|i| (n_frames / 2 + i) % n_frames).take(8) {
         let t = Instant::now();
         let solved = solve_positions(&spec.solve, k..k + 1)?;
         if solve_s.is_nan() {
             solve_s = (t.elapsed().as_secs_f64() - load_s).max(0.0);
         }
-        if let Ok(p) = prepare(&solved, &s, 0) {
-            found = Some((solved, p));
-            break;
-        }
+        // Two short runs of one chain through the run's own sampling path:
+        // their difference is the cost per step; the rest, the frame's
+        // preparation (basis, start), counts as solving.
+        let (short, long) = (CALIBRATION_STEPS / 4, CALIBRATION_STEPS);
+        let Some((t_short, dim)) = timed_chain(&spec, solved, short)? else {
+            continue;
+        };
+        let again = solve_positions(&spec.solve, k..k + 1)?;
+        let (t_long, _) = timed_chain(&spec, again, long)?.unwrap_or((t_short, dim));
+        let step_s = ((t_long - t_short) / (long - short) as f64).max(0.0);
+        let prepare_s = (t_short - step_s * short as f64).max(0.0);
+        return Ok([load_s, solve_s + prepare_s, step_s, dim as f64]);
     }
-    let Some((solved, p)) = found else {
-        return Ok([load_s, solve_s, 0.0, 1.0]);
+    Ok([load_s, solve_s, 0.0, 1.0])
+}
+
+/// Seconds to sample `steps` steps of one chain of `solved`'s frame (half
+/// burn-in, thin 1) with the run's walk, and the frame's null-space
+/// dimension; None when the frame cannot be sampled.
+fn timed_chain(spec: &RunSpec, solved: SolveOutcome, steps: u64) -> Result<Option<(f64, usize)>> {
+    let mut s = spec.sampling.clone();
+    s.chains_per_frame = 1;
+    s.samples_per_frame = steps / 2;
+    s.thin = Some(1);
+    s.burn_in = Some(steps - steps / 2);
+    let short = RunSpec {
+        sampling: &s,
+        ..spec.clone()
     };
-    let half = CALIBRATION_STEPS / 2;
-    let cfg = ChainConfig::new(walk_of(&s, p.basis.dim), half, 1, half);
-    let task = Task {
-        frame_idx: solved.spec.frames[0],
-        chain_idx: 0,
-        problem: &p.problem,
-        basis: &p.basis,
-        start: &p.starts[0],
-        cfg: &cfg,
+    let targets = RunTargets {
+        reduction: None,
+        writer: None,
+        precision: Precision::F64,
     };
-    let m = solved.spec.n_actuators();
     let t = Instant::now();
-    let out = run_tasks(&[task], s.seed, |_, _| DiagnosticsSink::new(m));
-    let step_s = t.elapsed().as_secs_f64() / CALIBRATION_STEPS as f64;
-    drop(out);
-    Ok([load_s, solve_s, step_s, p.basis.dim as f64])
+    let out = sample_chains(&short, solved, ProgressMode::None, targets, 0..1)?;
+    let secs = t.elapsed().as_secs_f64();
+    Ok(match &out.frames[0] {
+        FrameRun::Sampled { dim, .. } => Some((secs, *dim)),
+        FrameRun::Skipped(_) => None,
+    })
 }
