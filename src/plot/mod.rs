@@ -152,7 +152,8 @@ where
 }
 
 /// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
-/// (best deflate compression, adaptive filter; atomically).
+/// (fast deflate, adaptive filter: Best cost ~150 ms per run for ~30 % smaller
+/// files; atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
@@ -170,7 +171,7 @@ pub(crate) fn render_png(
         root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
     let mut png = Vec::new();
-    PngEncoder::new_with_quality(&mut png, CompressionType::Best, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut png, CompressionType::Fast, FilterType::Adaptive)
         .write_image(&rgb, w, h, image::ColorType::Rgb8)
         .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
     crate::output::write_atomic(path, &png)
