@@ -152,8 +152,7 @@ where
 }
 
 /// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
-/// (fast deflate, adaptive filter: Best cost ~150 ms per run for ~30 % smaller
-/// files; atomically).
+/// (best deflate compression, adaptive filter; atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
@@ -171,7 +170,7 @@ pub(crate) fn render_png(
         root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
     let mut png = Vec::new();
-    PngEncoder::new_with_quality(&mut png, CompressionType::Fast, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut png, CompressionType::Best, FilterType::Adaptive)
         .write_image(&rgb, w, h, image::ColorType::Rgb8)
         .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
     crate::output::write_atomic(path, &png)
