@@ -1,7 +1,8 @@
 //! Micro benchmark: cost of one step per walk at the perf-notes sizes
 //! (5 × 43 and 13 × 92, random A, box [0, 1]). Best of 5 repeats of 1e6 steps.
 //! Run: `cargo bench -p musclespace-samplers --bench steps` (burn-in 20 000 steps;
-//! set `BURN=500000` to let the tuned random walk reach its target acceptance).
+//! set `BURN=500000` to let the tuned random walk reach its target acceptance;
+//! `WALKS=coordinate` runs only the walks whose name contains `coordinate`).
 //! Under `cargo test --all-targets` it runs one short pass as a smoke test.
 
 use musclespace_samplers::*;
@@ -37,6 +38,35 @@ fn problem(n: usize, m: usize) -> FrameProblem {
     }
 }
 
+/// A plain coordinate hit-and-run, as `shared/docs/perf-notes.md` measured
+/// it (one column of N, precomputed 1/N, no bookkeeping): the floor the
+/// engine's walk is compared against on the same machine, in the same run.
+fn plain_coordinate(p: &FrameProblem, basis: &Basis, x0: &[f64], steps: u64) -> f64 {
+    let (m, d) = (p.n_cols, basis.dim);
+    let recip: Vec<f64> = basis.null.iter().map(|v| 1.0 / v).collect();
+    let mut x = x0.to_vec();
+    let mut rng = stream(0, 0, 99);
+    let t = Instant::now();
+    for _ in 0..steps {
+        let j = rng.random_range(0..d);
+        let (col, r) = (&basis.null[j * m..(j + 1) * m], &recip[j * m..(j + 1) * m]);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for i in 0..m {
+            let a = (p.lo[i] - x[i]) * r[i];
+            let b = (p.hi[i] - x[i]) * r[i];
+            lo = lo.max(a.min(b));
+            hi = hi.min(a.max(b));
+        }
+        let s = lo + rng.random::<f64>() * (hi - lo);
+        for (xi, &c) in x.iter_mut().zip(col) {
+            *xi += s * c;
+        }
+    }
+    let dt = t.elapsed().as_secs_f64();
+    std::hint::black_box(&x);
+    dt / steps as f64
+}
+
 fn main() {
     // `cargo bench` passes --bench; under `cargo test` run a quick smoke pass.
     let full = std::env::args().any(|a| a == "--bench");
@@ -66,6 +96,8 @@ fn main() {
             },
         ),
     ];
+    // `WALKS=coordinate` runs only the walks whose name contains it.
+    let only = std::env::var("WALKS").ok();
     for (n, m) in [(5, 43), (13, 92)] {
         let p = problem(n, m);
         let t = Instant::now();
@@ -78,7 +110,18 @@ fn main() {
             "{n} x {m} (d = {}): basis {t_basis:?}, Chebyshev LP {t_cheb:?}",
             basis.dim
         );
+        let plain = (0..reps)
+            .map(|_| plain_coordinate(&p, &basis, &x0, steps))
+            .fold(f64::INFINITY, f64::min);
+        println!(
+            "  {:34} {:7.1} ns/step  (reference floor)",
+            "plain coordinate hit-and-run",
+            plain * 1e9
+        );
         for (name, walk) in walks {
+            if only.as_deref().is_some_and(|o| !name.contains(o)) {
+                continue;
+            }
             let burn: u64 = std::env::var("BURN")
                 .ok()
                 .and_then(|s| s.parse().ok())
@@ -94,8 +137,9 @@ fn main() {
                 acc = r.acceptance_rate();
             }
             println!(
-                "  {name:34} {:7.1} ns/step  (acceptance {acc:.2})",
-                best * 1e9
+                "  {name:34} {:7.1} ns/step  ({:.2}× the plain floor; acceptance {acc:.2})",
+                best * 1e9,
+                best / plain
             );
         }
     }

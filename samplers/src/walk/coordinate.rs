@@ -27,6 +27,9 @@ pub(crate) struct CoordinateKernel<'a> {
     idx: Vec<u32>,
     recip: Vec<f64>,
     off: Vec<usize>,
+    /// Column `j` lists every muscle (`idx[off[j]..off[j+1]] = 0..m`): its
+    /// chord reads `x`, `lo`, `hi` contiguously.
+    dense: Vec<bool>,
     /// Snapshots (row-major k × d) and stride, while collecting.
     snapshots: Option<(Vec<f64>, u64)>,
     rounded: bool,
@@ -41,6 +44,7 @@ impl<'a> CoordinateKernel<'a> {
             idx: Vec::new(),
             recip: Vec::new(),
             off: Vec::new(),
+            dense: Vec::new(),
             snapshots: rounding.then(|| (Vec::new(), 0)),
             rounded: false,
         };
@@ -53,14 +57,19 @@ impl<'a> CoordinateKernel<'a> {
         self.idx.clear();
         self.recip.clear();
         self.off.clear();
+        self.dense.clear();
         self.off.push(0);
         for col in self.dirs.chunks_exact(m) {
+            // Only an exact 0 has no reciprocal; a tiny entry gives a huge,
+            // harmless chord bound.
             for &i in &self.geo.free {
                 if col[i] != 0.0 {
                     self.idx.push(i as u32);
                     self.recip.push(1.0 / col[i]);
                 }
             }
+            let start = *self.off.last().unwrap_or(&0);
+            self.dense.push(self.idx.len() - start == m);
             self.off.push(self.idx.len());
         }
     }
@@ -104,20 +113,101 @@ impl<'a> CoordinateKernel<'a> {
     }
 }
 
+/// Lanes of the chord's running min/max: independent accumulators break the
+/// loop-carried latency of one max per muscle (the result is the same: min
+/// and max are exact and order-free on finite numbers).
+const LANES: usize = 4;
+
+#[inline(always)]
+fn fmin(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Folds muscle `i`'s chord bounds `(lo_i − x_i)/u_i`, `(hi_i − x_i)/u_i`
+/// (`r = 1/u_i`, all finite) into lane `(t_lo, t_hi)`.
+#[inline(always)]
+fn fold(t: &mut (f64, f64), lo: f64, hi: f64, x: f64, r: f64) {
+    let p = (lo - x) * r;
+    let q = (hi - x) * r;
+    t.0 = fmax(t.0, fmin(p, q));
+    t.1 = fmin(t.1, fmax(p, q));
+}
+
+#[inline(always)]
+fn reduce(lanes: [(f64, f64); LANES]) -> (f64, f64) {
+    lanes
+        .iter()
+        .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &(l, h)| {
+            (fmax(a, l), fmin(b, h))
+        })
+}
+
+/// The chord when every muscle bounds it (`recip` has length m).
+#[inline(always)]
+fn chord_dense(recip: &[f64], x: &[f64], lo: &[f64], hi: &[f64]) -> (f64, f64) {
+    let mut lanes = [(f64::NEG_INFINITY, f64::INFINITY); LANES];
+    let n = recip.len() / LANES * LANES;
+    let chunks = recip[..n]
+        .chunks_exact(LANES)
+        .zip(x[..n].chunks_exact(LANES))
+        .zip(lo[..n].chunks_exact(LANES).zip(hi[..n].chunks_exact(LANES)));
+    for ((r, xs), (l, h)) in chunks {
+        for k in 0..LANES {
+            fold(&mut lanes[k], l[k], h[k], xs[k], r[k]);
+        }
+    }
+    for i in n..recip.len() {
+        fold(&mut lanes[0], lo[i], hi[i], x[i], recip[i]);
+    }
+    reduce(lanes)
+}
+
+/// The chord over the listed muscles `idx` (free, nonzero entry).
+#[inline(always)]
+fn chord_listed(idx: &[u32], recip: &[f64], x: &[f64], lo: &[f64], hi: &[f64]) -> (f64, f64) {
+    let mut lanes = [(f64::NEG_INFINITY, f64::INFINITY); LANES];
+    let n = idx.len() / LANES * LANES;
+    for (is, r) in idx[..n]
+        .chunks_exact(LANES)
+        .zip(recip[..n].chunks_exact(LANES))
+    {
+        for k in 0..LANES {
+            let i = is[k] as usize;
+            fold(&mut lanes[k], lo[i], hi[i], x[i], r[k]);
+        }
+    }
+    for (&i, &r) in idx[n..].iter().zip(&recip[n..]) {
+        let i = i as usize;
+        fold(&mut lanes[0], lo[i], hi[i], x[i], r);
+    }
+    reduce(lanes)
+}
+
 impl Kernel for CoordinateKernel<'_> {
     #[inline]
     fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool {
         let m = self.geo.m;
         let j = rng.random_range(0..self.geo.d);
         let (a, b) = (self.off[j], self.off[j + 1]);
-        let (mut t_lo, mut t_hi) = (f64::NEG_INFINITY, f64::INFINITY);
-        for (&i, &r) in self.idx[a..b].iter().zip(&self.recip[a..b]) {
-            let i = i as usize;
-            let p = (self.geo.lo[i] - x[i]) * r;
-            let q = (self.geo.hi[i] - x[i]) * r;
-            t_lo = t_lo.max(p.min(q));
-            t_hi = t_hi.min(p.max(q));
-        }
+        let (lo, hi) = (self.geo.lo, self.geo.hi);
+        let (t_lo, t_hi) = if self.dense[j] {
+            chord_dense(&self.recip[a..b], x, lo, hi)
+        } else {
+            chord_listed(&self.idx[a..b], &self.recip[a..b], x, lo, hi)
+        };
         let (t_lo, t_hi) = (t_lo.min(0.0), t_hi.max(0.0));
         if t_hi <= t_lo || !(t_hi - t_lo).is_finite() {
             return false;

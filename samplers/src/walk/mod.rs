@@ -158,11 +158,15 @@ impl<'a> Geometry<'a> {
         (t_lo.min(0.0), t_hi.max(0.0))
     }
 
-    /// `x += t u`, clamped into the box.
+    /// `x += t u`, clamped into the box (as `f64::clamp` on finite numbers,
+    /// without its per-element `lo ≤ hi` assertion, which kept the loop from
+    /// vectorising; `FrameProblem::validate` checks the bounds once).
     #[inline]
     pub fn move_along(&self, x: &mut [f64], u: &[f64], t: f64) {
         for (((xi, &ui), &l), &h) in x.iter_mut().zip(u).zip(self.lo).zip(self.hi) {
-            *xi = (*xi + t * ui).clamp(l, h);
+            let v = *xi + t * ui;
+            let v = if v > l { v } else { l };
+            *xi = if v < h { v } else { h };
         }
     }
 
