@@ -61,7 +61,7 @@ fn cases() -> Vec<&'static str> {
 }
 
 fn cfg() -> ChainConfig {
-    ChainConfig::new(Walk::HitAndRun, DRAWS, THIN, 0)
+    ChainConfig::new(Walk::HitAndRun { rounding: false }, DRAWS, THIN, 0)
 }
 
 fn meta(m: usize) -> RunMetadata {

@@ -110,6 +110,10 @@ pub struct OutputConfig {
     /// Memory a run may plan to use, MiB (default: what the machine has
     /// available); a run whose plan is larger is refused before it starts.
     pub max_memory_mib: Option<f64>,
+    /// `run` renders the PNG plots of `reduced/` (false: tables only; the
+    /// plots are most of a small run's fixed cost).
+    #[serde(default = "yes")]
+    pub plots: bool,
 }
 
 impl Default for OutputConfig {
@@ -118,6 +122,7 @@ impl Default for OutputConfig {
             store_samples: true,
             precision: Default::default(),
             max_memory_mib: None,
+            plots: true,
         }
     }
 }
@@ -335,6 +340,18 @@ impl WalkKind {
     /// d = 79 and 45× at d = 270, in the full box and with a radius; at
     /// d = 1 coordinate hit-and-run draws the segment exactly (independent
     /// uniform draws, one per step), which no walk beats.
+    /// The config spelling (`walk = "..."`), also written per frame to
+    /// `diagnostics.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            WalkKind::RandomWalk => "random-walk",
+            WalkKind::HitAndRun => "hit-and-run",
+            WalkKind::CoordinateHitAndRun => "coordinate-hit-and-run",
+            WalkKind::Billiard => "billiard",
+            WalkKind::Auto => "auto",
+        }
+    }
+
     pub fn resolve(self, d: usize) -> WalkKind {
         match self {
             WalkKind::Auto if d <= 1 => WalkKind::CoordinateHitAndRun,

@@ -148,7 +148,7 @@ pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
         + 1024.0;
     memory.push(item("reducers", (tasks + f) * reducer));
     if store {
-        let batch = ChainConfig::new(Walk::HitAndRun, 1, 1, 0).batch as f64;
+        let batch = ChainConfig::new(Walk::HitAndRun { rounding: false }, 1, 1, 0).batch as f64;
         let in_flight =
             tasks.min(STREAM_WIDTH as f64) * (STREAM_QUEUE as f64 + 2.0) * batch * m * 8.0;
         memory.push(item("sample stream", in_flight));

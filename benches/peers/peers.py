@@ -217,7 +217,8 @@ def read_diagnostics(path):
             "engine_max_rhat": float(np.max(num("rhat"))),
             "engine_max_residual": float(num("frame_max_residual")[0]),
             "engine_max_bound_violation": float(num("frame_max_bound_violation")[0]),
-            "engine_status": rows[0]["status"]}
+            "engine_status": rows[0]["status"],
+            "engine_walk": rows[0]["walk"]}
 
 
 def engine_run(args, cfg, folder):

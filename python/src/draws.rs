@@ -183,6 +183,15 @@ fn diagnostics_dict<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("status", runs.iter().map(status_of).collect::<Vec<_>>())?;
+    // The walk each frame ran (`auto` resolved), None for a skipped frame.
+    let walks: Vec<Option<&str>> = runs
+        .iter()
+        .map(|r| match r {
+            FrameRun::Sampled { walk, .. } => Some(walk.name()),
+            FrameRun::Skipped(_) => None,
+        })
+        .collect();
+    d.set_item("walk", walks)?;
     type Pick = fn(&musclespace_samplers::FrameDiagnostics) -> &Vec<f64>;
     let fields: [(&str, Pick); 3] = [
         ("rhat", |g| &g.rhat),

@@ -124,23 +124,49 @@ fn main() {
                 "{m} x {n} {} (d = {d})",
                 if radius { "radius" } else { "full" }
             );
-            let walks: [(&str, Walk, u64, u64); 4] = [
+            let walks: [(&str, Walk, u64, u64); 6] = [
                 (
                     "coordinate HR, thin d",
                     Walk::CoordinateHitAndRun { rounding: true },
                     d,
                     100 * d,
                 ),
-                ("hit-and-run, thin 1", Walk::HitAndRun, 1, 100 * d),
+                (
+                    "hit-and-run, thin 1",
+                    Walk::HitAndRun { rounding: false },
+                    1,
+                    100 * d,
+                ),
+                (
+                    "hit-and-run rounded, thin 1",
+                    Walk::HitAndRun { rounding: true },
+                    1,
+                    100 * d,
+                ),
                 (
                     "billiard, thin 1",
-                    Walk::Billiard { accelerated: true },
+                    Walk::Billiard {
+                        accelerated: true,
+                        rounding: false,
+                    },
                     1,
                     10 * d,
                 ),
                 (
+                    "billiard rounded, thin 1",
+                    Walk::Billiard {
+                        accelerated: true,
+                        rounding: true,
+                    },
+                    1,
+                    20 * d,
+                ),
+                (
                     "billiard plain, thin 1",
-                    Walk::Billiard { accelerated: false },
+                    Walk::Billiard {
+                        accelerated: false,
+                        rounding: false,
+                    },
                     1,
                     10 * d,
                 ),

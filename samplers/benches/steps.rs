@@ -84,9 +84,28 @@ fn main() {
             "coordinate hit-and-run, rounded",
             Walk::CoordinateHitAndRun { rounding: true },
         ),
-        ("hit-and-run", Walk::HitAndRun),
-        ("billiard", Walk::Billiard { accelerated: true }),
-        ("billiard, plain", Walk::Billiard { accelerated: false }),
+        ("hit-and-run", Walk::HitAndRun { rounding: false }),
+        (
+            "billiard",
+            Walk::Billiard {
+                accelerated: true,
+                rounding: false,
+            },
+        ),
+        (
+            "billiard, rounded",
+            Walk::Billiard {
+                accelerated: true,
+                rounding: true,
+            },
+        ),
+        (
+            "billiard, plain",
+            Walk::Billiard {
+                accelerated: false,
+                rounding: false,
+            },
+        ),
         (
             "random walk, tuned 0.25",
             Walk::RandomWalk {

@@ -81,7 +81,7 @@ pub struct ChainReport {
     pub refreshes: u64,
     /// Final (frozen) step size of the random walk.
     pub step_size: Option<f64>,
-    /// Coordinate hit-and-run: rounding was applied.
+    /// Rounding was applied (coordinate hit-and-run, hit-and-run, billiard).
     pub rounded: bool,
     /// Billiard walk: the mean trajectory length τ (activation units),
     /// frozen at the end of burn-in.
@@ -164,22 +164,19 @@ pub fn run_chain<S: SampleSink>(
             let k = RandomWalkKernel::new(geo, &basis.null, z0, step, r0);
             drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
         }
-        Walk::HitAndRun => drive(
-            HitAndRunKernel::new(geo, &basis.null, z0),
-            problem,
-            start_x,
-            cfg,
-            rng,
-            frame_idx,
-            chain_idx,
-            sink,
-        ),
+        Walk::HitAndRun { rounding } => {
+            let k = HitAndRunKernel::new(geo, &basis.null, z0, rounding);
+            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+        }
         Walk::CoordinateHitAndRun { rounding } => {
             let k = CoordinateKernel::new(geo, &basis.null, z0, rounding);
             drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
         }
-        Walk::Billiard { accelerated } => {
-            let k = BilliardKernel::new(geo, &basis.null, start_x, accelerated);
+        Walk::Billiard {
+            accelerated,
+            rounding,
+        } => {
+            let k = BilliardKernel::new(geo, &basis.null, start_x, accelerated, rounding);
             drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
         }
     }
@@ -217,7 +214,7 @@ fn drive<K: Kernel, S: SampleSink>(
     for k in 0..cfg.burn_in {
         let moved = kernel.step(&mut x, rng);
         rep.burn_in_accepted += u64::from(moved);
-        kernel.adapt(k, cfg.burn_in, moved);
+        kernel.adapt(k, cfg.burn_in, moved, &x);
         tick(&mut kernel, &mut x, &mut rep);
     }
     kernel.finish_burn_in();
@@ -309,7 +306,7 @@ mod tests {
 
     fn run(fixes: bool) -> ChainReport {
         let p = simplex();
-        let cfg = ChainConfig::new(Walk::HitAndRun, 50, 1, 0);
+        let cfg = ChainConfig::new(Walk::HitAndRun { rounding: false }, 50, 1, 0);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
         let mut sink = CollectSink::default();
         let rep = drive(

@@ -105,7 +105,7 @@ fn ordered_stream_is_thread_independent_round_robin_and_stoppable() {
         ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 300, 2, 100)
     };
     // Unequal lengths: the short task ends first and is skipped from then on.
-    let short = ChainConfig::new(Walk::HitAndRun, 50, 1, 10);
+    let short = ChainConfig::new(Walk::HitAndRun { rounding: false }, 50, 1, 10);
     let mut ts = tasks(&fr, 0..4, &cfg);
     ts[5].cfg = &short;
     let stream_of = |threads: usize| {

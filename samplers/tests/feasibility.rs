@@ -266,7 +266,7 @@ fn infeasible_flat_and_invalid_frames() {
         &p,
         &basis,
         &[0.5, 0.5, 0.5],
-        &ChainConfig::new(Walk::HitAndRun, 1, 1, 0),
+        &ChainConfig::new(Walk::HitAndRun { rounding: false }, 1, 1, 0),
         &mut stream(0, 0, 0),
         0,
         0,
@@ -291,7 +291,7 @@ fn sink_can_stop_early() {
     let mut sink = StopAfterOne(0);
     let cfg = ChainConfig {
         batch: 10,
-        ..ChainConfig::new(Walk::HitAndRun, 1000, 1, 0)
+        ..ChainConfig::new(Walk::HitAndRun { rounding: false }, 1000, 1, 0)
     };
     let rep = run_chain(
         &p,
@@ -315,7 +315,7 @@ fn long_hit_and_run_and_random_walk_chains_stay_feasible() {
     let basis = Basis::new(&problem).unwrap();
     let (cheb, _) = chebyshev_centre(&problem, &basis).unwrap();
     for walk in [
-        Walk::HitAndRun,
+        Walk::HitAndRun { rounding: false },
         Walk::RandomWalk {
             step: StepSize::Tuned {
                 target_acceptance: 0.25,
@@ -357,7 +357,7 @@ fn chain_configs_that_cannot_run_are_refused() {
     let (problem, _) = random_problem(7, 2, 6);
     let basis = Basis::new(&problem).unwrap();
     let start = chebyshev_centre(&problem, &basis).unwrap().0;
-    let ok = ChainConfig::new(Walk::HitAndRun, 10, 1, 10);
+    let ok = ChainConfig::new(Walk::HitAndRun { rounding: false }, 10, 1, 10);
     assert!(ok.validate().is_ok());
     let bad = [
         ChainConfig {

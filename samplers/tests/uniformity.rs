@@ -64,14 +64,26 @@ fn box_slice_marginals_are_uniform() {
 #[test]
 fn rounding_is_applied_after_enough_burn_in() {
     let problem = simplex(6);
-    let walk = Walk::CoordinateHitAndRun { rounding: true };
-    let (_, reps) = sample(&problem, &ChainConfig::new(walk, 10, 1, 2000), 2, 3);
-    assert!(reps.iter().all(|r| r.rounded));
-    let (_, reps) = sample(&problem, &ChainConfig::new(walk, 10, 1, 10), 2, 3);
-    assert!(
-        reps.iter().all(|r| !r.rounded),
-        "too short a burn-in skips rounding"
-    );
+    for walk in [
+        Walk::CoordinateHitAndRun { rounding: true },
+        Walk::HitAndRun { rounding: true },
+        Walk::Billiard {
+            accelerated: true,
+            rounding: true,
+        },
+        Walk::Billiard {
+            accelerated: false,
+            rounding: true,
+        },
+    ] {
+        let (_, reps) = sample(&problem, &ChainConfig::new(walk, 10, 1, 2000), 2, 3);
+        assert!(reps.iter().all(|r| r.rounded), "{walk:?}");
+        let (_, reps) = sample(&problem, &ChainConfig::new(walk, 10, 1, 10), 2, 3);
+        assert!(
+            reps.iter().all(|r| !r.rounded),
+            "{walk:?}: too short a burn-in skips rounding"
+        );
+    }
 }
 
 #[test]
@@ -83,7 +95,7 @@ fn ks_has_power_against_unmixed_chains() {
     let beta = Beta::new(1.0, d as f64).unwrap();
     let (draws, _) = sample(
         &problem,
-        &ChainConfig::new(Walk::HitAndRun, 5, 1, 0),
+        &ChainConfig::new(Walk::HitAndRun { rounding: false }, 5, 1, 0),
         400,
         7,
     );

@@ -54,6 +54,7 @@ pub fn reduce(
             muscle_names: &muscles,
         }),
         &supplied,
+        true,
     )?;
     println!(
         "reduced {} frames from {} file(s); tables, plots and manifest.json in {}",

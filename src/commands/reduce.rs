@@ -9,7 +9,7 @@ use crate::pipeline::ReduceSpec;
 use crate::reducers::{
     ForceBins, FrameContext, FrameReducer, JointMap, ReduceConfig, Reduction, Tables,
 };
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use std::path::Path;
 
 /// The reduce settings for `n_chains` chains per frame.
@@ -138,7 +138,7 @@ pub fn contexts(
 
 /// Writes the tables, plots and manifest of a finished reduction into `dir`.
 pub fn write_tables(t: &Tables, dir: &Path) -> Result<()> {
-    write_tables_with(t, dir, None, &[])
+    write_tables_with(t, dir, None, &[], true)
 }
 
 /// Every frame of a run (index, time) and its muscle names: frames without
@@ -150,12 +150,13 @@ pub struct RunFrames<'a> {
 }
 
 /// [`write_tables`] with NaN rows for `all`'s frames that have no samples,
-/// and extra trajectories for the RMSE/R² table.
+/// extra trajectories for the RMSE/R² table, and the plots only if `plots`.
 pub fn write_tables_with(
     t: &Tables,
     dir: &Path,
     all: Option<RunFrames>,
     supplied: &[(String, Vec<f64>)],
+    plots: bool,
 ) -> Result<()> {
     let mut over_run = t.clone();
     if let Some(all) = all {
@@ -166,7 +167,12 @@ pub fn write_tables_with(
         }
     }
     let files = crate::reducers::write::output_files(&over_run, supplied);
-    let plots = crate::plot::write_plots(t, dir)?;
+    let plots = if plots {
+        crate::plot::write_plots(t, dir)?
+    } else {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        Vec::new()
+    };
     crate::reducers::write::write_dir(dir, &files, &plots)?;
     Ok(())
 }

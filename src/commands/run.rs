@@ -89,7 +89,7 @@ impl FrameVerdict {
 pub fn diagnostics_csv(out: &RunOutcome) -> String {
     let mut s = String::from(
         "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,\
-         frame_max_residual,frame_max_bound_violation,status\n",
+         frame_max_residual,frame_max_bound_violation,status,walk\n",
     );
     let names = out.solved.spec.actuator_names();
     for (k, fr) in out.frames.iter().enumerate() {
@@ -99,6 +99,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
             FrameRun::Sampled {
                 diagnostics: d,
                 reports,
+                walk,
                 ..
             } => {
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
@@ -108,7 +109,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 let stat = |x: f64| if v.stuck_chains > 0 { f64::NAN } else { x };
                 for (i, n) in names.iter().enumerate() {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{}\n",
+                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{},{}\n",
                         d.mean[i],
                         stat(d.mcse_mean[i]),
                         d.min[i],
@@ -119,14 +120,15 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                         d.thin_stride,
                         v.max_residual,
                         v.max_bound_violation,
-                        v.status()
+                        v.status(),
+                        walk.name()
                     ));
                 }
             }
             FrameRun::Skipped(why) => {
                 for n in &names {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\"\n",
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",\n",
                         why.to_string().replace('"', "'")
                     ));
                 }
@@ -145,12 +147,12 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let f = out.solved.spec.frames[k];
             let t = out.solved.solutions[k].time_s;
             match fr {
-                FrameRun::Sampled { diagnostics: d, reports, dim, rank, condition } => {
+                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition } => {
                     let v = FrameVerdict::of(d, reports);
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
                     format!(
-                        "frame {f:4} t={t:.4} s  d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}",
-                        d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
+                        "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}",
+                        walk.name(), d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
                     )
                 }
                 FrameRun::Skipped(why) => format!("frame {f:4} t={t:.4} s  skipped: {why}"),
@@ -250,6 +252,7 @@ pub fn run_spec_to_dir(spec: &RunSpec, dir: &Path, progress: ProgressMode) -> Re
         &dir.join("reduced"),
         Some(all),
         &[],
+        lc.config.output.plots,
     )?;
     Ok(out)
 }

@@ -24,6 +24,8 @@ pub enum FrameRun {
     Sampled {
         diagnostics: FrameDiagnostics,
         reports: Vec<ChainReport>,
+        /// The walk the chains ran (`auto` resolved for this frame's `dim`).
+        walk: WalkKind,
         dim: usize,
         rank: usize,
         condition: f64,
@@ -89,11 +91,17 @@ pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
                 },
             },
         },
-        WalkKind::HitAndRun => Walk::HitAndRun,
+        // Rounding measured worse for these two at their burn-in (the
+        // covariance of their few, correlated burn-in states is too noisy:
+        // see `sampling.rounding` in the README), so it stays off.
+        WalkKind::HitAndRun => Walk::HitAndRun { rounding: false },
         WalkKind::CoordinateHitAndRun | WalkKind::Auto => Walk::CoordinateHitAndRun {
             rounding: s.rounding,
         },
-        WalkKind::Billiard => Walk::Billiard { accelerated: true },
+        WalkKind::Billiard => Walk::Billiard {
+            accelerated: true,
+            rounding: false,
+        },
     }
 }
 
@@ -343,7 +351,7 @@ pub fn sample_chains(
             prepared
                 .par_iter()
                 .zip(&ks)
-                .map(|(pk, &k)| frame_run(pk, solved.spec.frames[k], &outputs))
+                .map(|(pk, &k)| frame_run(pk, solved.spec.frames[k], s.walk, &outputs))
                 .collect()
         };
         for fr in runs {
@@ -442,6 +450,7 @@ fn run_group(
 fn frame_run(
     prepared: &Result<Prepared, SkipReason>,
     f: usize,
+    walk: WalkKind,
     outputs: &[musclespace_samplers::TaskOutput<RunSink>],
 ) -> Result<FrameRun> {
     let pr = match prepared {
@@ -460,6 +469,7 @@ fn frame_run(
     Ok(FrameRun::Sampled {
         diagnostics: FrameDiagnostics::from_chains(&sinks),
         reports,
+        walk: walk.resolve(pr.basis.dim),
         dim: pr.basis.dim,
         rank: pr.basis.rank,
         condition: pr.basis.condition,

@@ -152,7 +152,7 @@ where
 }
 
 /// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
-/// (best deflate compression, adaptive filter; atomically).
+/// (default deflate level, adaptive filter; atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
@@ -170,50 +170,70 @@ pub(crate) fn render_png(
         root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
     let mut png = Vec::new();
-    PngEncoder::new_with_quality(&mut png, CompressionType::Best, FilterType::Adaptive)
+    // zlib level 6 with adaptive filters: measured on a one-frame run's six
+    // plots, 24 % fewer instructions than level 9 and 2 % smaller files;
+    // the fast (fdeflate) mode costs 2.8x fewer but its files are 1.7x larger.
+    PngEncoder::new_with_quality(&mut png, CompressionType::Default, FilterType::Adaptive)
         .write_image(&rgb, w, h, image::ColorType::Rgb8)
         .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
     crate::output::write_atomic(path, &png)
 }
 
 /// Writes every plot for `t` into `dir`; returns their manifest lines (pass
-/// them to [`crate::reducers::write::write_dir`]).
+/// them to [`crate::reducers::write::write_dir`]). The plots are rendered
+/// in parallel on the rayon pool (each is independent; the bytes do not
+/// depend on the order).
 pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
+    use rayon::prelude::*;
+    type Render<'a> = Box<dyn Fn(&Path) -> Result<()> + Send + Sync + 'a>;
     std::fs::create_dir_all(dir).map_err(|e| anyhow!("creating {}: {e}", dir.display()))?;
-    let mut out = Vec::new();
-    let mut entry = |file: String, description: String, units: &str| {
-        out.push(ManifestEntry {
+    ensure_font()?;
+    fn plot<'a>(
+        file: String,
+        description: String,
+        units: &str,
+        render: Render<'a>,
+    ) -> (ManifestEntry, Render<'a>) {
+        let entry = ManifestEntry {
             file,
             description,
             units: units.into(),
-        })
-    };
-    range_ratio_heatmap(t, RatioRef::Lp, &dir.join("range_ratio_lp.png"))?;
-    entry(
-        "range_ratio_lp.png".into(),
-        "heatmap of r_i vs the LP range (Eq 3.4): time x muscle".into(),
-        "time s; colour = ratio 0..1",
-    );
-    range_ratio_heatmap(t, RatioRef::Box, &dir.join("range_ratio_box.png"))?;
-    entry(
-        "range_ratio_box.png".into(),
-        "heatmap of r_i vs the allowed box (Eq 5.7): time x muscle".into(),
-        "time s; colour = ratio 0..1",
-    );
-    distance_heatmap(t, &dir.join("distance_hist.png"))?;
-    entry(
-        "distance_hist.png".into(),
-        "histogram of ||a_k - a_act||_2 (Eq 3.5) per frame: time x distance".into(),
-        "time s; distance in activation units; colour = draws per bin",
-    );
+        };
+        (entry, render)
+    }
+    let mut plots = vec![
+        plot(
+            "range_ratio_lp.png".into(),
+            "heatmap of r_i vs the LP range (Eq 3.4): time x muscle".into(),
+            "time s; colour = ratio 0..1",
+            Box::new(|p| range_ratio_heatmap(t, RatioRef::Lp, p)),
+        ),
+        plot(
+            "range_ratio_box.png".into(),
+            "heatmap of r_i vs the allowed box (Eq 5.7): time x muscle".into(),
+            "time s; colour = ratio 0..1",
+            Box::new(|p| range_ratio_heatmap(t, RatioRef::Box, p)),
+        ),
+        plot(
+            "distance_hist.png".into(),
+            "histogram of ||a_k - a_act||_2 (Eq 3.5) per frame: time x distance".into(),
+            "time s; distance in activation units; colour = draws per bin",
+            Box::new(|p| distance_heatmap(t, p)),
+        ),
+    ];
     for j in t.joint_names() {
         let file = joint_file_name(&j).replace(".csv", ".png");
-        joint_force_band(t, &j, &dir.join(&file))?;
-        entry(
+        let description = format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with the {} force, J_act and J_met", t.reference_label);
+        plots.push(plot(
             file,
-            format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with the {} force, J_act and J_met", t.reference_label),
+            description,
             "time s; force in body weights",
-        );
+            Box::new(move |p| joint_force_band(t, &j, p)),
+        ));
     }
-    Ok(out)
+    plots
+        .par_iter()
+        .map(|(e, render)| render(&dir.join(&e.file)))
+        .collect::<Result<Vec<()>>>()?;
+    Ok(plots.into_iter().map(|(e, _)| e).collect())
 }

@@ -50,14 +50,17 @@ fn example_runs_and_writes_every_table() {
     }
     let diag = std::fs::read_to_string(tmp.path().join("diagnostics.csv")).unwrap();
     assert!(diag.starts_with(
-        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,frame_max_residual,frame_max_bound_violation,status\n"
+        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,frame_max_residual,frame_max_bound_violation,status,walk\n"
     ));
     // 51 frames × 24 actuators + header.
     assert_eq!(diag.lines().count(), 51 * 24 + 1);
-    // The defaults converge, and the last line says so.
+    // The defaults converge, and the last line says so; `auto` names the
+    // walk it chose (billiard: every frame has d >= 2).
     assert!(
-        diag.lines().skip(1).all(|l| l.ends_with(",sampled")),
-        "a frame did not converge"
+        diag.lines()
+            .skip(1)
+            .all(|l| l.ends_with(",sampled,billiard")),
+        "a frame did not converge, or auto did not run the billiard walk"
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     let last = stdout.lines().last().unwrap_or("");

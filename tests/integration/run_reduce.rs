@@ -198,8 +198,14 @@ fn frames_without_samples_keep_nan_rows_in_the_reduced_tables() {
                 frames: &frames,
                 muscle_names: &muscles,
             };
-            musclespace::commands::reduce::write_tables_with(&tables, &t.join(dir), Some(all), &[])
-                .unwrap();
+            musclespace::commands::reduce::write_tables_with(
+                &tables,
+                &t.join(dir),
+                Some(all),
+                &[],
+                true,
+            )
+            .unwrap();
         }
         let rr = std::fs::read_to_string(t.join(dir).join("range_ratio_lp.csv")).unwrap();
         assert_eq!(
@@ -251,4 +257,37 @@ fn run_directory_is_byte_identical_for_1_and_2_threads() {
         csv_files(&t.join("t1/reduced")),
         csv_files(&t.join("t2/reduced"))
     );
+}
+
+/// `output.plots = false`: the same tables and no PNG, in the folder or in
+/// `manifest.json`.
+#[test]
+fn plots_off_writes_the_same_tables_and_no_png() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let frames = "[frames]\nstride = 25\n";
+    let out = "[output]\nstore_samples = false\n";
+    let on = config(&format!("{BASE}{frames}{SAMPLING}{out}"), t);
+    let off = config(&format!("{BASE}{frames}{SAMPLING}{out}plots = false\n"), t);
+    run_to_dir(&on, &t.join("on"), ProgressMode::None).unwrap();
+    run_to_dir(&off, &t.join("off"), ProgressMode::None).unwrap();
+    let (a, b) = (t.join("on/reduced"), t.join("off/reduced"));
+    assert_eq!(csv_files(&a), csv_files(&b));
+    let pngs = |d: &Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "png")
+            })
+            .count()
+    };
+    assert!(pngs(&a) >= 4, "plots on: {} PNGs", pngs(&a));
+    assert_eq!(pngs(&b), 0);
+    let manifest = std::fs::read_to_string(b.join("manifest.json")).unwrap();
+    assert!(!manifest.contains(".png"), "{manifest}");
+    assert!(manifest.contains("range_ratio_lp.csv"));
 }

@@ -143,6 +143,9 @@ def test_sampling_keys_and_diagnostics():
     p = ms.load()
     x, d = ms.sample(p, [0, 10], walk="hit-and-run", n=800, chains=2, seed=5, diagnostics=True)
     assert x.shape == (2, 800, 24) and d["status"] == ["sampled", "sampled"]
+    assert d["walk"] == ["hit-and-run", "hit-and-run"]
+    _, auto = ms.sample(p, [0], n=200, chains=2, seed=5, diagnostics=True)
+    assert auto["walk"] == ["billiard"]  # auto at d >= 2
     assert d["rhat"].shape == (2, 24) and np.all(np.isfinite(d["ess_bulk"]))
     # Every draw satisfies the equilibrium (the engine's tolerance is 1e-9 relative).
     a, b = p.equilibrium(10)

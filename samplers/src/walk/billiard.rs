@@ -15,7 +15,14 @@
 //! `τ` is the largest chord length seen (a diameter estimate): from the start
 //! point along every basis column, then along every burn-in direction; it is
 //! frozen at the end of burn-in.
+//!
+//! Rounding (`rounding: true`, `walk/rounding.rs`): positions are recorded
+//! over the first half of burn-in; at its midpoint the directions become
+//! `T = N V diag(σ/σ_max)` (the walk then runs in the rounded coordinates,
+//! with `P = T Tᵀ` in the reflections and `τ` measured again, in those
+//! coordinates, over the second half).
 
+use super::rounding::Snapshots;
 use super::{mat_vec, Geometry, Kernel};
 use crate::rng::Xoshiro256PlusPlus;
 use rand::RngExt;
@@ -26,8 +33,13 @@ pub const REFLECTIONS_PER_DIM: usize = 50;
 
 pub(crate) struct BilliardKernel<'a> {
     geo: Geometry<'a>,
-    dirs: &'a [f64],
+    /// `N` (orthonormal): the projection in `refresh`.
+    null: &'a [f64],
+    /// Directions: `N`, or `T` once rounded.
+    dirs: Vec<f64>,
     accelerated: bool,
+    snapshots: Option<Snapshots>,
+    rounded: bool,
     /// Columns `P_{:,i}` of `N Nᵀ` for free `i` (m × m, column-major;
     /// accelerated form only).
     proj: Vec<f64>,
@@ -42,28 +54,64 @@ pub(crate) struct BilliardKernel<'a> {
 }
 
 impl<'a> BilliardKernel<'a> {
-    pub fn new(geo: Geometry<'a>, dirs: &'a [f64], x: &[f64], accelerated: bool) -> Self {
+    pub fn new(
+        geo: Geometry<'a>,
+        null: &'a [f64],
+        x: &[f64],
+        accelerated: bool,
+        rounding: bool,
+    ) -> Self {
         let (m, d) = (geo.m, geo.d);
+        let mut k = BilliardKernel {
+            geo,
+            null,
+            dirs: null.to_vec(),
+            accelerated,
+            snapshots: rounding.then(|| Snapshots::new(d)),
+            rounded: false,
+            proj: Vec::new(),
+            norm2: Vec::new(),
+            w: vec![0.0; d],
+            v: vec![0.0; m],
+            x0: vec![0.0; m],
+            tau: 0.0,
+            tuning: true,
+            max_reflections: REFLECTIONS_PER_DIM * d.max(1),
+        };
+        k.build_reflections();
+        k.tau = k.basis_chord(x);
+        k
+    }
+
+    /// `‖T_i‖²` per row and, accelerated, the columns of `P = T Tᵀ`.
+    fn build_reflections(&mut self) {
+        let (m, d) = (self.geo.m, self.geo.d);
+        let dirs = &self.dirs;
         let row = |i: usize| (0..d).map(move |j| dirs[j * m + i]);
-        let mut norm2: Vec<f64> = (0..m).map(|i| row(i).map(|v| v * v).sum()).collect();
-        let mut proj = Vec::new();
-        if accelerated {
-            // P_{:,i} = Σ_j N_ij N_{:,j}: contiguous columns, so it vectorises.
-            proj = vec![0.0; m * m];
-            for &i in &geo.free {
+        self.norm2 = (0..m).map(|i| row(i).map(|v| v * v).sum()).collect();
+        if self.accelerated {
+            // P_{:,i} = Σ_j T_ij T_{:,j}: contiguous columns, so it vectorises.
+            let mut proj = vec![0.0; m * m];
+            for &i in &self.geo.free {
                 let col = &mut proj[i * m..(i + 1) * m];
                 for (j, nj) in dirs.chunks_exact(m).enumerate() {
                     let nij = dirs[j * m + i];
                     col.iter_mut().zip(nj).for_each(|(p, &n)| *p += nij * n);
                 }
                 // The reflection divides by the P_ii it subtracts: v_i flips exactly.
-                norm2[i] = col[i];
+                self.norm2[i] = col[i];
             }
+            self.proj = proj;
         }
-        // A diameter estimate without randomness: the longest basis chord;
-        // the widest free box side if the start gives none (a vertex start).
+    }
+
+    /// A diameter estimate without randomness: the longest chord through
+    /// `x` along the directions; the widest free box side if `x` gives none
+    /// (a vertex start).
+    fn basis_chord(&self, x: &[f64]) -> f64 {
+        let geo = &self.geo;
         let mut tau = 0.0f64;
-        for col in dirs.chunks_exact(m) {
+        for col in self.dirs.chunks_exact(geo.m) {
             let (lo, hi) = geo.chord(x, col);
             if (hi - lo).is_finite() {
                 tau = tau.max(hi - lo);
@@ -76,19 +124,20 @@ impl<'a> BilliardKernel<'a> {
                 .map(|&i| geo.hi[i] - geo.lo[i])
                 .fold(0.0, f64::max);
         }
-        BilliardKernel {
-            geo,
-            dirs,
-            accelerated,
-            proj,
-            norm2,
-            w: vec![0.0; d],
-            v: vec![0.0; m],
-            x0: vec![0.0; m],
-            tau,
-            tuning: true,
-            max_reflections: REFLECTIONS_PER_DIM * d.max(1),
-        }
+        tau
+    }
+
+    /// Midpoint of burn-in: switch to the rounded directions and measure
+    /// `τ` again in their coordinates.
+    fn apply_rounding(&mut self, x: &[f64]) {
+        let Some(axes) = self.snapshots.take().and_then(|s| s.axes()) else {
+            return;
+        };
+        let scales = axes.scales();
+        self.dirs = axes.rotate(self.null, self.geo.m, &scales, None).dirs;
+        self.build_reflections();
+        self.tau = self.basis_chord(x);
+        self.rounded = true;
     }
 
     /// Time to the first bound along `v` and its index. The bound just
@@ -128,7 +177,7 @@ impl<'a> BilliardKernel<'a> {
             for (j, wj) in self.w.iter_mut().enumerate() {
                 *wj -= c * self.dirs[j * m + i];
             }
-            mat_vec(self.dirs, m, &self.w, &mut self.v);
+            mat_vec(&self.dirs, m, &self.w, &mut self.v);
         }
     }
 
@@ -144,7 +193,7 @@ impl<'a> BilliardKernel<'a> {
         }
         let inv = 1.0 / n2.sqrt();
         self.w.iter_mut().for_each(|wj| *wj *= inv);
-        mat_vec(self.dirs, self.geo.m, &self.w, &mut self.v);
+        mat_vec(&self.dirs, self.geo.m, &self.w, &mut self.v);
         true
     }
 }
@@ -190,7 +239,7 @@ impl Kernel for BilliardKernel<'_> {
         // z = Nᵀ (x − a_p) is the orthogonal projection onto A x = b (N
         // orthonormal); `w` is scratch here (each step redraws it).
         let m = self.geo.m;
-        for (wj, col) in self.w.iter_mut().zip(self.dirs.chunks_exact(m)) {
+        for (wj, col) in self.w.iter_mut().zip(self.null.chunks_exact(m)) {
             *wj = col
                 .iter()
                 .zip(x.iter())
@@ -198,11 +247,39 @@ impl Kernel for BilliardKernel<'_> {
                 .map(|((n, xi), a)| n * (xi - a))
                 .sum();
         }
-        self.geo.recompute(self.dirs, &self.w, x);
+        self.geo.recompute(self.null, &self.w, x);
+    }
+
+    fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool, x: &[f64]) {
+        let half = burn_in / 2;
+        if self.snapshots.is_none() || k >= half {
+            return;
+        }
+        // z = Nᵀ (x − a_p), into the scratch `w` (each step redraws it).
+        let m = self.geo.m;
+        for (wj, col) in self.w.iter_mut().zip(self.null.chunks_exact(m)) {
+            *wj = col
+                .iter()
+                .zip(x)
+                .zip(self.geo.a_p)
+                .map(|((n, xi), a)| n * (xi - a))
+                .sum();
+        }
+        if let Some(s) = self.snapshots.as_mut() {
+            s.record(k, 0, half, &self.w);
+        }
+        if k + 1 == half {
+            self.apply_rounding(x);
+        }
     }
 
     fn finish_burn_in(&mut self) {
         self.tuning = false;
+        self.snapshots = None;
+    }
+
+    fn rounded(&self) -> bool {
+        self.rounded
     }
 
     fn trajectory_length(&self) -> Option<f64> {

@@ -3,21 +3,18 @@
 //! precomputed reciprocals `1/N_ij` of the nonzero entries of free rows;
 //! `x += t N_j` and `z_j += t`, O(m) per step.
 //!
-//! Rounding (`rounding: true`): positions `z` are recorded every
-//! `max(1, ⌊B/2⌋ / (20 d))` steps over the second half of burn-in `B`. If at
-//! least `2d` were recorded, the centred snapshot matrix is factored
-//! `Z = U Σ Vᵀ` and the directions become `N V` (coordinates `z ← Vᵀ z`):
-//! the principal axes of the burn-in covariance. Since a hit-and-run move is
+//! Rounding (`rounding: true`, `walk/rounding.rs`): positions `z` are
+//! recorded over the second half of burn-in `B`; the directions become `N V`
+//! (coordinates `z ← Vᵀ z`), the principal axes of the burn-in covariance. Since a hit-and-run move is
 //! invariant to the length of its direction, this equals coordinate
 //! hit-and-run in the rounded coordinates `w = Λ^{-1/2} Vᵀ z` (the affine
 //! map `Σ^{-1/2}`), an affine change of variables inside `ker A` with
 //! constant Jacobian: the target stays uniform. The rotation is fixed at the
 //! end of burn-in; all emitted draws use one fixed kernel.
 
+use super::rounding::Snapshots;
 use super::{Geometry, Kernel};
-use crate::basis::svd_seq;
 use crate::rng::Xoshiro256PlusPlus;
-use faer::MatRef;
 use rand::RngExt;
 
 pub(crate) struct CoordinateKernel<'a> {
@@ -30,13 +27,14 @@ pub(crate) struct CoordinateKernel<'a> {
     /// Column `j` lists every muscle (`idx[off[j]..off[j+1]] = 0..m`): its
     /// chord reads `x`, `lo`, `hi` contiguously.
     dense: Vec<bool>,
-    /// Snapshots (row-major k × d) and stride, while collecting.
-    snapshots: Option<(Vec<f64>, u64)>,
+    /// Burn-in positions, while collecting.
+    snapshots: Option<Snapshots>,
     rounded: bool,
 }
 
 impl<'a> CoordinateKernel<'a> {
     pub fn new(geo: Geometry<'a>, null: &[f64], z0: Vec<f64>, rounding: bool) -> Self {
+        let d = geo.d;
         let mut k = CoordinateKernel {
             geo,
             dirs: null.to_vec(),
@@ -45,7 +43,7 @@ impl<'a> CoordinateKernel<'a> {
             recip: Vec::new(),
             off: Vec::new(),
             dense: Vec::new(),
-            snapshots: rounding.then(|| (Vec::new(), 0)),
+            snapshots: rounding.then(|| Snapshots::new(d)),
             rounded: false,
         };
         k.build_lists();
@@ -74,40 +72,19 @@ impl<'a> CoordinateKernel<'a> {
         }
     }
 
-    fn apply_rounding(&mut self, snaps: &[f64]) {
-        let d = self.geo.d;
-        let k = snaps.len() / d;
-        if k < 2 * d {
-            return;
-        }
-        let mut mean = vec![0.0; d];
-        for row in snaps.chunks_exact(d) {
-            mean.iter_mut()
-                .zip(row)
-                .for_each(|(a, &v)| *a += v / k as f64);
-        }
-        let centred: Vec<f64> = snaps
-            .chunks_exact(d)
-            .flat_map(|row| row.iter().zip(&mean).map(|(v, mu)| v - mu))
-            .collect();
-        let Some((_, _, v)) = svd_seq(MatRef::from_row_major_slice(&centred, k, d), false) else {
+    fn apply_rounding(&mut self, snaps: &Snapshots) {
+        let Some(axes) = snaps.axes() else {
             return;
         };
-        let m = self.geo.m;
-        let mut dirs = vec![0.0; m * d];
-        let mut z = vec![0.0; d];
-        for j in 0..d {
-            let out = &mut dirs[j * m..(j + 1) * m];
-            for l in 0..d {
-                let vlj = v[(l, j)];
-                z[j] += vlj * self.z[l];
-                for (o, &n) in out.iter_mut().zip(&self.dirs[l * m..(l + 1) * m]) {
-                    *o += n * vlj;
-                }
-            }
-        }
-        self.dirs = dirs;
-        self.z = z;
+        // Axes only: a coordinate move's length is drawn on the chord.
+        let r = axes.rotate(
+            &self.dirs,
+            self.geo.m,
+            &vec![1.0; self.geo.d],
+            Some(&self.z),
+        );
+        self.dirs = r.dirs;
+        self.z = r.z;
         self.build_lists();
         self.rounded = true;
     }
@@ -222,24 +199,14 @@ impl Kernel for CoordinateKernel<'_> {
         self.geo.recompute(&self.dirs, &self.z, x);
     }
 
-    fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool) {
-        let d = self.geo.d as u64;
-        let half = burn_in / 2;
-        if let Some((snaps, stride)) = self.snapshots.as_mut() {
-            if k < half {
-                return;
-            }
-            if *stride == 0 {
-                *stride = ((burn_in - half) / (20 * d)).max(1);
-            }
-            if (k - half).is_multiple_of(*stride) {
-                snaps.extend_from_slice(&self.z);
-            }
+    fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool, _x: &[f64]) {
+        if let Some(snaps) = self.snapshots.as_mut() {
+            snaps.record(k, burn_in / 2, burn_in, &self.z);
         }
     }
 
     fn finish_burn_in(&mut self) {
-        if let Some((snaps, _)) = self.snapshots.take() {
+        if let Some(snaps) = self.snapshots.take() {
             self.apply_rounding(&snaps);
         }
     }

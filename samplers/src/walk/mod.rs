@@ -26,6 +26,7 @@ mod billiard;
 mod coordinate;
 mod hit_and_run;
 mod random_walk;
+mod rounding;
 
 pub(crate) use billiard::BilliardKernel;
 pub use billiard::REFLECTIONS_PER_DIM;
@@ -76,7 +77,12 @@ pub enum Walk {
         step: StepSize,
     },
     /// Hit-and-run with isotropic directions in `ker A`.
-    HitAndRun,
+    HitAndRun {
+        /// Draw directions isotropic in the coordinates rounded by the
+        /// burn-in covariance (fixed from the end of burn-in; see
+        /// `walk/rounding.rs`).
+        rounding: bool,
+    },
     /// Coordinate hit-and-run along columns of `N`.
     CoordinateHitAndRun {
         /// Rotate the directions onto the principal axes of the burn-in
@@ -89,6 +95,9 @@ pub enum Walk {
         /// Reflect with columns of `N Nᵀ` (O(m) per reflection) instead of
         /// recomputing `N w` (O(m·d)); same chain up to round-off.
         accelerated: bool,
+        /// Run in the coordinates rounded by the covariance of the first
+        /// half of burn-in (`walk/billiard.rs`).
+        rounding: bool,
     },
 }
 
@@ -98,15 +107,15 @@ pub(crate) trait Kernel {
     fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool;
     /// `x = a_p + N z`, clamped to the box (drift control).
     fn refresh(&mut self, x: &mut [f64]);
-    /// Called after each burn-in step `k` of `burn_in`.
-    fn adapt(&mut self, _k: u64, _burn_in: u64, _moved: bool) {}
+    /// Called after each burn-in step `k` of `burn_in`, with the state `x`.
+    fn adapt(&mut self, _k: u64, _burn_in: u64, _moved: bool, _x: &[f64]) {}
     /// End of burn-in: freeze adaptation (may change coordinates, not `x`).
     fn finish_burn_in(&mut self) {}
     /// Current step size (random walk only).
     fn step_size(&self) -> Option<f64> {
         None
     }
-    /// Whether rounding was applied (coordinate hit-and-run only).
+    /// Whether rounding was applied.
     fn rounded(&self) -> bool {
         false
     }

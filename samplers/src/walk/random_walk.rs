@@ -77,7 +77,7 @@ impl Kernel for RandomWalkKernel<'_> {
         self.geo.recompute(self.dirs, &self.z, x);
     }
 
-    fn adapt(&mut self, k: u64, _burn_in: u64, moved: bool) {
+    fn adapt(&mut self, k: u64, _burn_in: u64, moved: bool, _x: &[f64]) {
         if let Some(target) = self.target {
             let gain = ((k + 1) as f64).powf(-0.6);
             self.log_s += gain * (f64::from(u8::from(moved)) - target);

@@ -116,7 +116,8 @@ pub fn walks() -> Vec<(&'static str, Walk)> {
                 step: StepSize::Fixed(0.1),
             },
         ),
-        ("hit-and-run", Walk::HitAndRun),
+        ("hit-and-run", Walk::HitAndRun { rounding: false }),
+        ("hit-and-run rounded", Walk::HitAndRun { rounding: true }),
         (
             "coordinate hit-and-run",
             Walk::CoordinateHitAndRun { rounding: false },
@@ -125,7 +126,33 @@ pub fn walks() -> Vec<(&'static str, Walk)> {
             "coordinate hit-and-run rounded",
             Walk::CoordinateHitAndRun { rounding: true },
         ),
-        ("billiard", Walk::Billiard { accelerated: true }),
-        ("billiard plain", Walk::Billiard { accelerated: false }),
+        (
+            "billiard",
+            Walk::Billiard {
+                accelerated: true,
+                rounding: false,
+            },
+        ),
+        (
+            "billiard rounded",
+            Walk::Billiard {
+                accelerated: true,
+                rounding: true,
+            },
+        ),
+        (
+            "billiard plain",
+            Walk::Billiard {
+                accelerated: false,
+                rounding: false,
+            },
+        ),
+        (
+            "billiard plain rounded",
+            Walk::Billiard {
+                accelerated: false,
+                rounding: true,
+            },
+        ),
     ]
 }
