@@ -19,3 +19,9 @@ target/pyvenv/bin/pip install --quiet --disable-pip-version-check -r python/requ
 target/pyvenv/bin/maturin build --release -m python/Cargo.toml -o target/wheels
 target/pyvenv/bin/pip install --quiet --disable-pip-version-check target/wheels/musclespace-*.whl
 target/pyvenv/bin/python -m pytest tests/python -q -p no:cacheprovider
+# The peer benchmark at CI size (benches/peers/README.md): 4000 draws at
+# 5x43 and 13x92 against hopsy; fails if a run fails or a draw is infeasible,
+# never on timings (its figures go to target/peers/quick/peers.md).
+[ -x target/peersvenv/bin/python ] || python3 -m venv target/peersvenv
+target/peersvenv/bin/pip install --quiet --disable-pip-version-check -r benches/peers/requirements.txt
+target/peersvenv/bin/python benches/peers/peers.py --quick
