@@ -132,19 +132,33 @@ fn reduce(lanes: [(f64, f64); LANES]) -> (f64, f64) {
         })
 }
 
-/// The chord when every muscle bounds it (`recip` has length m).
+/// The chord when every muscle bounds it (`recip` has length m). Lanes
+/// as separate arrays of lower and upper bounds, so the compiler can pack
+/// them into vector min/max.
 #[inline(always)]
 fn chord_dense(recip: &[f64], x: &[f64], lo: &[f64], hi: &[f64]) -> (f64, f64) {
-    let mut lanes = [(f64::NEG_INFINITY, f64::INFINITY); LANES];
+    let mut tl = [f64::NEG_INFINITY; LANES];
+    let mut th = [f64::INFINITY; LANES];
     let n = recip.len() / LANES * LANES;
     let chunks = recip[..n]
         .chunks_exact(LANES)
         .zip(x[..n].chunks_exact(LANES))
         .zip(lo[..n].chunks_exact(LANES).zip(hi[..n].chunks_exact(LANES)));
     for ((r, xs), (l, h)) in chunks {
+        let mut p = [0.0; LANES];
+        let mut q = [0.0; LANES];
         for k in 0..LANES {
-            fold(&mut lanes[k], l[k], h[k], xs[k], r[k]);
+            p[k] = (l[k] - xs[k]) * r[k];
+            q[k] = (h[k] - xs[k]) * r[k];
         }
+        for k in 0..LANES {
+            tl[k] = fmax(tl[k], fmin(p[k], q[k]));
+            th[k] = fmin(th[k], fmax(p[k], q[k]));
+        }
+    }
+    let mut lanes = [(f64::NEG_INFINITY, f64::INFINITY); LANES];
+    for k in 0..LANES {
+        lanes[k] = (tl[k], th[k]);
     }
     for i in n..recip.len() {
         fold(&mut lanes[0], lo[i], hi[i], x[i], recip[i]);
