@@ -417,7 +417,7 @@ pub const MAX_CHAINS_PER_FRAME: u32 = 4096;
 pub const BURN_IN_SWEEPS: u64 = 1000;
 
 /// Default billiard burn-in, in trajectories per null-space dimension. One
-/// trajectory (mean length: the diameter estimate) decorrelates about as
+/// trajectory (mean length: twice the diameter estimate) decorrelates about as
 /// much as d to 4·d coordinate sweeps (`cargo bench -p
 /// musclespace-samplers --bench ess`: 0.17-0.25 ESS per draw at d = 38-270,
 /// against 0.01-0.06 per coordinate sweep), so 20·d trajectories

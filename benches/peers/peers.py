@@ -331,7 +331,8 @@ def hopsy_run(problem, x0, kind, draws, seed):
         proposal = lambda: hopsy.UniformCoordinateHitAndRunProposal(problem, x0)  # noqa: E731
     else:
         thin, burn = 1, 20 * d
-        tau = chord_diameter(problem.A, problem.b, x0, 20 * d, seed)
+        # The engine's rule (TAU_PER_CHORD in samplers/src/walk/billiard.rs).
+        tau = 2.0 * chord_diameter(problem.A, problem.b, x0, 20 * d, seed)
         proposal = lambda: hopsy.BilliardWalkProposal(  # noqa: E731
             problem, x0, stepsize=tau, max_reflections=50 * d)
     xs, acc = [], []
@@ -712,6 +713,8 @@ def parse_args():
                    help="an interpreter with the musclespace package (real frames' A, b)")
     p.add_argument("--keep-samples", action="store_true", help="keep the runs' samples.mcap")
     args = p.parse_args()
+    # Configs name their bundle relative to their own folder: keep paths absolute.
+    args.work = args.work.resolve()
     for key, value in (QUICK if args.quick else FULL).items():
         if getattr(args, key) is None:
             setattr(args, key, value)

@@ -37,7 +37,7 @@ pub use parallel::{run_tasks, run_tasks_ordered, Task, TaskOutput, STREAM_QUEUE,
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
-pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM};
+pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM, TAU_PER_CHORD};
 
 /// This crate's version (recorded in sample files).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -51,9 +51,14 @@ fn box_slice_marginals_are_uniform() {
         let n = draws.len() / 3;
         let mut x1: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
         let mut x3: Vec<f64> = draws.chunks_exact(3).map(|x| x[2]).collect();
-        for x in draws.chunks_exact(3) {
-            assert!((x[0] + x[1] - c).abs() < 1e-12);
-        }
+        // The crate's documented equality tolerance (every emitted draw is
+        // checked against it and re-projected beyond it).
+        let drift = draws
+            .chunks_exact(3)
+            .map(|x| (x[0] + x[1] - c).abs())
+            .fold(0.0, f64::max);
+        eprintln!("{name}: max |x1 + x2 - c| = {drift:e}");
+        assert!(drift <= problem.residual_tol(), "{name}: drift {drift:e}");
         let ks1 = ks_stat(&mut x1, |x| ((x - 0.3) / 0.7).clamp(0.0, 1.0));
         let ks3 = ks_stat(&mut x3, |x| x.clamp(0.0, 1.0));
         assert!(ks1 < ks_crit(n), "{name}: KS x1 {ks1}");

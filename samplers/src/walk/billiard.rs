@@ -13,8 +13,8 @@
 //! reflection instead of O(m·d) for recomputing `N w` (the plain form).
 //!
 //! `τ` is the largest chord length seen (a diameter estimate): from the start
-//! point along every basis column, then along every burn-in direction; it is
-//! frozen at the end of burn-in.
+//! point along every basis column, then along every burn-in direction; at
+//! the end of burn-in it is frozen at [`TAU_PER_CHORD`] times that.
 //!
 //! Rounding (`rounding: true`, `walk/rounding.rs`): positions are recorded
 //! over the first half of burn-in; at its midpoint the directions become
@@ -27,6 +27,13 @@ use super::{mat_vec, Geometry, Kernel};
 use crate::rng::Xoshiro256PlusPlus;
 use rand::RngExt;
 use rand_distr::StandardNormal;
+
+/// The frozen mean trajectory length per longest chord seen in burn-in.
+/// Measured with `benches/peers` (1e5 draws, 4 chains, min bulk ESS per
+/// CPU-second against 1×): 2× gains 32 % and 81 % at 5 × 43 (full, radius),
+/// 53 % and 89 % at 13 × 92, 13-80 % on the three real frames; 3× is worse
+/// at m = 43 and on gait2392, 0.5× loses 40-70 %.
+pub const TAU_PER_CHORD: f64 = 2.0;
 
 /// Reflections per step before the step is rejected, per dimension.
 pub const REFLECTIONS_PER_DIM: usize = 50;
@@ -275,6 +282,7 @@ impl Kernel for BilliardKernel<'_> {
 
     fn finish_burn_in(&mut self) {
         self.tuning = false;
+        self.tau *= TAU_PER_CHORD;
         self.snapshots = None;
     }
 

@@ -29,7 +29,7 @@ mod random_walk;
 mod rounding;
 
 pub(crate) use billiard::BilliardKernel;
-pub use billiard::REFLECTIONS_PER_DIM;
+pub use billiard::{REFLECTIONS_PER_DIM, TAU_PER_CHORD};
 pub(crate) use coordinate::CoordinateKernel;
 pub(crate) use hit_and_run::HitAndRunKernel;
 pub(crate) use random_walk::RandomWalkKernel;
