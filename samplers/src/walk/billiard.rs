@@ -134,6 +134,20 @@ impl<'a> BilliardKernel<'a> {
         tau
     }
 
+    /// `w = Nᵀ (x − a_p)`: `x`'s null-space coordinates, into the scratch
+    /// `w` (each step redraws it).
+    fn z_into_w(&mut self, x: &[f64]) {
+        let m = self.geo.m;
+        for (wj, col) in self.w.iter_mut().zip(self.null.chunks_exact(m)) {
+            *wj = col
+                .iter()
+                .zip(x)
+                .zip(self.geo.a_p)
+                .map(|((n, xi), a)| n * (xi - a))
+                .sum();
+        }
+    }
+
     /// Midpoint of burn-in: switch to the rounded directions and measure
     /// `τ` again in their coordinates.
     fn apply_rounding(&mut self, x: &[f64]) {
@@ -243,17 +257,8 @@ impl Kernel for BilliardKernel<'_> {
     }
 
     fn refresh(&mut self, x: &mut [f64]) {
-        // z = Nᵀ (x − a_p) is the orthogonal projection onto A x = b (N
-        // orthonormal); `w` is scratch here (each step redraws it).
-        let m = self.geo.m;
-        for (wj, col) in self.w.iter_mut().zip(self.null.chunks_exact(m)) {
-            *wj = col
-                .iter()
-                .zip(x.iter())
-                .zip(self.geo.a_p)
-                .map(|((n, xi), a)| n * (xi - a))
-                .sum();
-        }
+        // The orthogonal projection onto A x = b (N orthonormal).
+        self.z_into_w(x);
         self.geo.recompute(self.null, &self.w, x);
     }
 
@@ -262,16 +267,7 @@ impl Kernel for BilliardKernel<'_> {
         if self.snapshots.is_none() || k >= half {
             return;
         }
-        // z = Nᵀ (x − a_p), into the scratch `w` (each step redraws it).
-        let m = self.geo.m;
-        for (wj, col) in self.w.iter_mut().zip(self.null.chunks_exact(m)) {
-            *wj = col
-                .iter()
-                .zip(x)
-                .zip(self.geo.a_p)
-                .map(|((n, xi), a)| n * (xi - a))
-                .sum();
-        }
+        self.z_into_w(x);
         if let Some(s) = self.snapshots.as_mut() {
             s.record(k, 0, half, &self.w);
         }
