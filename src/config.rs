@@ -407,6 +407,53 @@ pub struct SamplingConfig {
     /// adductors, mix several times faster; the target stays uniform).
     #[serde(default = "yes")]
     pub rounding: bool,
+    /// Sample each frame in rounds until these targets are met
+    /// (`samples_per_frame` is then the cap); absent: a fixed draw count.
+    pub stop: Option<StopRule>,
+}
+
+/// `[sampling] stop`: convergence targets of a frame, over every actuator.
+/// The frame runs in rounds of fixed totals (`first_round` draws, then
+/// doubling, capped at `samples_per_frame`); after each round its chains'
+/// diagnostics are checked, and it stops at the first round where every set
+/// target holds. The rounds depend only on the config, so the draws and
+/// the stopping points are the same for any thread count or shard split.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StopRule {
+    /// Minimum bulk ESS (thinned copies, as in `diagnostics.csv`).
+    pub ess_bulk: Option<f64>,
+    /// Minimum tail ESS.
+    pub ess_tail: Option<f64>,
+    /// Maximum rank-normalised split-R̂.
+    pub rhat: Option<f64>,
+    /// Largest change of any muscle's range ratio r_i (sampled width over
+    /// the LP width) since the previous round.
+    pub r_change: Option<f64>,
+    /// Draws per frame (all chains) of the first round; default
+    /// [`STOP_FIRST_ROUND`], at least one per chain.
+    pub first_round: Option<u64>,
+}
+
+/// Default `sampling.stop.first_round`: draws per frame of the first round.
+pub const STOP_FIRST_ROUND: u64 = 1000;
+
+impl StopRule {
+    /// Cumulative draws per frame after each round: `first_round`, doubling,
+    /// the last one `cap`.
+    pub fn schedule(&self, cap: u64, chains: u32) -> Vec<u64> {
+        let first = self
+            .first_round
+            .unwrap_or(STOP_FIRST_ROUND)
+            .max(chains as u64)
+            .min(cap);
+        let mut v = vec![first];
+        while *v.last().expect("non-empty") < cap {
+            let next = v.last().expect("non-empty").saturating_mul(2).min(cap);
+            v.push(next);
+        }
+        v
+    }
 }
 
 /// Largest `sampling.chains_per_frame` accepted (each chain keeps its own
@@ -662,6 +709,9 @@ impl LoadedConfig {
                 ));
             }
             positive("sampling.start_nudge", Some(s.start_nudge))?;
+            if let Some(stop) = &s.stop {
+                self.validate_stop(stop)?;
+            }
             if s.chains_per_frame > MAX_CHAINS_PER_FRAME {
                 return Err(bad(
                     "sampling.chains_per_frame",
@@ -678,6 +728,37 @@ impl LoadedConfig {
                     ));
                 }
             }
+        }
+        Ok(())
+    }
+
+    fn validate_stop(&self, stop: &StopRule) -> Result<(), ConfigError> {
+        let bad = |k: &str, v: f64, range: &str| {
+            Err(self.out_of_range(&format!("sampling.stop.{k}"), v.to_string(), range))
+        };
+        if stop.ess_bulk.is_none()
+            && stop.ess_tail.is_none()
+            && stop.rhat.is_none()
+            && stop.r_change.is_none()
+        {
+            return Err(self.key_error(
+                "sampling.stop",
+                "sets no target: give at least one of ess_bulk, ess_tail, rhat, r_change".into(),
+            ));
+        }
+        for (k, v) in [("ess_bulk", stop.ess_bulk), ("ess_tail", stop.ess_tail)] {
+            if let Some(v) = v.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                return bad(k, v, "a finite number > 0");
+            }
+        }
+        if let Some(v) = stop.rhat.filter(|v| !(v.is_finite() && *v > 1.0)) {
+            return bad("rhat", v, "a finite number > 1");
+        }
+        if let Some(v) = stop.r_change.filter(|v| !(*v > 0.0 && *v < 1.0)) {
+            return bad("r_change", v, "0 < r_change < 1");
+        }
+        if stop.first_round == Some(0) {
+            return bad("first_round", 0.0, "at least 1 draw");
         }
         Ok(())
     }

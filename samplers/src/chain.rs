@@ -126,7 +126,8 @@ pub enum ChainError<E> {
     Config(&'static str),
 }
 
-/// Runs one chain from `start_x` with the given generator.
+/// Runs one chain from `start_x` with the given generator: burn-in, then
+/// `cfg.samples` draws ([`Chain`] in one go).
 #[allow(clippy::too_many_arguments)]
 pub fn run_chain<S: SampleSink>(
     problem: &FrameProblem,
@@ -138,53 +139,255 @@ pub fn run_chain<S: SampleSink>(
     chain_idx: usize,
     sink: &mut S,
 ) -> Result<ChainReport, ChainError<S::Error>> {
-    cfg.validate().map_err(ChainError::Config)?;
-    if basis.dim == 0 {
-        return Err(ChainError::ZeroDimensional);
-    }
-    let m = problem.n_cols;
-    assert_eq!(basis.n_cols, m, "basis and problem disagree on m");
-    if start_x.len() != m {
-        return Err(ChainError::Start(format!(
-            "length {} != {m}",
-            start_x.len()
-        )));
-    }
-    if !problem.is_feasible(start_x) {
-        return Err(ChainError::Start(
-            "outside the bounds or ‖A x − b‖∞ above tolerance".into(),
-        ));
-    }
-    let mut z0 = vec![0.0; basis.dim];
-    basis.to_z(start_x, &mut z0);
-    let geo = Geometry::new(problem, basis);
-    match cfg.walk {
-        Walk::RandomWalk { step } => {
-            let r0 = inscribed_radius(problem, basis, start_x);
-            let k = RandomWalkKernel::new(geo, &basis.null, z0, step, r0);
-            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+    let mut chain = Chain::start(problem, basis, start_x, cfg, rng.clone())?;
+    chain.emit(cfg.samples, frame_idx, chain_idx, sink)?;
+    *rng = chain.rng().clone();
+    Ok(chain.report())
+}
+
+/// A chain past its burn-in that emits draws on request, so that a stop
+/// rule can run it in rounds. The draws do not depend on how they are
+/// requested: `emit(a)` then `emit(b)` gives the draws of `emit(a + b)`
+/// (only the batch boundaries differ).
+pub struct Chain<'a> {
+    driven: Driven<'a>,
+}
+
+enum Driven<'a> {
+    RandomWalk(Driver<'a, RandomWalkKernel<'a>>),
+    HitAndRun(Driver<'a, HitAndRunKernel<'a>>),
+    Coordinate(Driver<'a, CoordinateKernel<'a>>),
+    Billiard(Driver<'a, BilliardKernel<'a>>),
+}
+
+/// Dispatches once per call (not per step) to the kernel's driver.
+macro_rules! on_driver {
+    ($self:expr, $d:ident => $e:expr) => {
+        match $self {
+            Driven::RandomWalk($d) => $e,
+            Driven::HitAndRun($d) => $e,
+            Driven::Coordinate($d) => $e,
+            Driven::Billiard($d) => $e,
         }
-        Walk::HitAndRun { rounding } => {
-            let k = HitAndRunKernel::new(geo, &basis.null, z0, rounding);
-            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+    };
+}
+
+impl<'a> Chain<'a> {
+    /// Checks the config and start point, builds the kernel and runs the
+    /// burn-in.
+    pub fn start<E>(
+        problem: &'a FrameProblem,
+        basis: &'a Basis,
+        start_x: &[f64],
+        cfg: &ChainConfig,
+        rng: Xoshiro256PlusPlus,
+    ) -> Result<Self, ChainError<E>> {
+        cfg.validate().map_err(ChainError::Config)?;
+        if basis.dim == 0 {
+            return Err(ChainError::ZeroDimensional);
         }
-        Walk::CoordinateHitAndRun { rounding } => {
-            let k = CoordinateKernel::new(geo, &basis.null, z0, rounding);
-            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+        let m = problem.n_cols;
+        assert_eq!(basis.n_cols, m, "basis and problem disagree on m");
+        if start_x.len() != m {
+            return Err(ChainError::Start(format!(
+                "length {} != {m}",
+                start_x.len()
+            )));
         }
-        Walk::Billiard {
-            accelerated,
-            rounding,
-        } => {
-            let k = BilliardKernel::new(geo, &basis.null, start_x, accelerated, rounding);
-            drive(k, problem, start_x, cfg, rng, frame_idx, chain_idx, sink)
+        if !problem.is_feasible(start_x) {
+            return Err(ChainError::Start(
+                "outside the bounds or ‖A x − b‖∞ above tolerance".into(),
+            ));
+        }
+        let mut z0 = vec![0.0; basis.dim];
+        basis.to_z(start_x, &mut z0);
+        let geo = Geometry::new(problem, basis);
+        // Builds the kernel and runs its burn-in.
+        macro_rules! burn {
+            ($variant:ident, $kernel:expr) => {
+                Driven::$variant(Driver::burnt_in($kernel, problem, start_x, cfg, rng))
+            };
+        }
+        let null = &basis.null;
+        let driven = match cfg.walk {
+            Walk::RandomWalk { step } => {
+                let r0 = inscribed_radius(problem, basis, start_x);
+                burn!(RandomWalk, RandomWalkKernel::new(geo, null, z0, step, r0))
+            }
+            Walk::HitAndRun { rounding } => {
+                burn!(HitAndRun, HitAndRunKernel::new(geo, null, z0, rounding))
+            }
+            Walk::CoordinateHitAndRun { rounding } => {
+                burn!(Coordinate, CoordinateKernel::new(geo, null, z0, rounding))
+            }
+            Walk::Billiard {
+                accelerated,
+                rounding,
+            } => burn!(
+                Billiard,
+                BilliardKernel::new(geo, null, start_x, accelerated, rounding)
+            ),
+        };
+        Ok(Chain { driven })
+    }
+
+    /// Emits the next `n` draws to `sink` (fewer if the sink stops the
+    /// chain; nothing once it has).
+    pub fn emit<S: SampleSink>(
+        &mut self,
+        n: u64,
+        frame_idx: usize,
+        chain_idx: usize,
+        sink: &mut S,
+    ) -> Result<(), ChainError<S::Error>> {
+        on_driver!(&mut self.driven, d => d.emit(n, frame_idx, chain_idx, sink))
+    }
+
+    /// The report so far.
+    pub fn report(&self) -> ChainReport {
+        on_driver!(&self.driven, d => d.report())
+    }
+
+    /// The chain's generator, in its current state.
+    pub fn rng(&self) -> &Xoshiro256PlusPlus {
+        on_driver!(&self.driven, d => &d.rng)
+    }
+}
+
+/// The chain driver of one kernel: owns `x`, the generator and the report.
+struct Driver<'a, K> {
+    kernel: K,
+    problem: &'a FrameProblem,
+    x: Vec<f64>,
+    rng: Xoshiro256PlusPlus,
+    rep: ChainReport,
+    since_refresh: u64,
+    thin: u64,
+    batch: usize,
+    refresh_every: u64,
+    stopped: bool,
+}
+
+impl<'a, K: Kernel> Driver<'a, K> {
+    fn burnt_in(
+        mut kernel: K,
+        problem: &'a FrameProblem,
+        start_x: &[f64],
+        cfg: &ChainConfig,
+        rng: Xoshiro256PlusPlus,
+    ) -> Self {
+        let mut x = start_x.to_vec();
+        kernel.refresh(&mut x);
+        let rep = ChainReport {
+            max_residual: problem.residual_inf(&x),
+            ..Default::default()
+        };
+        let mut d = Driver {
+            kernel,
+            problem,
+            x,
+            rng,
+            rep,
+            since_refresh: 0,
+            thin: cfg.thin,
+            batch: cfg.batch,
+            refresh_every: cfg.refresh_every,
+            stopped: false,
+        };
+        for k in 0..cfg.burn_in {
+            let moved = d.kernel.step(&mut d.x, &mut d.rng);
+            d.rep.burn_in_accepted += u64::from(moved);
+            d.kernel.adapt(k, cfg.burn_in, moved, &d.x);
+            d.tick();
+        }
+        d.kernel.finish_burn_in();
+        d
+    }
+
+    /// Counts a step and refreshes `x` every `refresh_every` steps.
+    fn tick(&mut self) {
+        self.since_refresh += 1;
+        self.rep.steps += 1;
+        if self.since_refresh == self.refresh_every {
+            self.since_refresh = 0;
+            self.rep.max_residual = self
+                .rep
+                .max_residual
+                .max(self.problem.residual_inf(&self.x));
+            self.kernel.refresh(&mut self.x);
+            self.rep.refreshes += 1;
+        }
+    }
+
+    fn emit<S: SampleSink>(
+        &mut self,
+        n: u64,
+        frame_idx: usize,
+        chain_idx: usize,
+        sink: &mut S,
+    ) -> Result<(), ChainError<S::Error>> {
+        if self.stopped || n == 0 {
+            return Ok(());
+        }
+        let (problem, m) = (self.problem, self.problem.n_cols);
+        let mut buf = Vec::with_capacity(self.batch.min(n as usize).max(1) * m);
+        let tol = problem.residual_tol();
+        for s in 0..n {
+            for _ in 0..self.thin {
+                let moved = self.kernel.step(&mut self.x, &mut self.rng);
+                self.rep.accepted += u64::from(moved);
+                self.rep.proposed += 1;
+                self.tick();
+            }
+            // Every emitted draw is checked against the documented limit.
+            let rep = &mut self.rep;
+            let mut r = problem.residual_inf(&self.x);
+            if r > tol {
+                self.kernel.refresh(&mut self.x);
+                rep.reprojected += 1;
+                r = problem.residual_inf(&self.x);
+                if r > tol {
+                    rep.residual_failures += 1;
+                }
+            }
+            rep.max_emitted_residual = rep.max_emitted_residual.max(r);
+            rep.max_bound_violation = rep
+                .max_bound_violation
+                .max(bound_violation(problem, &self.x));
+            buf.extend_from_slice(&self.x);
+            if buf.len() == self.batch * m || s + 1 == n {
+                rep.max_residual = rep.max_residual.max(problem.residual_inf(&self.x));
+                let k = (buf.len() / m) as u64;
+                let go_on = sink
+                    .batch(frame_idx, chain_idx, rep.emitted, &buf)
+                    .map_err(ChainError::Sink)?;
+                rep.emitted += k;
+                buf.clear();
+                if !go_on {
+                    rep.stopped_early = s + 1 < n;
+                    self.stopped = true;
+                    break;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn report(&self) -> ChainReport {
+        ChainReport {
+            step_size: self.kernel.step_size(),
+            rounded: self.kernel.rounded(),
+            trajectory_length: self.kernel.trajectory_length(),
+            ..self.rep.clone()
         }
     }
 }
 
+/// [`run_chain`] for any kernel (the tests' drifting kernel).
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
 fn drive<K: Kernel, S: SampleSink>(
-    mut kernel: K,
+    kernel: K,
     problem: &FrameProblem,
     start_x: &[f64],
     cfg: &ChainConfig,
@@ -193,73 +396,10 @@ fn drive<K: Kernel, S: SampleSink>(
     chain_idx: usize,
     sink: &mut S,
 ) -> Result<ChainReport, ChainError<S::Error>> {
-    let m = problem.n_cols;
-    let mut x = start_x.to_vec();
-    kernel.refresh(&mut x);
-    let mut rep = ChainReport {
-        max_residual: problem.residual_inf(&x),
-        ..Default::default()
-    };
-    let mut since_refresh = 0u64;
-    let mut tick = |kernel: &mut K, x: &mut [f64], rep: &mut ChainReport| {
-        since_refresh += 1;
-        rep.steps += 1;
-        if since_refresh == cfg.refresh_every {
-            since_refresh = 0;
-            rep.max_residual = rep.max_residual.max(problem.residual_inf(x));
-            kernel.refresh(x);
-            rep.refreshes += 1;
-        }
-    };
-    for k in 0..cfg.burn_in {
-        let moved = kernel.step(&mut x, rng);
-        rep.burn_in_accepted += u64::from(moved);
-        kernel.adapt(k, cfg.burn_in, moved, &x);
-        tick(&mut kernel, &mut x, &mut rep);
-    }
-    kernel.finish_burn_in();
-    let mut buf = Vec::with_capacity(cfg.batch.min(cfg.samples as usize).max(1) * m);
-    let tol = problem.residual_tol();
-    let mut first = 0u64;
-    for s in 0..cfg.samples {
-        for _ in 0..cfg.thin {
-            let moved = kernel.step(&mut x, rng);
-            rep.accepted += u64::from(moved);
-            rep.proposed += 1;
-            tick(&mut kernel, &mut x, &mut rep);
-        }
-        // Every emitted draw is checked against the documented limit.
-        let mut r = problem.residual_inf(&x);
-        if r > tol {
-            kernel.refresh(&mut x);
-            rep.reprojected += 1;
-            r = problem.residual_inf(&x);
-            if r > tol {
-                rep.residual_failures += 1;
-            }
-        }
-        rep.max_emitted_residual = rep.max_emitted_residual.max(r);
-        rep.max_bound_violation = rep.max_bound_violation.max(bound_violation(problem, &x));
-        buf.extend_from_slice(&x);
-        if buf.len() == cfg.batch * m || s + 1 == cfg.samples {
-            rep.max_residual = rep.max_residual.max(problem.residual_inf(&x));
-            let k = (buf.len() / m) as u64;
-            let go_on = sink
-                .batch(frame_idx, chain_idx, first, &buf)
-                .map_err(ChainError::Sink)?;
-            rep.emitted += k;
-            first += k;
-            buf.clear();
-            if !go_on {
-                rep.stopped_early = s + 1 < cfg.samples;
-                break;
-            }
-        }
-    }
-    rep.step_size = kernel.step_size();
-    rep.rounded = kernel.rounded();
-    rep.trajectory_length = kernel.trajectory_length();
-    Ok(rep)
+    let mut d = Driver::burnt_in(kernel, problem, start_x, cfg, rng.clone());
+    d.emit(cfg.samples, frame_idx, chain_idx, sink)?;
+    *rng = d.rng.clone();
+    Ok(d.report())
 }
 
 fn bound_violation(problem: &FrameProblem, x: &[f64]) -> f64 {

@@ -26,14 +26,17 @@ pub mod sink;
 pub mod walk;
 
 pub use basis::{Basis, BasisError, FIXED_ROW_TOL};
-pub use chain::{run_chain, ChainConfig, ChainError, ChainReport};
+pub use chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
 pub use diagnostics::{ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic};
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
     chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, InteriorError, Start,
     NO_INTERIOR_RTOL,
 };
-pub use parallel::{run_tasks, run_tasks_ordered, Task, TaskOutput, STREAM_QUEUE, STREAM_WIDTH};
+pub use parallel::{
+    advance_tasks, advance_tasks_ordered, run_tasks, run_tasks_ordered, start_tasks, LiveTask,
+    Task, TaskOutput, STREAM_QUEUE, STREAM_WIDTH,
+};
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};

@@ -6,7 +6,7 @@
 //! sorted by `(frame_idx, chain_idx)`. Linear algebra inside the kernels is
 //! plain sequential loops (faer is only used with `Par::Seq`).
 
-use crate::chain::{run_chain, ChainConfig, ChainError, ChainReport};
+use crate::chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
 use crate::rng::stream;
 use crate::sink::SampleSink;
 use crate::{Basis, FrameProblem};
@@ -135,26 +135,33 @@ impl Drop for Permit<'_> {
     }
 }
 
-/// Passes each batch to the task's own sink, then queues a copy for the
-/// writer (blocking when the queue is full: back-pressure).
-struct Forward<'g, S> {
-    inner: S,
+/// A job's side of the writer's queue.
+struct Outbox<'g> {
     tx: Option<std::sync::mpsc::SyncSender<(u64, Vec<f64>)>>,
     gate: &'g Gate,
 }
 
-impl<S: SampleSink> SampleSink for Forward<'_, S> {
+/// Passes each batch to the task's own sink, then queues a copy for the
+/// writer (blocking when the queue is full: back-pressure).
+struct Forward<'o, 'g, S> {
+    inner: &'o mut S,
+    out: &'o Outbox<'g>,
+}
+
+impl<S: SampleSink> SampleSink for Forward<'_, '_, S> {
     type Error = S::Error;
     fn batch(&mut self, f: usize, c: usize, first: u64, samples: &[f64]) -> Result<bool, S::Error> {
         use std::sync::mpsc::TrySendError;
         let go_on = self.inner.batch(f, c, first, samples)?;
-        let Some(tx) = &self.tx else { return Ok(false) };
+        let Some(tx) = &self.out.tx else {
+            return Ok(false);
+        };
         let sent = match tx.try_send((first, samples.to_vec())) {
             Ok(()) => true,
             Err(TrySendError::Full(msg)) => {
-                self.gate.release();
+                self.out.gate.release();
                 let r = tx.send(msg).is_ok();
-                self.gate.acquire();
+                self.out.gate.acquire();
                 r
             }
             // The writer stopped (an error): end the chain.
@@ -185,8 +192,173 @@ where
     F: Fn(usize, usize) -> S + Sync,
     W: FnMut(&Task<'_>, u64, &[f64]) -> Result<(), E>,
 {
+    let mut jobs: Vec<(&Task, Option<TaskOutput<S>>)> = tasks.iter().map(|t| (t, None)).collect();
+    let failed = stream_ordered(
+        &mut jobs,
+        threads,
+        |(t, out), outbox| {
+            let mut sink = make_sink(t.frame_idx, t.chain_idx);
+            let report = t.run(
+                seed,
+                &mut Forward {
+                    inner: &mut sink,
+                    out: outbox,
+                },
+            );
+            *out = Some(TaskOutput {
+                frame_idx: t.frame_idx,
+                chain_idx: t.chain_idx,
+                sink,
+                report,
+            });
+        },
+        |i, first, rows| write(&tasks[i], first, rows),
+    );
+    match failed {
+        Some(e) => Err(e),
+        None => Ok(jobs
+            .into_iter()
+            .map(|(_, o)| o.expect("every job ran"))
+            .collect()),
+    }
+}
+
+/// One chain kept between the rounds of a stop rule, with its sink.
+pub struct LiveTask<'a, S: SampleSink> {
+    /// Frame index.
+    pub frame_idx: usize,
+    /// Chain index.
+    pub chain_idx: usize,
+    /// The chain past burn-in, or why it could not start or went wrong.
+    pub chain: Result<Chain<'a>, ChainError<S::Error>>,
+    /// Its sink.
+    pub sink: S,
+}
+
+/// Emits `n` draws of a live chain to `sink`; a failure ends the chain.
+fn emit_live<E, T: SampleSink<Error = E>>(
+    chain: &mut Result<Chain<'_>, ChainError<E>>,
+    n: u64,
+    frame_idx: usize,
+    chain_idx: usize,
+    sink: &mut T,
+) {
+    if let Ok(c) = chain {
+        if let Err(e) = c.emit(n, frame_idx, chain_idx, sink) {
+            *chain = Err(e);
+        }
+    }
+}
+
+impl<S: SampleSink> LiveTask<'_, S> {
+    /// The task's final output.
+    pub fn finish(self) -> TaskOutput<S> {
+        TaskOutput {
+            frame_idx: self.frame_idx,
+            chain_idx: self.chain_idx,
+            sink: self.sink,
+            report: self.chain.map(|c| c.report()),
+        }
+    }
+}
+
+/// Starts every task (checks and burn-in) on the current rayon pool, each on
+/// its own stream, for [`advance_tasks`] to run in rounds.
+pub fn start_tasks<'a, S, F>(tasks: &[Task<'a>], seed: u64, make_sink: F) -> Vec<LiveTask<'a, S>>
+where
+    S: SampleSink + Send,
+    S::Error: Send,
+    F: Fn(usize, usize) -> S + Sync,
+{
+    tasks
+        .par_iter()
+        .with_max_len(1)
+        .map(|t| LiveTask {
+            frame_idx: t.frame_idx,
+            chain_idx: t.chain_idx,
+            chain: Chain::start(
+                t.problem,
+                t.basis,
+                t.start,
+                t.cfg,
+                stream(seed, t.frame_idx as u64, t.chain_idx as u64),
+            ),
+            sink: make_sink(t.frame_idx, t.chain_idx),
+        })
+        .collect()
+}
+
+/// Emits the next `counts[i]` draws of `live[i]` into its sink, in parallel.
+pub fn advance_tasks<S>(live: &mut [LiveTask<'_, S>], counts: &[u64])
+where
+    S: SampleSink + Send,
+    S::Error: Send,
+{
+    assert_eq!(live.len(), counts.len(), "one count per task");
+    live.par_iter_mut()
+        .with_max_len(1)
+        .zip(counts.par_iter())
+        .for_each(|(t, &n)| {
+            let LiveTask {
+                frame_idx,
+                chain_idx,
+                chain,
+                sink,
+            } = t;
+            emit_live(chain, n, *frame_idx, *chain_idx, sink);
+        });
+}
+
+/// [`advance_tasks`] with the batches also handed to `write` in the fixed
+/// order of [`run_tasks_ordered`] (at most [`STREAM_WIDTH`] tasks).
+pub fn advance_tasks_ordered<S, W, E>(
+    live: &mut [LiveTask<'_, S>],
+    counts: &[u64],
+    threads: usize,
+    mut write: W,
+) -> Result<(), E>
+where
+    S: SampleSink + Send,
+    S::Error: Send,
+    W: FnMut(usize, usize, u64, &[f64]) -> Result<(), E>,
+{
+    assert_eq!(live.len(), counts.len(), "one count per task");
+    let ids: Vec<(usize, usize)> = live.iter().map(|t| (t.frame_idx, t.chain_idx)).collect();
+    let mut jobs: Vec<(&mut LiveTask<'_, S>, u64)> =
+        live.iter_mut().zip(counts.iter().copied()).collect();
+    let failed = stream_ordered(
+        &mut jobs,
+        threads,
+        |(t, n), outbox| {
+            let LiveTask {
+                frame_idx,
+                chain_idx,
+                chain,
+                sink,
+            } = &mut **t;
+            let mut fwd = Forward {
+                inner: sink,
+                out: outbox,
+            };
+            emit_live(chain, *n, *frame_idx, *chain_idx, &mut fwd);
+        },
+        |i, first, rows| write(ids[i].0, ids[i].1, first, rows),
+    );
+    failed.map_or(Ok(()), Err)
+}
+
+/// The engine of the ordered runs: one scoped thread per job (at most
+/// `threads` computing at once, by the gate), each with its own queue to the
+/// writer, which drains them round-robin in job order. Returns the first
+/// error of `write`.
+fn stream_ordered<J, F, W, E>(jobs: &mut [J], threads: usize, work: F, mut write: W) -> Option<E>
+where
+    J: Send,
+    F: Fn(&mut J, &Outbox<'_>) + Sync,
+    W: FnMut(usize, u64, &[f64]) -> Result<(), E>,
+{
     assert!(
-        tasks.len() <= STREAM_WIDTH,
+        jobs.len() <= STREAM_WIDTH,
         "at most STREAM_WIDTH tasks per call"
     );
     let gate = Gate {
@@ -194,59 +366,43 @@ where
         cv: std::sync::Condvar::new(),
     };
     std::thread::scope(|scope| {
-        let mut rxs = Vec::with_capacity(tasks.len());
-        let mut handles = Vec::with_capacity(tasks.len());
-        for t in tasks {
+        let mut rxs = Vec::with_capacity(jobs.len());
+        let mut handles = Vec::with_capacity(jobs.len());
+        for job in jobs.iter_mut() {
             let (tx, rx) = std::sync::mpsc::sync_channel(STREAM_QUEUE);
             rxs.push(rx);
-            let (gate, make_sink) = (&gate, &make_sink);
+            let (gate, work) = (&gate, &work);
             handles.push(scope.spawn(move || {
                 let permit = Permit::take(gate);
-                let mut sink = Forward {
-                    inner: make_sink(t.frame_idx, t.chain_idx),
-                    tx: Some(tx),
-                    gate,
-                };
-                let report = t.run(seed, &mut sink);
-                // Closing the queue tells the writer this task is done.
-                drop(sink.tx.take());
+                let mut outbox = Outbox { tx: Some(tx), gate };
+                work(job, &outbox);
+                // Closing the queue tells the writer this job is done.
+                drop(outbox.tx.take());
                 drop(permit);
-                TaskOutput {
-                    frame_idx: t.frame_idx,
-                    chain_idx: t.chain_idx,
-                    sink: sink.inner,
-                    report,
-                }
             }));
         }
-        let failed = drain_round_robin(tasks, &rxs, &mut write);
+        let failed = drain_round_robin(&rxs, &mut write);
         // Unblocks chains waiting on a full queue after an error.
         rxs.clear();
-        let mut out = Vec::with_capacity(handles.len());
         for h in handles {
-            match h.join() {
-                Ok(o) => out.push(o),
-                Err(panic) => std::panic::resume_unwind(panic),
+            if let Err(panic) = h.join() {
+                std::panic::resume_unwind(panic);
             }
         }
-        match failed {
-            Some(e) => Err(e),
-            None => Ok(out),
-        }
+        failed
     })
 }
 
-/// The writer's side of [`run_tasks_ordered`]: one batch of each live task
-/// in turn until every queue is closed, or the first error of `write`.
+/// The writer's side of [`stream_ordered`]: one batch of each live job in
+/// turn until every queue is closed, or the first error of `write`.
 fn drain_round_robin<W, E>(
-    tasks: &[Task<'_>],
     rxs: &[std::sync::mpsc::Receiver<(u64, Vec<f64>)>],
     write: &mut W,
 ) -> Option<E>
 where
-    W: FnMut(&Task<'_>, u64, &[f64]) -> Result<(), E>,
+    W: FnMut(usize, u64, &[f64]) -> Result<(), E>,
 {
-    let mut live: Vec<usize> = (0..tasks.len()).collect();
+    let mut live: Vec<usize> = (0..rxs.len()).collect();
     while !live.is_empty() {
         let mut failed = None;
         live.retain(|&i| {
@@ -255,7 +411,7 @@ where
             }
             match rxs[i].recv() {
                 Ok((first, rows)) => {
-                    failed = write(&tasks[i], first, &rows).err();
+                    failed = write(i, first, &rows).err();
                     true
                 }
                 Err(_) => false,

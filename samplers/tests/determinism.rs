@@ -183,3 +183,66 @@ fn ordered_stream_is_thread_independent_round_robin_and_stoppable() {
     assert_eq!(r.err(), Some("disk full"));
     assert_eq!(n, 10);
 }
+
+/// Rounds (a stop rule's): a chain started once and advanced in uneven
+/// rounds emits exactly the draws of one uninterrupted run, for every walk,
+/// plain or streamed, for 1 and 2 threads; the streamed sequence does not
+/// depend on the thread count.
+#[test]
+fn chains_advanced_in_rounds_emit_the_draws_of_one_run() {
+    let fr = frames();
+    let rounds = [1u64, 40, 0, 259];
+    for (name, walk) in walks() {
+        let cfg = ChainConfig {
+            batch: 37,
+            ..ChainConfig::new(walk, rounds.iter().sum(), 2, 100)
+        };
+        let ts = tasks(&fr, 0..4, &cfg);
+        let whole = run_tasks(&ts, 42, |_, _| CollectSink::default());
+        let mut seqs = Vec::new();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut live = pool.install(|| start_tasks(&ts, 42, |_, _| CollectSink::default()));
+            let mut seq: Vec<(usize, usize, u64, usize)> = Vec::new();
+            for (r, &n) in rounds.iter().enumerate() {
+                // Chain 1 of each frame sits out round 1 and catches up after.
+                let counts: Vec<u64> = live
+                    .iter()
+                    .map(|t| match (r, t.chain_idx) {
+                        (1, 1) => 0,
+                        (3, 1) => n + rounds[1],
+                        _ => n,
+                    })
+                    .collect();
+                if r % 2 == 0 {
+                    pool.install(|| advance_tasks(&mut live, &counts));
+                } else {
+                    advance_tasks_ordered(&mut live, &counts, threads, |f, c, first, rows| {
+                        seq.push((f, c, first, rows.len()));
+                        Ok::<(), ()>(())
+                    })
+                    .unwrap();
+                }
+            }
+            assert!(!seq.is_empty());
+            seqs.push(seq);
+            let outs: Vec<TaskOutput<CollectSink>> =
+                live.into_iter().map(LiveTask::finish).collect();
+            for (o, w) in outs.iter().zip(&whole) {
+                assert_eq!((o.frame_idx, o.chain_idx), (w.frame_idx, w.chain_idx));
+                let (a, b) = (&o.sink.samples, &w.sink.samples);
+                assert_eq!(a.len(), b.len(), "{name}: {threads} threads");
+                assert!(
+                    a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{name}: rounds differ from one run ({threads} threads)"
+                );
+                let (ra, rb) = (o.report.as_ref().unwrap(), w.report.as_ref().unwrap());
+                assert_eq!((ra.emitted, ra.steps), (rb.emitted, rb.steps), "{name}");
+            }
+        }
+        assert_eq!(seqs[0], seqs[1], "{name}: streamed order, 1 vs 2 threads");
+    }
+}

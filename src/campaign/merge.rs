@@ -134,6 +134,10 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
         &res.join("convergence.csv"),
         convergence_csv(m, &runs).as_bytes(),
     )?;
+    let studies = study_panels(&convergence_rows(m, &runs));
+    if !studies.is_empty() {
+        crate::plot::study_convergence(&studies, &res.join("convergence.png"))?;
+    }
     Ok((runs, summary_csv))
 }
 
@@ -143,6 +147,29 @@ fn csv_field(s: &str) -> String {
     } else {
         s.to_string()
     }
+}
+
+/// The study's panels for [`crate::plot::study_convergence`]: one per
+/// (input, walk, radius, seed) with at least two sample sizes.
+fn study_panels(rows: &BTreeMap<StudyKey, (f64, f64)>) -> Vec<crate::plot::StudyPanel> {
+    let mut panels: BTreeMap<(String, String, String, u64), crate::plot::StudyPanel> =
+        BTreeMap::new();
+    for ((input, walk, radius, seed, muscle, n), &(p, ind)) in rows {
+        let panel = panels
+            .entry((input.clone(), walk.clone(), radius.clone(), *seed))
+            .or_insert_with(|| crate::plot::StudyPanel {
+                title: format!("{input} {walk} r={radius} seed {seed}"),
+                muscles: Vec::new(),
+            });
+        match panel.muscles.iter_mut().find(|(m, _)| m == muscle) {
+            Some((_, pts)) => pts.push((*n, p, ind)),
+            None => panel.muscles.push((muscle.clone(), vec![(*n, p, ind)])),
+        }
+    }
+    panels
+        .into_values()
+        .filter(|p| p.muscles.iter().any(|(_, pts)| pts.len() >= 2))
+        .collect()
 }
 
 /// One row per shard: `shard,run,label,frames,chains,status,host,threads,wall_s,core_s`.
@@ -270,9 +297,12 @@ fn mean_ratio(
 /// muscle, N) with the mean r_LP over frames as a prefix of the longest run
 /// (`prefix_r_lp`, complete checkpoints only) and of an independent run of
 /// N draws (`independent_r_lp`); NaN where the campaign has no such run.
-pub fn convergence_csv(m: &Manifest, runs: &[(String, Tables)]) -> String {
-    type Key = (String, String, String, u64, String, u64);
-    let mut rows: BTreeMap<Key, (f64, f64)> = BTreeMap::new();
+/// (input, walk, radius, seed, muscle, N) of a sample-size study row.
+pub type StudyKey = (String, String, String, u64, String, u64);
+
+/// The rows of [`convergence_csv`]: (prefix, independent) mean r_LP.
+pub fn convergence_rows(m: &Manifest, runs: &[(String, Tables)]) -> BTreeMap<StudyKey, (f64, f64)> {
+    let mut rows: BTreeMap<StudyKey, (f64, f64)> = BTreeMap::new();
     for (pr, (_, t)) in m.runs.iter().zip(runs) {
         let e = &pr.entry;
         let radius = e.radius.map_or("box".into(), |x| format!("{x:?}"));
@@ -313,6 +343,12 @@ pub fn convergence_csv(m: &Manifest, runs: &[(String, Tables)]) -> String {
             _ => {}
         }
     }
+    rows
+}
+
+/// [`convergence_rows`] as CSV.
+pub fn convergence_csv(m: &Manifest, runs: &[(String, Tables)]) -> String {
+    let rows = convergence_rows(m, runs);
     let mut s = String::from("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n");
     for ((input, walk, radius, seed, muscle, n), (p, ind)) in rows {
         s.push_str(&format!(

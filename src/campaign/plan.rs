@@ -37,6 +37,13 @@ pub struct PlannedRun {
     pub n_frames: usize,
     pub chains_per_frame: u32,
     pub store_samples: bool,
+    /// Shards may split a frame's chains (not under a stop rule).
+    #[serde(default = "split_default")]
+    pub split_chains: bool,
+}
+
+fn split_default() -> bool {
+    true
 }
 
 /// `manifest.json`: everything a shard needs; byte-identical for the same
@@ -85,23 +92,26 @@ impl Manifest {
     }
 }
 
-/// Splits every run (`n_frames`, `chains_per_frame`) into shards of at most
-/// `size.frames` frames × `size.chains` chains, in (run, frames, chains)
-/// order. Every (run, frame, chain) is in exactly one shard.
-pub fn plan_shards(runs: &[(usize, u32)], size: ShardSize) -> Vec<ShardSpec> {
+/// Splits every run (`n_frames`, `chains_per_frame`, chains may be split)
+/// into shards of at most `size.frames` frames × `size.chains` chains, in
+/// (run, frames, chains) order. Every (run, frame, chain) is in exactly one
+/// shard. A run under a stop rule keeps every chain of a frame in one shard
+/// (the rule reads R̂ and ESS over all of them).
+pub fn plan_shards(runs: &[(usize, u32, bool)], size: ShardSize) -> Vec<ShardSpec> {
     assert!(
         size.frames > 0 && size.chains > 0,
         "shard size must be positive"
     );
     let mut v = Vec::new();
-    for (run, &(n_frames, n_chains)) in runs.iter().enumerate() {
+    for (run, &(n_frames, n_chains, split)) in runs.iter().enumerate() {
+        let per = if split { size.chains } else { n_chains.max(1) };
         for f0 in (0..n_frames).step_by(size.frames) {
-            for c0 in (0..n_chains).step_by(size.chains as usize) {
+            for c0 in (0..n_chains).step_by(per as usize) {
                 v.push(ShardSpec {
                     index: v.len(),
                     run,
                     frames: [f0, (f0 + size.frames).min(n_frames)],
-                    chains: [c0, (c0 + size.chains).min(n_chains)],
+                    chains: [c0, (c0 + per).min(n_chains)],
                 });
             }
         }
@@ -165,12 +175,13 @@ pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome>
             n_frames: spec.frames.len(),
             chains_per_frame: s.chains_per_frame,
             store_samples: lc.config.output.store_samples,
+            split_chains: s.stop.is_none(),
             entry: e,
         });
     }
-    let shape: Vec<(usize, u32)> = runs
+    let shape: Vec<(usize, u32, bool)> = runs
         .iter()
-        .map(|r| (r.n_frames, r.chains_per_frame))
+        .map(|r| (r.n_frames, r.chains_per_frame, r.split_chains))
         .collect();
     let manifest = Manifest {
         schema_version: MANIFEST_SCHEMA_VERSION,

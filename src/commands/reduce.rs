@@ -433,13 +433,17 @@ fn short_frames_note(
     first: &Reader,
     draws: &std::collections::BTreeMap<usize, u64>,
 ) -> Option<String> {
-    let expected = crate::config::parse_toml::<crate::config::Config>(
+    let sampling = crate::config::parse_toml::<crate::config::Config>(
         &first.metadata().config_toml,
         first.path(),
     )
     .ok()?
-    .sampling?
-    .samples_per_frame;
+    .sampling?;
+    // Under a stop rule, samples_per_frame is a cap that frames may not reach.
+    if sampling.stop.is_some() {
+        return None;
+    }
+    let expected = sampling.samples_per_frame;
     let short: Vec<String> = draws
         .iter()
         .filter(|(_, &n)| n < expected)

@@ -8,7 +8,9 @@
 use crate::commands::solve;
 use crate::config::LoadedConfig;
 use crate::output::write_atomic;
-use crate::pipeline::sample::{inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets};
+use crate::pipeline::sample::{
+    inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets, StopKind,
+};
 use crate::pipeline::RunSpec;
 use crate::pipeline::SolveOutcome;
 use crate::progress::ProgressMode;
@@ -89,7 +91,8 @@ impl FrameVerdict {
 pub fn diagnostics_csv(out: &RunOutcome) -> String {
     let mut s = String::from(
         "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,\
-         frame_max_residual,frame_max_bound_violation,status,walk\n",
+         frame_max_residual,frame_max_bound_violation,status,walk,stop,frame_draws,stop_rounds,\
+         stop_criteria,stop_last_muscles\n",
     );
     let names = out.solved.spec.actuator_names();
     for (k, fr) in out.frames.iter().enumerate() {
@@ -100,16 +103,26 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 diagnostics: d,
                 reports,
                 walk,
+                stop,
                 ..
             } => {
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
                     / reports.len().max(1) as f64;
                 let v = FrameVerdict::of(d, reports);
+                let last: Vec<&str> = stop.actuators.iter().map(|&i| names[i].as_str()).collect();
+                let stop_cols = format!(
+                    "{},{},{},{},{}",
+                    stop.kind.name(),
+                    d.n_draws,
+                    stop.rounds,
+                    stop.criteria.join(";"),
+                    last.join(";")
+                );
                 // A chain that never moved has no effective draws to count.
                 let stat = |x: f64| if v.stuck_chains > 0 { f64::NAN } else { x };
                 for (i, n) in names.iter().enumerate() {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{},{}\n",
+                        "{f},{t:?},{n},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{acc:?},{},{:?},{:?},{},{},{stop_cols}\n",
                         d.mean[i],
                         stat(d.mcse_mean[i]),
                         d.min[i],
@@ -128,7 +141,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
             FrameRun::Skipped(why) => {
                 for n in &names {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",\n",
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",,,0,0,,\n",
                         why.to_string().replace('"', "'")
                     ));
                 }
@@ -147,11 +160,15 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let f = out.solved.spec.frames[k];
             let t = out.solved.solutions[k].time_s;
             match fr {
-                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition } => {
+                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop } => {
                     let v = FrameVerdict::of(d, reports);
+                    let stopped = match stop.kind {
+                        StopKind::Fixed => String::new(),
+                        k => format!("  stop={} after {} rounds", k.name(), stop.rounds),
+                    };
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
                     format!(
-                        "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}",
+                        "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}{stopped}",
                         walk.name(), d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
                     )
                 }

@@ -4,6 +4,8 @@
 //! ([`RunTargets`]) in (frame, chain) order, so every output is identical
 //! for any thread count.
 
+pub use super::rounds::{chain_samples, StopKind, StopOutcome, STOP_MUSCLES_LISTED};
+use super::rounds::{HasDiagnostics, RoundFrame};
 use super::solve::SolveOutcome;
 use super::spec::{RunSpec, SolveSpec};
 use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
@@ -26,6 +28,8 @@ pub enum FrameRun {
         reports: Vec<ChainReport>,
         /// The walk the chains ran (`auto` resolved for this frame's `dim`).
         walk: WalkKind,
+        /// Why the frame stopped at its draw count.
+        stop: StopOutcome,
         dim: usize,
         rank: usize,
         condition: f64,
@@ -103,11 +107,6 @@ pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
             rounding: false,
         },
     }
-}
-
-/// Draws of chain `c` so that the chains of a frame emit `total` in all.
-pub fn chain_samples(total: u64, chains: u32, c: u32) -> u64 {
-    total / chains as u64 + u64::from((c as u64) < total % chains as u64)
 }
 
 /// Solves only the frames at `positions` (indices into the config's frame
@@ -225,6 +224,12 @@ pub struct RunSink {
     pub round_f32: bool,
 }
 
+impl HasDiagnostics for RunSink {
+    fn diagnostics(&self) -> &DiagnosticsSink {
+        &self.diag
+    }
+}
+
 impl SampleSink for RunSink {
     type Error = std::convert::Infallible;
     fn batch(
@@ -322,6 +327,15 @@ pub fn sample_chains(
 ) -> Result<RunOutcome> {
     let s = spec.sampling;
     let chains = chains.start.min(s.chains_per_frame)..chains.end.min(s.chains_per_frame);
+    if s.stop.is_some() && chains != (0..s.chains_per_frame) {
+        bail!(
+            "sampling.stop needs every chain of a frame in one run (R-hat and ESS are over all \
+             of them); chains {}..{} of {} were asked for",
+            chains.start,
+            chains.end,
+            s.chains_per_frame
+        );
+    }
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let n_chains = (chains.end - chains.start).max(1) as usize;
@@ -344,14 +358,35 @@ pub fn sample_chains(
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
         let cfgs = chain_configs(s, &ok, chains.clone());
         let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
-        let outputs = run_group(s, solved.spec.n_actuators(), &tasks, &mut targets)?;
+        let rounds: Vec<RoundFrame> = ok
+            .iter()
+            .map(|p| RoundFrame {
+                frame_idx: solved.spec.frames[p.k],
+                range_min: &solved.solutions[p.k].range_min,
+                range_max: &solved.solutions[p.k].range_max,
+            })
+            .collect();
+        let (outputs, stops) =
+            run_group(s, solved.spec.n_actuators(), &tasks, &rounds, &mut targets)?;
+        let mut stops = stops.into_iter();
+        let stop_of: Vec<Option<StopOutcome>> = prepared
+            .iter()
+            .map(|p| {
+                p.as_ref()
+                    .ok()
+                    .map(|_| stops.next().expect("one outcome per sampled frame"))
+            })
+            .collect();
         // R-hat and ESS in parallel over the group's frames.
         let runs: Vec<Result<FrameRun>> = {
             use rayon::prelude::*;
             prepared
                 .par_iter()
                 .zip(&ks)
-                .map(|(pk, &k)| frame_run(pk, solved.spec.frames[k], s.walk, &outputs))
+                .zip(&stop_of)
+                .map(|((pk, &k), stop)| {
+                    frame_run(pk, solved.spec.frames[k], s.walk, &outputs, stop.clone())
+                })
                 .collect()
         };
         for fr in runs {
@@ -403,24 +438,71 @@ fn group_tasks<'a>(
         .collect()
 }
 
-/// Runs a group's tasks into their sinks; stored draws are streamed to the
-/// writer (tasks in (frame, chain) order; a frame with more than
+/// Runs a group's tasks into their sinks (in rounds under a stop rule,
+/// `rounds` naming the group's sampled frames); stored draws are streamed
+/// to the writer (tasks in (frame, chain) order; a frame with more than
 /// STREAM_WIDTH chains in consecutive blocks of them). The reducers are
-/// merged into the run's in task order.
+/// merged into the run's in task order. Returns each sampled frame's stop.
 fn run_group(
     s: &SamplingConfig,
     m: usize,
     tasks: &[Task],
+    rounds: &[RoundFrame],
     targets: &mut RunTargets,
-) -> Result<Vec<musclespace_samplers::TaskOutput<RunSink>>> {
-    let reduction = targets.reduction.as_deref();
-    let round_f32 = targets.precision == Precision::F32;
+) -> Result<(
+    Vec<musclespace_samplers::TaskOutput<RunSink>>,
+    Vec<StopOutcome>,
+)> {
+    let RunTargets {
+        reduction,
+        writer,
+        precision,
+    } = targets;
+    let shared = reduction.as_deref();
+    let round_f32 = *precision == Precision::F32;
     let make_sink = |f, _| RunSink {
         diag: DiagnosticsSink::new(m),
-        reducer: reduction.and_then(|r| r.sink(f)),
+        reducer: shared.and_then(|r| r.sink(f)),
         round_f32,
     };
-    let outputs = match targets.writer.as_deref_mut() {
+    let writer = writer.as_deref_mut();
+    let (outputs, stops) = match &s.stop {
+        Some(rule) => {
+            let mut write = writer.map(|w| {
+                move |f: usize, c: usize, first: u64, rows: &[f64]| w.write_batch(f, c, first, rows)
+            });
+            let write = write.as_mut().map(|w| w as &mut super::rounds::WriteBatch);
+            super::rounds::run_group_rounds(s, rule, tasks, rounds, write, &make_sink)?
+        }
+        None => {
+            let fixed = StopOutcome {
+                kind: StopKind::Fixed,
+                rounds: 1,
+                criteria: Vec::new(),
+                actuators: Vec::new(),
+            };
+            (
+                run_group_fixed(s, tasks, writer, &make_sink)?,
+                vec![fixed; rounds.len()],
+            )
+        }
+    };
+    if let Some(red) = reduction.as_deref_mut() {
+        for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
+            red.add(r);
+        }
+    }
+    Ok((outputs, stops))
+}
+
+/// The group's chains in one go each.
+fn run_group_fixed(
+    s: &SamplingConfig,
+    tasks: &[Task],
+    writer: Option<&mut (dyn DrawWriter + '_)>,
+    make_sink: &(dyn Fn(usize, usize) -> RunSink + Sync),
+) -> Result<Vec<musclespace_samplers::TaskOutput<RunSink>>> {
+    Ok(match writer {
         Some(w) => {
             let threads = rayon::current_num_threads();
             let mut outs = Vec::with_capacity(tasks.len());
@@ -429,20 +511,14 @@ fn run_group(
                     block,
                     s.seed,
                     threads,
-                    &make_sink,
+                    make_sink,
                     |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
                 )?);
             }
             outs
         }
-        None => run_tasks(tasks, s.seed, &make_sink),
-    };
-    if let Some(red) = targets.reduction.as_deref_mut() {
-        for r in outputs.iter().filter_map(|o| o.sink.reducer.as_ref()) {
-            red.add(r);
-        }
-    }
-    Ok(outputs)
+        None => run_tasks(tasks, s.seed, make_sink),
+    })
 }
 
 /// A frame's outcome from its chains' outputs: R-hat and ESS over its
@@ -452,6 +528,7 @@ fn frame_run(
     f: usize,
     walk: WalkKind,
     outputs: &[musclespace_samplers::TaskOutput<RunSink>],
+    stop: Option<StopOutcome>,
 ) -> Result<FrameRun> {
     let pr = match prepared {
         Err(why) => return Ok(FrameRun::Skipped(why.clone())),
@@ -470,6 +547,7 @@ fn frame_run(
         diagnostics: FrameDiagnostics::from_chains(&sinks),
         reports,
         walk: walk.resolve(pr.basis.dim),
+        stop: stop.expect("a sampled frame has a stop outcome"),
         dim: pr.basis.dim,
         rank: pr.basis.rank,
         condition: pr.basis.condition,

@@ -2,7 +2,7 @@
 //! ‖F_j‖ over the draws, coloured by draws per bin, with the measured force,
 //! J_act and J_met lines; y in body weights.
 
-use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
+use super::{colour_bar, draw_legend, err, render_png, time_edges, time_range, viridis};
 use crate::reducers::{FrameSummary, Tables};
 use anyhow::Result;
 use plotters::prelude::*;
@@ -95,13 +95,7 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
                 }
             }
         }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(err)?;
+        draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         colour_bar(&right, c_max as f64, "draws per bin", 40, 50)
     })
 }

@@ -1,7 +1,7 @@
 //! Contact-force trajectories of several solutions (J_act, J_F<joint>,
 //! J_Fmatch) over the gait cycle, one panel per joint, y in body weights.
 
-use super::{err, render_png};
+use super::{draw_legend, err, render_png};
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -67,13 +67,7 @@ pub fn force_trajectories(
                         PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
                     });
             }
-            c.configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 12))
-                .draw()
-                .map_err(err)?;
+            draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         }
         Ok(())
     })

@@ -9,10 +9,15 @@
 //! Files are written to a temporary name and renamed.
 
 mod band;
+mod convergence;
 mod heatmap;
 mod lines;
 
 pub use band::joint_force_band;
+pub use convergence::{
+    band_convergence, band_widths, curve, range_ratio_convergence, settled_at, study_convergence,
+    Curve, StudyPanel,
+};
 pub use heatmap::{distance_heatmap, range_ratio_heatmap};
 pub use lines::force_trajectories;
 
@@ -45,6 +50,24 @@ pub(crate) fn ensure_font() -> Result<()> {
     } else {
         Err(anyhow!("bundled font could not be parsed"))
     }
+}
+
+/// The plots' legend box at `pos`.
+pub(crate) fn draw_legend<'a, DB, CT>(
+    c: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+) -> Result<()>
+where
+    DB: DrawingBackend + 'a,
+    CT: plotters::coord::CoordTranslate,
+{
+    c.configure_series_labels()
+        .position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 12))
+        .draw()
+        .map_err(err)
 }
 
 /// Viridis (matplotlib), `v` clamped to [0, 1]; 9 stops, linear in between.
@@ -221,6 +244,26 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
             Box::new(|p| distance_heatmap(t, p)),
         ),
     ];
+    if t.checkpoints.len() >= 2 {
+        plots.push(plot(
+            "range_ratio_convergence.png".into(),
+            format!(
+                "r_i vs the LP range against the checkpoint N, mean over frames: the {} slowest muscles (largest change at the last checkpoint) in colour, a dot where each settled (no later change above {}), the others grey",
+                convergence::SLOWEST,
+                t.convergence_threshold
+            ),
+            "N draws per frame (log); r_i dimensionless",
+            Box::new(|p| range_ratio_convergence(t, p)),
+        ));
+        if !t.joint_names().is_empty() {
+            plots.push(plot(
+                "joint_force_band_convergence.png".into(),
+                "width of the sampled ||F_j|| band against the checkpoint N, mean over frames: q05-q95 (thick) and min-max (thin) per joint".into(),
+                "N draws per frame (log); width in body weights",
+                Box::new(|p| band_convergence(t, p)),
+            ));
+        }
+    }
     for j in t.joint_names() {
         let file = joint_file_name(&j).replace(".csv", ".png");
         let description = format!("sampled ||F_{j}|| band per frame (colour = draws per bin) with the {} force, J_act and J_met", t.reference_label);

@@ -12,7 +12,7 @@
 
 use super::context::{joint_force_kernel, sq_dist4, FrameContext, ReduceConfig, ReduceError};
 use super::hist::{FixedSum, Histogram};
-use super::summary::{CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary};
+use super::summary::{CheckpointSummary, ForceBand, FrameSummary, JMet, JointSummary, MetSummary};
 use musclespace_samplers::SampleSink;
 use std::sync::Arc;
 
@@ -30,6 +30,16 @@ pub(super) struct JointAcc {
     pub(super) min_n: f64,
     pub(super) max_n: f64,
     pub(super) sums: FixedSum,
+    pub(super) hist: Histogram,
+    /// Per prefix segment (one per checkpoint; draws beyond the last
+    /// checkpoint are in no prefix): min, max and histogram of ‖F‖, N.
+    pub(super) seg: Vec<JointSeg>,
+}
+
+#[derive(Clone, Debug)]
+pub(super) struct JointSeg {
+    pub(super) min_n: f64,
+    pub(super) max_n: f64,
     pub(super) hist: Histogram,
 }
 
@@ -106,6 +116,13 @@ impl FrameReducer {
                 max_n: f64::NEG_INFINITY,
                 sums: FixedSum::default(),
                 hist: Histogram::new(fb.max_bw * ctx.body_weight_n, fb.n_bins),
+                seg: (0..prefix.len())
+                    .map(|_| JointSeg {
+                        min_n: f64::INFINITY,
+                        max_n: f64::NEG_INFINITY,
+                        hist: Histogram::new(fb.max_bw * ctx.body_weight_n, fb.n_bins),
+                    })
+                    .collect(),
             })
             .collect();
         let met = match (ctx.met_joint_idx(&cfg), ctx.measured_force_n) {
@@ -165,6 +182,11 @@ impl FrameReducer {
             acc.max_n = acc.max_n.max(norm);
             acc.sums.add(norm);
             acc.hist.add(norm);
+            if let Some(sg) = acc.seg.get_mut(seg) {
+                sg.min_n = sg.min_n.min(norm);
+                sg.max_n = sg.max_n.max(norm);
+                sg.hist.add(norm);
+            }
             if let Some(met) = self.met.as_mut().filter(|mt| mt.joint_idx == j) {
                 let err_n = (norm - met.measured_n).abs();
                 if err_n <= met.tol_n {
@@ -222,6 +244,11 @@ impl FrameReducer {
             a.max_n = a.max_n.max(b.max_n);
             a.sums.merge(&b.sums);
             a.hist.merge(&b.hist);
+            for (x, y) in a.seg.iter_mut().zip(&b.seg) {
+                x.min_n = x.min_n.min(y.min_n);
+                x.max_n = x.max_n.max(y.max_n);
+                x.hist.merge(&y.hist);
+            }
         }
         if let (Some(a), Some(b)) = (self.met.as_mut(), other.met.as_ref()) {
             a.count += b.count;
@@ -350,9 +377,35 @@ impl FrameReducer {
                     n_draws: k,
                     complete: k >= per_chain * self.cfg.n_chains as u64,
                     ratio_lp: ratios(k, &lo, &hi, &ctx.range_min, &ctx.range_max),
+                    joints: self.joints.iter().map(|j| band_upto(j, c + 1)).collect(),
                 }
             })
             .collect()
+    }
+}
+
+/// ‖F‖ band of the prefix made of a joint's first `n_seg` segments.
+fn band_upto(j: &JointAcc, n_seg: usize) -> ForceBand {
+    let mut hist = j.seg[0].hist.clone();
+    let (mut lo, mut hi) = (j.seg[0].min_n, j.seg[0].max_n);
+    for sg in &j.seg[1..n_seg] {
+        hist.merge(&sg.hist);
+        lo = lo.min(sg.min_n);
+        hi = hi.max(sg.max_n);
+    }
+    if hist.total() == 0 {
+        return ForceBand {
+            min_n: f64::NAN,
+            q05_n: f64::NAN,
+            q95_n: f64::NAN,
+            max_n: f64::NAN,
+        };
+    }
+    ForceBand {
+        min_n: lo,
+        q05_n: hist.quantile(0.05, lo, hi),
+        q95_n: hist.quantile(0.95, lo, hi),
+        max_n: hi,
     }
 }
 

@@ -39,5 +39,6 @@ pub use hist::{FixedSum, Histogram};
 pub use reduction::Reduction;
 pub use state::STATE_SCHEMA_VERSION;
 pub use summary::{
-    CheckpointSummary, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict, Tables,
+    CheckpointSummary, ForceBand, FrameSummary, JMet, JointSummary, MetSummary, MuscleVerdict,
+    Tables,
 };

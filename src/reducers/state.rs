@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// Version of the JSON layout below.
-pub const STATE_SCHEMA_VERSION: u32 = 1;
+pub const STATE_SCHEMA_VERSION: u32 = 2;
 
 fn bits(v: &[f64]) -> Vec<u64> {
     v.iter().map(|x| x.to_bits()).collect()
@@ -36,6 +36,8 @@ struct JointState {
     sum: String,
     sum_sq: String,
     hist: HistState,
+    /// One per checkpoint: the prefix segment's min, max (bits) and histogram.
+    seg: Vec<(u64, u64, HistState)>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -96,6 +98,20 @@ fn save(r: &FrameReducer) -> FrameState {
                     counts: j.hist.counts.clone(),
                     overflow: j.hist.overflow,
                 },
+                seg: j
+                    .seg
+                    .iter()
+                    .map(|sg| {
+                        (
+                            sg.min_n.to_bits(),
+                            sg.max_n.to_bits(),
+                            HistState {
+                                counts: sg.hist.counts.clone(),
+                                overflow: sg.hist.overflow,
+                            },
+                        )
+                    })
+                    .collect(),
             })
             .collect(),
         met: r.met.as_ref().map(|m| MetState {
@@ -144,6 +160,14 @@ fn load(
         j.sums.sum_sq = js.sum_sq.parse().map_err(|_| bad("sum_sq"))?;
         j.hist.counts = js.hist.counts;
         j.hist.overflow = js.hist.overflow;
+        same(js.seg.len(), j.seg.len(), "checkpoints")?;
+        for (sg, (lo, hi, h)) in j.seg.iter_mut().zip(js.seg) {
+            same(h.counts.len(), sg.hist.counts.len(), "force bins")?;
+            sg.min_n = f64::from_bits(lo);
+            sg.max_n = f64::from_bits(hi);
+            sg.hist.counts = h.counts;
+            sg.hist.overflow = h.overflow;
+        }
     }
     match (r.met.as_mut(), s.met) {
         (None, None) => {}

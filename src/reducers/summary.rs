@@ -62,6 +62,17 @@ pub struct CheckpointSummary {
     /// Every one of the `C` chains reached `per_chain` draws.
     pub complete: bool,
     pub ratio_lp: Vec<f64>,
+    /// ‖F‖ band of each reduced joint over the prefix (order of `joints`).
+    pub joints: Vec<ForceBand>,
+}
+
+/// The sampled ‖F_j‖ band of a prefix, N (NaN without draws).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceBand {
+    pub min_n: f64,
+    pub q05_n: f64,
+    pub q95_n: f64,
+    pub max_n: f64,
 }
 
 /// Everything reported for one frame.

@@ -276,6 +276,40 @@ pub fn convergence_csv(t: &Tables) -> String {
     s
 }
 
+/// Long table of the ‖F_j‖ band at each checkpoint:
+/// `frame,time,joint,checkpoint_n,n_draws,complete,min_n,q05_n,q95_n,max_n,width_q05_q95_bw,width_min_max_bw`.
+pub fn convergence_joint_force_csv(t: &Tables) -> String {
+    let mut s = String::from(
+        "frame,time,joint,checkpoint_n,n_draws,complete,min_n,q05_n,q95_n,max_n,\
+         width_q05_q95_bw,width_min_max_bw\n",
+    );
+    for f in &t.frames {
+        for (j, joint) in f.joints.iter().enumerate() {
+            for c in &f.convergence {
+                let b = c.joints[j];
+                let bw = f.body_weight_n;
+                let _ = writeln!(
+                    s,
+                    "{},{:?},{},{},{},{},{:?},{:?},{:?},{:?},{:?},{:?}",
+                    f.frame_idx,
+                    f.time_s,
+                    joint.name,
+                    c.n,
+                    c.n_draws,
+                    u8::from(c.complete),
+                    b.min_n,
+                    b.q05_n,
+                    b.q95_n,
+                    b.max_n,
+                    (b.q95_n - b.q05_n) / bw,
+                    (b.max_n - b.min_n) / bw
+                );
+            }
+        }
+    }
+    s
+}
+
 /// `muscle,max_change,frame,still_changing,threshold`.
 pub fn convergence_verdict_csv(t: &Tables) -> String {
     let mut s = String::from("muscle,max_change,frame,still_changing,threshold\n");
@@ -380,6 +414,19 @@ fn convergence_files(t: &Tables) -> Vec<OutputFile> {
         ),
         contents: convergence_csv(t),
     });
+    if t.frames
+        .iter()
+        .any(|f| !f.joints.is_empty() && !f.convergence.is_empty())
+    {
+        v.push(OutputFile {
+            entry: entry(
+                "convergence_joint_force.csv",
+                "per frame, joint and sample-size checkpoint N (the same prefixes): the sampled ||F_j|| band (min, 5 % and 95 % quantiles, max) and its widths",
+                "time s; checkpoint_n draws; forces N; widths in body weights",
+            ),
+            contents: convergence_joint_force_csv(t),
+        });
+    }
     if !t.verdicts.is_empty() {
         v.push(OutputFile {
             entry: entry(

@@ -23,7 +23,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
     #[test]
     fn shard_plan_covers_every_run_frame_chain_exactly_once(
-        runs in proptest::collection::vec((1usize..40, 1u32..9), 1..6),
+        runs in proptest::collection::vec((1usize..40, 1u32..9, proptest::bool::ANY), 1..6),
         frames in 1usize..12,
         chains in 1u32..7,
     ) {
@@ -32,14 +32,20 @@ proptest! {
         for (i, s) in shards.iter().enumerate() {
             prop_assert_eq!(s.index, i);
             prop_assert!(s.frames[0] < s.frames[1] && s.frames[1] - s.frames[0] <= frames);
-            prop_assert!(s.chains[0] < s.chains[1] && s.chains[1] - s.chains[0] <= chains);
+            prop_assert!(s.chains[0] < s.chains[1]);
+            if runs[s.run].2 {
+                prop_assert!(s.chains[1] - s.chains[0] <= chains);
+            } else {
+                // A stop rule's run keeps all chains of a frame together.
+                prop_assert_eq!(s.chains, [0, runs[s.run].1]);
+            }
             for f in s.frames[0]..s.frames[1] {
                 for c in s.chains[0]..s.chains[1] {
                     *seen.entry((s.run, f, c)).or_default() += 1;
                 }
             }
         }
-        let total: usize = runs.iter().map(|&(f, c)| f * c as usize).sum();
+        let total: usize = runs.iter().map(|&(f, c, _)| f * c as usize).sum();
         prop_assert_eq!(seen.len(), total);
         prop_assert!(seen.values().all(|&n| n == 1));
         for (&(r, f, c), _) in &seen {
@@ -174,6 +180,9 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     let conv = std::fs::read_to_string(dir.join("results/convergence.csv")).unwrap();
     assert!(conv.starts_with("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n"));
     assert!(conv.lines().skip(1).all(|l| !l.ends_with("NaN,NaN")));
+    // The study's plot: prefixes and independent runs against N.
+    let png = std::fs::read(dir.join("results/convergence.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 3000);
     let summary = std::fs::read_to_string(dir.join("results/summary.csv")).unwrap();
     assert_eq!(summary.lines().filter(|l| l.contains(",done,")).count(), 12);
     // Everything done: running again does nothing.

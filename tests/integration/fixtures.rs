@@ -41,6 +41,24 @@ pub fn config(text: &str, base: &Path) -> LoadedConfig {
     LoadedConfig::from_str(text, &base.join("test.toml"), base).expect("valid test config")
 }
 
+/// `run_to_dir` of `lc` into `dir/t<n>` on a pool of `n` threads, for each `n`.
+pub fn run_on_threads(lc: &LoadedConfig, dir: &Path, threads: &[usize]) {
+    for &n in threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| {
+                musclespace::commands::run::run_to_dir(
+                    lc,
+                    &dir.join(format!("t{n}")),
+                    musclespace::progress::ProgressMode::None,
+                )
+                .unwrap()
+            });
+    }
+}
+
 /// A config reading a fixture's bundle.
 pub fn bundle_config(fixture_dir: &Path, extra: &str) -> LoadedConfig {
     let text = format!(

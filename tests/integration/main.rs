@@ -18,4 +18,5 @@ mod reliability;
 mod run_reduce;
 mod sampling;
 mod solve_fixtures;
+mod stop_rule;
 mod stream;

@@ -503,6 +503,7 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
             "range_ratio_lp.png",
             "distance_hist.png",
             "joint_force_knee_r.png",
+            "range_ratio_convergence.png",
         ] {
             assert!(
                 listed.iter().any(|e| e["file"] == want),
@@ -539,4 +540,39 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
         let n = std::fs::metadata(dir.join(&p.file)).unwrap().len();
         assert!(n < 150_000, "{}: {n} bytes", p.file);
     }
+}
+
+/// The settling point of r_i(N): the first checkpoint after which no step
+/// changes r_i by more than the threshold; a curve still moving at its
+/// last step has none; an incomplete step (NaN) counts as moving.
+#[test]
+fn a_muscle_settles_where_its_later_changes_stay_small() {
+    let c = |steps: &[f64]| plot::Curve {
+        mean: vec![0.5; steps.len()],
+        max_step_change: steps.to_vec(),
+    };
+    assert_eq!(
+        plot::settled_at(&c(&[f64::NAN, 0.1, 0.004, 0.001]), 0.005),
+        Some(1)
+    );
+    assert_eq!(
+        plot::settled_at(&c(&[f64::NAN, 0.001, 0.004, 0.001]), 0.005),
+        Some(0)
+    );
+    assert_eq!(
+        plot::settled_at(&c(&[f64::NAN, 0.001, 0.1, 0.006]), 0.005),
+        None
+    );
+    assert_eq!(
+        plot::settled_at(&c(&[f64::NAN, 0.001, f64::NAN]), 0.005),
+        None
+    );
+    assert_eq!(plot::settled_at(&c(&[f64::NAN]), 0.005), None);
+    // The curve of real tables: means within the ratios' range, one step
+    // change per checkpoint after the first.
+    let t = gait_tables(1, 10, 4, 400);
+    let k = plot::curve(&t, 0);
+    assert_eq!(k.mean.len(), t.checkpoints.len());
+    assert!(k.mean[0] > 0.0 && k.mean[0] <= 1.0 + 1e-9, "{:?}", k.mean);
+    assert!(k.max_step_change[0].is_nan());
 }

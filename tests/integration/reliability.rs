@@ -219,7 +219,7 @@ fn a_chain_that_never_moves_is_stuck_not_converged() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let diag = std::fs::read_to_string(tmp.path().join("o/diagnostics.csv")).unwrap();
     for line in diag.lines().skip(1) {
-        assert!(line.ends_with(",stuck,random-walk"), "{line}");
+        assert!(line.contains(",stuck,random-walk,fixed,400,1,"), "{line}");
         let f: Vec<&str> = line.split(',').collect();
         assert_eq!(
             (f[7], f[8], f[9]),

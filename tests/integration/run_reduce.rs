@@ -239,13 +239,7 @@ fn run_directory_is_byte_identical_for_1_and_2_threads() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let lc = config(&format!("{BASE}[frames]\nstride = 10\n{SAMPLING}"), t);
-    for n in [1, 2] {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .unwrap()
-            .install(|| run_to_dir(&lc, &t.join(format!("t{n}")), ProgressMode::None).unwrap());
-    }
+    crate::fixtures::run_on_threads(&lc, t, &[1, 2]);
     let bytes = |p: &str| std::fs::read(t.join(p)).unwrap();
     assert_eq!(
         bytes("t1/samples.mcap"),
@@ -290,4 +284,64 @@ fn plots_off_writes_the_same_tables_and_no_png() {
     let manifest = std::fs::read_to_string(b.join("manifest.json")).unwrap();
     assert!(!manifest.contains(".png"), "{manifest}");
     assert!(manifest.contains("range_ratio_lp.csv"));
+}
+
+/// The joint-force band at each checkpoint: nested prefixes, so min-max
+/// never narrows with N and q05 ≤ q95 inside it; at the last checkpoint
+/// (every draw) it is the whole run's band of `joint_force_<joint>.csv`.
+/// Both sample-size plots are written and listed.
+#[test]
+fn joint_force_band_at_checkpoints_grows_to_the_whole_band() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let out = "[output]\nstore_samples = false\n";
+    let lc = config(&format!("{BASE}[frames]\nstride = 25\n{SAMPLING}{out}"), t);
+    run_to_dir(&lc, &t.join("r"), ProgressMode::None).unwrap();
+    let read = |f: &str| std::fs::read_to_string(t.join("r/reduced").join(f)).unwrap();
+    let band = read("convergence_joint_force.csv");
+    let mut lines = band.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (fr, jt, cn) = (col("frame"), col("joint"), col("checkpoint_n"));
+    let (lo, q05, q95, hi) = (col("min_n"), col("q05_n"), col("q95_n"), col("max_n"));
+    let mut last: std::collections::BTreeMap<(String, String), (u64, f64, f64)> =
+        Default::default();
+    let mut rows = 0;
+    for l in lines {
+        let v: Vec<&str> = l.split(',').collect();
+        let x = |i: usize| v[i].parse::<f64>().unwrap();
+        assert!(
+            x(lo) <= x(q05) && x(q05) <= x(q95) && x(q95) <= x(hi),
+            "{l}"
+        );
+        let key = (v[fr].to_string(), v[jt].to_string());
+        let n: u64 = v[cn].parse().unwrap();
+        if let Some(&(pn, plo, phi)) = last.get(&key) {
+            assert!(n > pn && x(lo) <= plo && x(hi) >= phi, "band narrowed: {l}");
+        }
+        last.insert(key, (n, x(lo), x(hi)));
+        rows += 1;
+    }
+    // 3 frames x 2 joints x 3 checkpoints.
+    assert_eq!(rows, 3 * 2 * 3);
+    let whole = read("joint_force_knee_r.csv");
+    let mut wl = whole.lines();
+    let wh: Vec<&str> = wl.next().unwrap().split(',').collect();
+    let wc = |n: &str| wh.iter().position(|h| *h == n).unwrap();
+    for l in wl {
+        let v: Vec<&str> = l.split(',').collect();
+        let key = (v[wc("frame")].to_string(), "knee_r".to_string());
+        let (_, blo, bhi) = last[&key];
+        assert_eq!(v[wc("min_n")].parse::<f64>().unwrap(), blo, "{l}");
+        assert_eq!(v[wc("max_n")].parse::<f64>().unwrap(), bhi, "{l}");
+    }
+    let manifest = read("manifest.json");
+    for f in [
+        "convergence_joint_force.csv",
+        "range_ratio_convergence.png",
+        "joint_force_band_convergence.png",
+    ] {
+        assert!(manifest.contains(f), "{f} not in manifest.json");
+        assert!(t.join("r/reduced").join(f).is_file(), "{f}");
+    }
 }
