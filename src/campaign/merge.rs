@@ -225,8 +225,10 @@ fn summary_json(m: &Manifest, st: &[ShardState], dir: &Path) -> serde_json::Valu
         .fold(f64::NEG_INFINITY, f64::max);
     let estimate = std::fs::read_to_string(Layout::new(dir).estimate())
         .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["core_hours"].as_f64());
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let est = |k: &str| estimate.as_ref().and_then(|v| v[k].as_f64());
+    let max_shard = recs.iter().map(|r| r.core_s).fold(0.0, f64::max);
+    let ratio = |actual: f64, e: Option<f64>| e.filter(|&e| e > 0.0).map(|e| actual / e);
     serde_json::json!({
         "campaign": m.name,
         "runs": m.runs.len(),
@@ -235,7 +237,12 @@ fn summary_json(m: &Manifest, st: &[ShardState], dir: &Path) -> serde_json::Valu
         "shard_wall_s_total": wall,
         "core_s_total": core,
         "core_hours": core / 3600.0,
-        "estimated_core_hours": estimate,
+        "estimated_core_hours": est("core_hours"),
+        "estimated_core_hours_low": est("core_hours_low"),
+        "estimated_core_hours_high": est("core_hours_high"),
+        "actual_over_estimate": ratio(core / 3600.0, est("core_hours")),
+        "max_shard_core_s": max_shard,
+        "estimated_max_shard_core_s_high": est("max_shard_core_s_high"),
         "elapsed_s": if recs.is_empty() { 0.0 } else { last - first },
     })
 }

@@ -4,17 +4,12 @@
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
 use crate::config::LoadedConfig;
-use crate::pipeline::sample::{
-    chain_samples, sample_chains, solve_positions, FrameRun, RunTargets,
-};
+use crate::pipeline::sample::chain_samples;
 use crate::pipeline::RunSpec;
-use crate::pipeline::SolveOutcome;
 use crate::progress::ProgressMode;
-use crate::stream::Precision;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 pub const MANIFEST_SCHEMA_VERSION: u32 = 1;
 
@@ -119,25 +114,86 @@ pub fn plan_shards(runs: &[(usize, u32, bool)], size: ShardSize) -> Vec<ShardSpe
     v
 }
 
-/// Cost model of one run from the calibration.
+/// The cost model of one (input, walk, radius) from its calibration runs:
+/// a shard of `F` frames with `N` draws per frame costs
+/// `fixed_s + F · (per_frame_s + per_draw_s · N)` core-seconds.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct CostModel {
+    /// Per shard: reading the inputs, building the problem, writing files.
+    pub fixed_s: f64,
+    /// Per frame: solve, basis, starts, burn-in of the calibration's chains,
+    /// the frame's reductions.
+    pub per_frame_s: f64,
+    /// Per draw (at the run's thinning): steps, diagnostics, reducers, writer.
+    pub per_draw_s: f64,
+}
+
+impl CostModel {
+    fn shard_s(&self, frames: usize, draws_per_frame: u64) -> f64 {
+        self.fixed_s + frames as f64 * (self.per_frame_s + self.per_draw_s * draws_per_frame as f64)
+    }
+}
+
+/// One calibration: the runs it timed and the models fitted to them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Calibration {
+    pub input: String,
+    pub walk: String,
+    pub radius: Option<f64>,
+    /// Chains of the calibration runs (those of the run's first shard).
+    pub chains: u32,
+    /// (frames, draws per frame, [core-s of each repeat]) of every timed run.
+    pub timed: Vec<(usize, u64, Vec<f64>)>,
+    /// Fitted to the mean of the repeats, to their minimum and their maximum.
+    pub model: CostModel,
+    pub model_low: CostModel,
+    pub model_high: CostModel,
+}
+
+/// Cost of one run: the sum over its shards.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunEstimate {
     pub run: String,
-    /// Reading the inputs and building the problem, once per shard.
-    pub load_s_per_shard: f64,
     pub shards: usize,
-    pub solve_s_per_frame: f64,
-    pub step_s: f64,
-    pub steps: u64,
     pub core_s: f64,
+    pub core_s_low: f64,
+    pub core_s_high: f64,
+    /// The costliest shard of the run, core-s (high model).
+    pub max_shard_core_s_high: f64,
 }
 
 /// `estimate.json` (timings: not part of the deterministic manifest).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Estimate {
     pub core_hours: f64,
-    pub calibration_steps: u64,
+    /// From the models fitted to the fastest and slowest repeats.
+    pub core_hours_low: f64,
+    pub core_hours_high: f64,
+    /// The stated uncertainty: the repeats' range widened by
+    /// [`MODEL_ERROR`] for the cost model's own error.
+    pub core_hours_range: [f64; 2],
+    /// The costliest shard, core-s (high model): its wall time on one thread.
+    pub max_shard_core_s_high: f64,
+    /// `sbatch --time` that `campaign submit` uses unless given one.
+    pub slurm_time: String,
+    pub calibrations: Vec<Calibration>,
     pub runs: Vec<RunEstimate>,
+}
+
+/// Factor by which the cost model may miss a campaign's core-hours beyond
+/// the timing spread: actual / estimate was 0.85 on the fixtures campaign
+/// and see `docs/campaigns.md` for the 1e5-draw gait2392 one.
+pub const MODEL_ERROR: f64 = 1.5;
+
+/// `campaign submit`'s default `--time`: [`TIME_MARGIN`] × the costliest
+/// shard's high estimate on one thread, at least [`TIME_MIN_S`].
+pub const TIME_MARGIN: f64 = 3.0;
+pub const TIME_MIN_S: f64 = 600.0;
+
+/// `H:MM:SS` of `secs`, rounded up to the minute.
+pub fn slurm_time(secs: f64) -> String {
+    let m = (secs / 60.0).ceil().max(1.0) as u64;
+    format!("{}:{:02}:00", m / 60, m % 60)
 }
 
 /// Result of `plan`.
@@ -226,110 +282,146 @@ pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome>
     Ok(PlanOutcome { manifest, estimate })
 }
 
-/// Steps timed per calibration (burn-in + draws at thin 1).
-const CALIBRATION_STEPS: u64 = 4000;
+/// Timings per calibration point (their spread gives the low and high models).
+pub const CALIBRATION_REPEATS: usize = 2;
 
-/// Times the solve of one middle frame and a short chain on it, once per
-/// distinct (input, walk, radius), and extrapolates every run.
+/// Times real shard computations ([`crate::commands::run::compute_into`]: solve,
+/// sampling, reducers, files) of one and two middle frames at two draw
+/// counts, once per distinct (input, walk, radius), fits [`CostModel`]s and
+/// sums them over every run's shards. A run under a stop rule is costed at
+/// its cap, `samples_per_frame`.
 pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
-    let mut cache: Vec<(String, [f64; 4])> = Vec::new();
+    let mut cals: Vec<Calibration> = Vec::new();
     let mut runs = Vec::new();
     for (i, r) in m.runs.iter().enumerate() {
-        let key = format!("{}|{}|{:?}", r.entry.input, r.entry.walk, r.entry.radius);
         let lc = m.run_config(dir, i)?;
-        let s = RunSpec::new(&lc)?.sampling.clone();
-        let [load_s, solve_s, step_s, dim] = match cache.iter().find(|c| c.0 == key) {
-            Some(c) => c.1,
-            None => {
-                let c = calibrate(&lc, r.n_frames)?;
-                cache.push((key, c));
-                c
-            }
+        let spec = RunSpec::new(&lc)?;
+        let s = spec.sampling;
+        let same = |c: &Calibration| {
+            (&c.input, &c.walk, c.radius) == (&r.entry.input, &r.entry.walk, r.entry.radius)
         };
-        let shards = m.shards.iter().filter(|s| s.run == i).count();
-        let per_frame: u64 = (0..s.chains_per_frame)
-            .map(|c| {
-                let d = dim as usize;
-                s.burn_in_for(d)
-                    + chain_samples(s.samples_per_frame, s.chains_per_frame, c) * s.thin_for(d)
-            })
-            .sum();
-        let steps = per_frame * r.n_frames as u64;
-        // Frames of a chain-split shard are solved by every shard holding them.
-        let chain_groups = r.chains_per_frame.div_ceil(m.shard_size.chains) as f64;
+        if !cals.iter().any(same) {
+            let first = m
+                .shards
+                .iter()
+                .find(|sh| sh.run == i)
+                .expect("every run has shards");
+            let chains = first.chains[1] - first.chains[0];
+            cals.push(calibrate(&spec, r, chains, dir)?);
+        }
+        let cal = cals.iter().find(|c| same(c)).expect("calibrated above");
+        let shards: Vec<&ShardSpec> = m.shards.iter().filter(|sh| sh.run == i).collect();
+        let cost = |model: &CostModel| -> Vec<f64> {
+            shards
+                .iter()
+                .map(|sh| {
+                    let draws: u64 = (sh.chains[0]..sh.chains[1])
+                        .map(|c| chain_samples(s.samples_per_frame, s.chains_per_frame, c))
+                        .sum();
+                    model.shard_s(sh.frames[1] - sh.frames[0], draws)
+                })
+                .collect()
+        };
+        let (mid, lo, hi) = (
+            cost(&cal.model),
+            cost(&cal.model_low),
+            cost(&cal.model_high),
+        );
         runs.push(RunEstimate {
             run: r.entry.id.clone(),
-            load_s_per_shard: load_s,
-            shards,
-            solve_s_per_frame: solve_s,
-            step_s,
-            steps,
-            core_s: load_s * shards as f64
-                + solve_s * r.n_frames as f64 * chain_groups
-                + step_s * steps as f64,
+            shards: shards.len(),
+            core_s: mid.iter().sum(),
+            core_s_low: lo.iter().sum(),
+            core_s_high: hi.iter().sum(),
+            max_shard_core_s_high: hi.iter().copied().fold(0.0, f64::max),
         });
     }
+    let total = |f: fn(&RunEstimate) -> f64| runs.iter().map(f).sum::<f64>() / 3600.0;
+    let max_shard = runs
+        .iter()
+        .map(|r| r.max_shard_core_s_high)
+        .fold(0.0, f64::max);
     Ok(Estimate {
-        core_hours: runs.iter().map(|r| r.core_s).sum::<f64>() / 3600.0,
-        calibration_steps: CALIBRATION_STEPS,
+        core_hours: total(|r| r.core_s),
+        core_hours_low: total(|r| r.core_s_low),
+        core_hours_high: total(|r| r.core_s_high),
+        core_hours_range: [
+            total(|r| r.core_s_low) / MODEL_ERROR,
+            total(|r| r.core_s_high) * MODEL_ERROR,
+        ],
+        max_shard_core_s_high: max_shard,
+        slurm_time: slurm_time((TIME_MARGIN * max_shard).max(TIME_MIN_S)),
+        calibrations: cals,
         runs,
     })
 }
 
-/// [load seconds, solve seconds per frame, seconds per chain step, null-space
-/// dimension] on the middle frame (the dimension sets default thin and burn-in).
-fn calibrate(lc: &LoadedConfig, n_frames: usize) -> Result<[f64; 4]> {
-    let spec = RunSpec::new(lc)?;
-    let t = Instant::now();
-    crate::load::problem(lc).map_err(anyhow::Error::from)?;
-    let load_s = t.elapsed().as_secs_f64();
-    // The middle frame, or the next one that can be sampled.
-    let mut solve_s = f64::NAN;
-    for k in (0..n_frames).map(|i| (n_frames / 2 + i) % n_frames).take(8) {
-        let t = Instant::now();
-        let solved = solve_positions(&spec.solve, k..k + 1)?;
-        if solve_s.is_nan() {
-            solve_s = (t.elapsed().as_secs_f64() - load_s).max(0.0);
-        }
-        // Two short runs of one chain through the run's own sampling path:
-        // their difference is the cost per step; the rest, the frame's
-        // preparation (basis, start), counts as solving.
-        let (short, long) = (CALIBRATION_STEPS / 4, CALIBRATION_STEPS);
-        let Some((t_short, dim)) = timed_chain(&spec, solved, short)? else {
-            continue;
-        };
-        let again = solve_positions(&spec.solve, k..k + 1)?;
-        let (t_long, _) = timed_chain(&spec, again, long)?.unwrap_or((t_short, dim));
-        let step_s = ((t_long - t_short) / (long - short) as f64).max(0.0);
-        let prepare_s = (t_short - step_s * short as f64).max(0.0);
-        return Ok([load_s, solve_s + prepare_s, step_s, dim as f64]);
-    }
-    Ok([load_s, solve_s, 0.0, 1.0])
-}
-
-/// Seconds to sample `steps` steps of one chain of `solved`'s frame (half
-/// burn-in, thin 1) with the run's walk, and the frame's null-space
-/// dimension; None when the frame cannot be sampled.
-fn timed_chain(spec: &RunSpec, solved: SolveOutcome, steps: u64) -> Result<Option<(f64, usize)>> {
+/// Times [`crate::commands::run::compute_into`] on frames around the middle of run
+/// `r` with `chains` chains: (1 frame, N1 draws), (1, 16·N1), (2, N1), each
+/// [`CALIBRATION_REPEATS`] times, N1 = max(10 per chain, samples_per_frame / 20).
+fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<Calibration> {
     let mut s = spec.sampling.clone();
-    s.chains_per_frame = 1;
-    s.samples_per_frame = steps / 2;
-    s.thin = Some(1);
-    s.burn_in = Some(steps - steps / 2);
-    let short = RunSpec {
-        sampling: &s,
-        ..spec.clone()
+    s.chains_per_frame = chains.max(1);
+    s.stop = None;
+    let n1 = (10 * s.chains_per_frame as u64).max(spec.sampling.samples_per_frame / 20);
+    let k = r.n_frames / 2;
+    let two = if k + 2 <= r.n_frames {
+        k..k + 2
+    } else {
+        k.saturating_sub(1)..k + 1
     };
-    let targets = RunTargets {
-        reduction: None,
-        writer: None,
-        precision: Precision::F64,
+    let points = [(k..k + 1, n1), (k..k + 1, 16 * n1), (two, n1)];
+    let tmp = dir.join(format!(".calibration-{}", std::process::id()));
+    let mut timed = Vec::new();
+    for (frames, n) in points {
+        s.samples_per_frame = n;
+        let short = RunSpec {
+            sampling: &s,
+            ..spec.clone()
+        };
+        let mut secs = Vec::new();
+        for _ in 0..CALIBRATION_REPEATS {
+            let cpu0 = crate::resources::process_cpu_s();
+            let out = crate::commands::run::compute_into(
+                &short,
+                frames.clone(),
+                0..s.chains_per_frame,
+                r.store_samples,
+                &tmp,
+                ProgressMode::None,
+            );
+            let _ = std::fs::remove_dir_all(&tmp);
+            out?;
+            secs.push(crate::resources::process_cpu_s() - cpu0);
+        }
+        timed.push((frames.len(), n, secs));
+    }
+    let fit = |pick: &dyn Fn(&[f64]) -> f64| -> CostModel {
+        let t: Vec<f64> = timed.iter().map(|p| pick(&p.2)).collect();
+        let per_draw_s = ((t[1] - t[0]) / (15 * n1) as f64).max(0.0);
+        // One frame only: its cost goes to the shard's fixed part.
+        let per_frame_s = if timed[2].0 == 2 {
+            (t[2] - t[0] - per_draw_s * n1 as f64).max(0.0)
+        } else {
+            0.0
+        };
+        CostModel {
+            fixed_s: (t[0] - per_frame_s - per_draw_s * n1 as f64).max(0.0),
+            per_frame_s,
+            per_draw_s,
+        }
     };
-    let t = Instant::now();
-    let out = sample_chains(&short, solved, ProgressMode::None, targets, 0..1)?;
-    let secs = t.elapsed().as_secs_f64();
-    Ok(match &out.frames[0] {
-        FrameRun::Sampled { dim, .. } => Some((secs, *dim)),
-        FrameRun::Skipped(_) => None,
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    Ok(Calibration {
+        input: r.entry.input.clone(),
+        walk: r.entry.walk.clone(),
+        radius: r.entry.radius,
+        chains: s.chains_per_frame,
+        model: fit(&mean),
+        model_low: fit(&min),
+        model_high: fit(&max),
+        timed,
     })
 }

@@ -8,9 +8,7 @@
 
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
-use crate::commands::run::{diagnostics_csv, sample_into, Sampled};
 use crate::output::write_atomic;
-use crate::pipeline::sample::solve_positions;
 use crate::pipeline::RunSpec;
 use crate::progress::ProgressMode;
 use anyhow::{bail, Context, Result};
@@ -141,21 +139,6 @@ fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// User + system CPU seconds of this process (Linux `/proc`; 0 elsewhere).
-pub fn process_cpu_s() -> f64 {
-    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
-        return 0.0;
-    };
-    // Fields after the parenthesised command name; utime, stime are 14, 15.
-    let Some(rest) = s.rsplit_once(')').map(|x| x.1) else {
-        return 0.0;
-    };
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    // f[0] is field 3 (state): utime = field 14 = f[11], stime = f[12]. USER_HZ is 100 on Linux.
-    (ticks(11) + ticks(12)) / 100.0
-}
-
 /// Whether `shard` is listed in `$MUSCLESPACE_FAIL_SHARD`.
 fn injected_fault(k: usize) -> bool {
     std::env::var(FAIL_ENV).is_ok_and(|v| {
@@ -267,37 +250,18 @@ fn compute(
 ) -> Result<ShardRecord> {
     let started = Instant::now();
     let started_unix = unix_now();
-    let cpu0 = process_cpu_s();
-    std::fs::create_dir_all(tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let cpu0 = crate::resources::process_cpu_s();
     let run = &m.runs[sh.run];
     let lc = m.run_config(dir, sh.run)?;
     let spec = RunSpec::new(&lc)?;
-    let solved = solve_positions(&spec.solve, sh.frames[0]..sh.frames[1])?;
-    let samples = tmp.join("samples.mcap");
-    let Sampled {
-        out,
-        reduction,
-        contexts: ctx,
-        rcfg,
-    } = sample_into(
+    let samples = run.store_samples;
+    let out = crate::commands::run::compute_into(
         &spec,
-        solved,
+        sh.frames[0]..sh.frames[1],
         sh.chains[0]..sh.chains[1],
-        run.store_samples.then_some(samples.as_path()),
+        samples,
+        tmp,
         progress,
-    )?;
-    write_atomic(&tmp.join("state.json"), reduction.state_json().as_bytes())?;
-    write_atomic(
-        &tmp.join("contexts.json"),
-        serde_json::to_string(&ctx)?.as_bytes(),
-    )?;
-    write_atomic(
-        &tmp.join("reduce_config.json"),
-        serde_json::to_string(&rcfg)?.as_bytes(),
-    )?;
-    write_atomic(
-        &tmp.join("diagnostics.csv"),
-        diagnostics_csv(&out).as_bytes(),
     )?;
     let skipped = out
         .frames
@@ -313,7 +277,7 @@ fn compute(
         threads: rayon::current_num_threads(),
         started_unix_s: started_unix,
         wall_s: started.elapsed().as_secs_f64(),
-        core_s: process_cpu_s() - cpu0,
+        core_s: crate::resources::process_cpu_s() - cpu0,
         frames_sampled: out.frames.len() - skipped,
         frames_skipped: skipped,
         config_hash: crate::output::config_hash(&run.entry.config_toml),

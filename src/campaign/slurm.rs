@@ -35,6 +35,9 @@ pub struct Submission {
     pub merge_job: String,
     pub indices: Vec<usize>,
     pub array_spec: String,
+    /// `--time` of the jobs: given, from the plan's estimate, or none.
+    #[serde(default)]
+    pub time: Option<String>,
 }
 
 /// Compresses sorted indices to sbatch's `0-3,5,7-9`.
@@ -129,7 +132,15 @@ pub fn submit(dir: &Path, o: &SubmitOptions) -> Result<Submission> {
         Some(e) => e.clone(),
         None => std::env::current_exe().context("locating the musclespace binary")?,
     };
-    let (shard, merge) = scripts(&m, &dir, o, &exe);
+    // Without --time, the plan's estimate sets it (with its margin).
+    let mut o = o.clone();
+    if o.time.is_none() {
+        o.time = std::fs::read_to_string(l.estimate())
+            .ok()
+            .and_then(|t| serde_json::from_str::<super::plan::Estimate>(&t).ok())
+            .map(|e| e.slurm_time);
+    }
+    let (shard, merge) = scripts(&m, &dir, &o, &exe);
     let sd = l.slurm_dir();
     std::fs::create_dir_all(sd.join("logs"))?;
     let shard_script = sd.join("shard.sbatch");
@@ -176,6 +187,7 @@ pub fn submit(dir: &Path, o: &SubmitOptions) -> Result<Submission> {
         merge_job,
         indices: pending,
         array_spec: spec,
+        time: o.time.clone(),
     };
     let jobs_path = sd.join("jobs.json");
     let mut all: Vec<Submission> = std::fs::read_to_string(&jobs_path)

@@ -35,10 +35,15 @@ pub fn plan(campaign: &Path, out: &Path, no_calibrate: bool) -> Result<Exit> {
     );
     if let Some(e) = &p.estimate {
         println!(
-            "estimated {:.4} core-hours ({:.0} core-s; calibration: {} chain steps per walk and input)",
+            "estimated {:.4} core-hours ({:.0} core-s; stated range {:.0}-{:.0} core-s: the spread of {} timings per calibration point, widened {}x for the cost model's error); costliest shard about {:.1} core-s (its wall time on one thread; more threads shorten it); campaign submit's default --time {}",
             e.core_hours,
             e.core_hours * 3600.0,
-            e.calibration_steps
+            e.core_hours_range[0] * 3600.0,
+            e.core_hours_range[1] * 3600.0,
+            crate::campaign::plan::CALIBRATION_REPEATS,
+            crate::campaign::plan::MODEL_ERROR,
+            e.max_shard_core_s_high,
+            e.slurm_time
         );
     }
     Ok(Exit::Success)
@@ -132,6 +137,11 @@ pub fn submit(dir: &Path, o: &crate::campaign::slurm::SubmitOptions) -> Result<E
             s.array_spec, s.merge_job
         ),
         None => println!("every shard is done; submitted merge job {}", s.merge_job),
+    }
+    match (&s.time, &o.time) {
+        (Some(t), None) => println!("--time {t} per job, from the plan's estimate (estimate.json)"),
+        (None, _) => println!("no --time: the plan has no estimate (planned with --no-calibrate)"),
+        _ => {}
     }
     Ok(Exit::Success)
 }

@@ -412,3 +412,44 @@ pub fn create_writer(
     }
     Ok(w)
 }
+
+/// Everything a shard computes and writes, for frame positions `frames`
+/// and `chains` of `spec`, into `tmp` (also the cost calibration's run).
+pub fn compute_into(
+    spec: &RunSpec,
+    frames: std::ops::Range<usize>,
+    chains: std::ops::Range<u32>,
+    store_samples: bool,
+    tmp: &Path,
+    progress: ProgressMode,
+) -> Result<crate::pipeline::sample::RunOutcome> {
+    std::fs::create_dir_all(tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let solved = crate::pipeline::sample::solve_positions(&spec.solve, frames)?;
+    let samples = tmp.join("samples.mcap");
+    let Sampled {
+        out,
+        reduction,
+        contexts: ctx,
+        rcfg,
+    } = sample_into(
+        spec,
+        solved,
+        chains,
+        store_samples.then_some(samples.as_path()),
+        progress,
+    )?;
+    write_atomic(&tmp.join("state.json"), reduction.state_json().as_bytes())?;
+    write_atomic(
+        &tmp.join("contexts.json"),
+        serde_json::to_string(&ctx)?.as_bytes(),
+    )?;
+    write_atomic(
+        &tmp.join("reduce_config.json"),
+        serde_json::to_string(&rcfg)?.as_bytes(),
+    )?;
+    write_atomic(
+        &tmp.join("diagnostics.csv"),
+        diagnostics_csv(&out).as_bytes(),
+    )?;
+    Ok(out)
+}

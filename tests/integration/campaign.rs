@@ -144,7 +144,17 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     // 6 frames (stride 10 of 51) → 2 frame groups × 2 chain groups, 3 runs.
     assert_eq!(p.manifest.runs.len(), 3);
     assert_eq!(p.manifest.shards.len(), 12);
-    assert!(p.estimate.unwrap().core_hours > 0.0);
+    let e = p.estimate.unwrap();
+    assert!(e.core_hours > 0.0);
+    assert!(e.core_hours_range[0] <= e.core_hours && e.core_hours <= e.core_hours_range[1]);
+    assert_eq!(e.calibrations.len(), 1, "one (input, walk, radius)");
+    assert!(e.max_shard_core_s_high > 0.0 && e.max_shard_core_s_high < e.core_hours * 3600.0);
+    assert_eq!(musclespace::campaign::plan::slurm_time(61.0), "0:02:00");
+    assert_eq!(musclespace::campaign::plan::slurm_time(3600.0), "1:00:00");
+    assert_eq!(
+        e.slurm_time, "0:10:00",
+        "a small campaign gets the 10-minute floor"
+    );
     // Planning again is idempotent; a different plan into the same folder is refused.
     plan(&file, &dir, false).unwrap();
     let text = std::fs::read_to_string(&file)
@@ -457,11 +467,15 @@ fn wait_for_jobs(ids: &[String], timeout: Duration) {
 }
 
 /// `(array job, merge job)` from `campaign submit`'s output.
-fn submit(dir: &Path, fail: Option<&str>) -> (String, String) {
+/// Without `time`, the plan's estimate sets `--time`.
+fn submit(dir: &Path, fail: Option<&str>, time: Option<&str>) -> (String, String) {
     let mut c = bin();
     c.args(["campaign", "submit"])
         .arg(dir)
-        .args(["--max-parallel", "2", "--time", "00:10:00"]);
+        .args(["--max-parallel", "2"]);
+    if let Some(t) = time {
+        c.args(["--time", t]);
+    }
     match fail {
         Some(k) => c.env(FAIL_ENV, k),
         None => c.env_remove(FAIL_ENV),
@@ -547,7 +561,7 @@ fn slurm_array_campaign_with_a_fault_equals_single_process() {
 
     // 1. Shard 3 fails: the array finishes, the merge is cancelled and never runs.
     let started = Instant::now();
-    let (arr, merge) = submit(&dir, Some("3"));
+    let (arr, merge) = submit(&dir, Some("3"), Some("00:10:00"));
     wait_for_jobs(&[arr.clone(), merge.clone()], Duration::from_secs(300));
     assert!(
         !dir.join("results").exists(),
@@ -577,7 +591,22 @@ fn slurm_array_campaign_with_a_fault_equals_single_process() {
     // 2. Resubmission runs only shard 3, then the merge.
     let started = Instant::now();
     let done_before = std::fs::read(l.done_marker(0)).unwrap();
-    let (arr, merge) = submit(&dir, None);
+    let (arr, merge) = submit(&dir, None, None);
+    // Not given: --time is the estimate's (3x its costliest shard, >= 10 min).
+    let est: musclespace::campaign::plan::Estimate =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("estimate.json")).unwrap()).unwrap();
+    let script = std::fs::read_to_string(dir.join("slurm/shard.sbatch")).unwrap();
+    assert!(
+        script.contains(&format!("#SBATCH --time={}\n", est.slurm_time)),
+        "{script}"
+    );
+    assert_eq!(
+        musclespace::campaign::slurm::submissions(&dir)
+            .last()
+            .unwrap()
+            .time,
+        Some(est.slurm_time.clone())
+    );
     let subs = musclespace::campaign::slurm::submissions(&dir);
     assert_eq!(subs.last().unwrap().indices, vec![3]);
     assert_eq!(subs.last().unwrap().array_spec, "3");
