@@ -138,6 +138,15 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
     if !studies.is_empty() {
         crate::plot::study_convergence(&studies, &res.join("convergence.png"))?;
     }
+    let bands = band_rows(m, &runs);
+    write_atomic(
+        &res.join("convergence_joint_force.csv"),
+        band_csv(&bands).as_bytes(),
+    )?;
+    let band_studies = band_panels(&bands);
+    if !band_studies.is_empty() {
+        crate::plot::study_convergence(&band_studies, &res.join("convergence_joint_force.png"))?;
+    }
     Ok((runs, summary_csv))
 }
 
@@ -158,7 +167,9 @@ fn study_panels(rows: &BTreeMap<StudyKey, (f64, f64)>) -> Vec<crate::plot::Study
         let panel = panels
             .entry((input.clone(), walk.clone(), radius.clone(), *seed))
             .or_insert_with(|| crate::plot::StudyPanel {
-                title: format!("{input} {walk} r={radius} seed {seed}"),
+                title: format!("{input} {walk} r={radius} seed {seed}: r_i vs N"),
+                y_desc: "mean r_i over frames".into(),
+                unit_line: true,
                 muscles: Vec::new(),
             });
         match panel.muscles.iter_mut().find(|(m, _)| m == muscle) {
@@ -170,6 +181,112 @@ fn study_panels(rows: &BTreeMap<StudyKey, (f64, f64)>) -> Vec<crate::plot::Study
         .into_values()
         .filter(|p| p.muscles.iter().any(|(_, pts)| pts.len() >= 2))
         .collect()
+}
+
+/// (input, walk, radius, seed, joint, N) → the mean band widths over frames
+/// in BW: (prefix q05-q95, prefix min-max, independent q05-q95, independent
+/// min-max), NaN where the campaign has no such run.
+type BandRows = BTreeMap<StudyKey, [f64; 4]>;
+
+fn band_rows(m: &Manifest, runs: &[(String, Tables)]) -> BandRows {
+    let mut rows = BandRows::new();
+    for (pr, (_, t)) in m.runs.iter().zip(runs) {
+        let e = &pr.entry;
+        let radius = e.radius.map_or("box".into(), |x| format!("{x:?}"));
+        let mut put = |joint: &str, n: u64, w: (f64, f64), prefix: bool| {
+            let key = (
+                e.input.clone(),
+                e.walk.clone(),
+                radius.clone(),
+                e.base_seed,
+                joint.to_string(),
+                n,
+            );
+            let v = rows.entry(key).or_insert([f64::NAN; 4]);
+            let at = if prefix { 0 } else { 2 };
+            v[at] = w.0;
+            v[at + 1] = w.1;
+        };
+        for joint in t.joint_names() {
+            match e.study.as_str() {
+                "prefixes" => {
+                    for (&n, &w) in t
+                        .checkpoints
+                        .iter()
+                        .zip(&crate::plot::band_widths(t, &joint))
+                    {
+                        put(&joint, n, w, true);
+                    }
+                }
+                "independent" => put(&joint, e.samples_per_frame, whole_band(t, &joint), false),
+                _ => {}
+            }
+        }
+    }
+    rows
+}
+
+/// Mean over frames with draws of a joint's whole-run band widths, BW.
+fn whole_band(t: &Tables, joint: &str) -> (f64, f64) {
+    let (mut q, mut mm, mut k) = (0.0, 0.0, 0u32);
+    for f in &t.frames {
+        if let Some(j) = f.joints.iter().find(|j| j.name == joint && j.n > 0) {
+            q += (j.quantiles_n[4] - j.quantiles_n[0]) / f.body_weight_n;
+            mm += (j.max_n - j.min_n) / f.body_weight_n;
+            k += 1;
+        }
+    }
+    if k == 0 {
+        (f64::NAN, f64::NAN)
+    } else {
+        (q / k as f64, mm / k as f64)
+    }
+}
+
+/// `results/convergence_joint_force.csv`.
+fn band_csv(rows: &BandRows) -> String {
+    let mut s = String::from(
+        "input,walk,radius,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,\
+         independent_q05_q95_bw,independent_min_max_bw\n",
+    );
+    for ((input, walk, radius, seed, joint, n), v) in rows {
+        s.push_str(&format!(
+            "{},{walk},{radius},{seed},{},{n},{:?},{:?},{:?},{:?}\n",
+            csv_field(input),
+            csv_field(joint),
+            v[0],
+            v[1],
+            v[2],
+            v[3]
+        ));
+    }
+    s
+}
+
+/// The band study's panels: per (input, walk, radius, seed), each joint's
+/// q05-q95 and min-max width as two series.
+fn band_panels(rows: &BandRows) -> Vec<crate::plot::StudyPanel> {
+    let mut as_rows: BTreeMap<StudyKey, (f64, f64)> = BTreeMap::new();
+    for ((input, walk, radius, seed, joint, n), v) in rows {
+        for (label, p, ind) in [("q05-q95", v[0], v[2]), ("min-max", v[1], v[3])] {
+            let key = (
+                input.clone(),
+                walk.clone(),
+                radius.clone(),
+                *seed,
+                format!("{joint} {label}"),
+                *n,
+            );
+            as_rows.insert(key, (p, ind));
+        }
+    }
+    let mut panels = study_panels(&as_rows);
+    for p in &mut panels {
+        p.y_desc = "mean band width over frames (BW)".into();
+        p.unit_line = false;
+        p.title = p.title.replace("r_i vs N", "joint-force band width vs N");
+    }
+    panels
 }
 
 /// One row per shard: `shard,run,label,frames,chains,status,host,threads,wall_s,core_s`.

@@ -190,6 +190,11 @@ pub fn range_ratio_convergence(t: &Tables, path: &Path) -> Result<()> {
 /// ascending N (NaN where the campaign has no such run).
 pub struct StudyPanel {
     pub title: String,
+    pub y_desc: String,
+    /// Draw the 1.0 line and fix y to 0..1.1 (range ratios); otherwise y
+    /// runs from 0 to the data's maximum.
+    pub unit_line: bool,
+    /// Series (a muscle, or a joint's band width) of (N, prefix, independent).
     pub muscles: Vec<(String, Vec<(u64, f64, f64)>)>,
 }
 
@@ -235,22 +240,25 @@ fn study_panel(
             .total_cmp(&change(&panel.muscles[a].1))
             .then(a.cmp(&b))
     });
-    let mut c = n_chart(
-        area,
-        format!(
-            "{}: r_i vs N (solid: prefixes; dots: independent runs)",
-            panel.title
-        ),
-        15,
-        x0..x1,
-        0.0..1.1,
-        "mean r_i over frames",
-    )?;
-    c.draw_series(LineSeries::new(
-        vec![(x0, 1.0), (x1, 1.0)],
-        BLACK.stroke_width(1),
-    ))
-    .map_err(err)?;
+    let caption = format!("{} (solid: prefixes; dots: independent runs)", panel.title);
+    let top = if panel.unit_line {
+        1.1
+    } else {
+        1.1 * panel
+            .muscles
+            .iter()
+            .flat_map(|(_, p)| p.iter().flat_map(|q| [q.1, q.2]))
+            .filter(|v| v.is_finite())
+            .fold(0.01, f64::max)
+    };
+    let mut c = n_chart(area, caption, 15, x0..x1, 0.0..top, &panel.y_desc)?;
+    if panel.unit_line {
+        c.draw_series(LineSeries::new(
+            vec![(x0, 1.0), (x1, 1.0)],
+            BLACK.stroke_width(1),
+        ))
+        .map_err(err)?;
+    }
     for (k, &i) in order.iter().take(SLOWEST).enumerate() {
         let (name, pts) = &panel.muscles[i];
         let col = COLOURS[k];

@@ -193,6 +193,15 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     // The study's plot: prefixes and independent runs against N.
     let png = std::fs::read(dir.join("results/convergence.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 3000);
+    // The band study: prefix and independent widths per joint and N.
+    let bands = std::fs::read_to_string(dir.join("results/convergence_joint_force.csv")).unwrap();
+    assert!(bands.starts_with("input,walk,radius,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,independent_q05_q95_bw,independent_min_max_bw\n"));
+    for l in bands.lines().skip(1) {
+        let v: Vec<f64> = l.split(',').skip(6).map(|x| x.parse().unwrap()).collect();
+        assert!(v.iter().all(|w| w.is_finite() && *w > 0.0), "{l}");
+        assert!(v[0] <= v[1] && v[2] <= v[3], "q05-q95 wider than min-max: {l}");
+    }
+    assert!(dir.join("results/convergence_joint_force.png").is_file());
     let summary = std::fs::read_to_string(dir.join("results/summary.csv")).unwrap();
     assert_eq!(summary.lines().filter(|l| l.contains(",done,")).count(), 12);
     // Everything done: running again does nothing.
