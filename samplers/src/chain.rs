@@ -32,6 +32,33 @@ pub struct ChainConfig {
     pub batch: usize,
     /// Steps between recomputations of `x` from `z` (default 1000).
     pub refresh_every: u64,
+    /// Target `∝ exp(−β J(x))` instead of uniform (coordinate hit-and-run
+    /// only); `None` or `β = 0`: uniform.
+    pub tilt: Option<Tilt>,
+}
+
+/// A Gaussian tilt of the uniform target: density `∝ exp(−β J(x))` on the
+/// polytope, `J(x) = ½ xᵀ P x + qᵀ x` with `P` symmetric positive definite
+/// (`m × m`, row-major) — the static-optimization objective is one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tilt {
+    /// β ≥ 0 (0: uniform).
+    pub beta: f64,
+    pub p: Vec<f64>,
+    pub q: Vec<f64>,
+}
+
+impl Tilt {
+    /// `J(x)`.
+    pub fn objective(&self, x: &[f64]) -> f64 {
+        let m = x.len();
+        let mut j = 0.0;
+        for (i, row) in self.p.chunks_exact(m).enumerate() {
+            let px: f64 = row.iter().zip(x).map(|(a, b)| a * b).sum();
+            j += x[i] * (0.5 * px + self.q[i]);
+        }
+        j
+    }
 }
 
 impl ChainConfig {
@@ -44,6 +71,7 @@ impl ChainConfig {
             burn_in,
             batch: 256,
             refresh_every: 1000,
+            tilt: None,
         }
     }
 
@@ -54,6 +82,14 @@ impl ChainConfig {
         }
         if let Walk::RandomWalk { step } = &self.walk {
             step.validate()?;
+        }
+        if let Some(t) = &self.tilt {
+            if !(t.beta.is_finite() && t.beta >= 0.0) {
+                return Err("tilt β must be finite and ≥ 0");
+            }
+            if t.beta > 0.0 && !matches!(self.walk, Walk::CoordinateHitAndRun { .. }) {
+                return Err("a tilted target is sampled by coordinate hit-and-run only");
+            }
         }
         Ok(())
     }
@@ -194,6 +230,11 @@ impl<'a> Chain<'a> {
                 start_x.len()
             )));
         }
+        if let Some(t) = &cfg.tilt {
+            if t.p.len() != m * m || t.q.len() != m {
+                return Err(ChainError::Config("tilt P must be m × m and q of length m"));
+            }
+        }
         if !problem.is_feasible(start_x) {
             return Err(ChainError::Start(
                 "outside the bounds or ‖A x − b‖∞ above tolerance".into(),
@@ -218,7 +259,11 @@ impl<'a> Chain<'a> {
                 burn!(HitAndRun, HitAndRunKernel::new(geo, null, z0, rounding))
             }
             Walk::CoordinateHitAndRun { rounding } => {
-                burn!(Coordinate, CoordinateKernel::new(geo, null, z0, rounding))
+                let tilt = cfg.tilt.as_ref().filter(|t| t.beta > 0.0);
+                burn!(
+                    Coordinate,
+                    CoordinateKernel::new(geo, null, z0, rounding, tilt)
+                )
             }
             Walk::Billiard {
                 accelerated,

@@ -199,7 +199,10 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     for l in bands.lines().skip(1) {
         let v: Vec<f64> = l.split(',').skip(6).map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|w| w.is_finite() && *w > 0.0), "{l}");
-        assert!(v[0] <= v[1] && v[2] <= v[3], "q05-q95 wider than min-max: {l}");
+        assert!(
+            v[0] <= v[1] && v[2] <= v[3],
+            "q05-q95 wider than min-max: {l}"
+        );
     }
     assert!(dir.join("results/convergence_joint_force.png").is_file());
     let summary = std::fs::read_to_string(dir.join("results/summary.csv")).unwrap();

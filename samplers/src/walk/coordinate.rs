@@ -11,10 +11,19 @@
 //! map `Σ^{-1/2}`), an affine change of variables inside `ker A` with
 //! constant Jacobian: the target stays uniform. The rotation is fixed at the
 //! end of burn-in; all emitted draws use one fixed kernel.
+//!
+//! Tilt (`ChainConfig::tilt`, target `∝ exp(−β J)`, `J = ½ xᵀPx + qᵀx`):
+//! along direction `u_j` the target restricted to the chord is the normal
+//! `exp(−β (s_j t + ½ G_jj t²))`, `s = Dᵀ(P x + q)`, `G = Dᵀ P D` (`D` the
+//! directions), drawn exactly ([`crate::truncnorm`]); `s += t G_{:,j}` keeps
+//! it in O(d) per step and the refresh recomputes it from `x`. The random
+//! scan of exact conditional draws is a Gibbs sampler of the tilted target.
 
 use super::rounding::Snapshots;
 use super::{Geometry, Kernel};
+use crate::chain::Tilt;
 use crate::rng::Xoshiro256PlusPlus;
+use crate::truncnorm::truncated_normal;
 use rand::RngExt;
 
 pub(crate) struct CoordinateKernel<'a> {
@@ -30,10 +39,68 @@ pub(crate) struct CoordinateKernel<'a> {
     /// Burn-in positions, while collecting.
     snapshots: Option<Snapshots>,
     rounded: bool,
+    tilt: Option<TiltState>,
+}
+
+/// The tilt in the kernel's directions: `G = Dᵀ P D` (`d × d`) and the
+/// directional derivatives `s = Dᵀ (P x + q)` at the current `x`.
+struct TiltState {
+    tilt: Tilt,
+    g: Vec<f64>,
+    s: Vec<f64>,
+}
+
+impl TiltState {
+    fn new(tilt: &Tilt, dirs: &[f64], m: usize, x: &[f64]) -> Self {
+        let d = dirs.len() / m;
+        let pd: Vec<f64> = dirs
+            .chunks_exact(m)
+            .flat_map(|u| mat_vec(&tilt.p, u))
+            .collect();
+        let mut g = vec![0.0; d * d];
+        for (j, u) in dirs.chunks_exact(m).enumerate() {
+            for (k, pu) in pd.chunks_exact(m).enumerate() {
+                g[j * d + k] = dot(u, pu);
+            }
+        }
+        let mut st = TiltState {
+            tilt: tilt.clone(),
+            g,
+            s: vec![0.0; d],
+        };
+        st.resync(dirs, m, x);
+        st
+    }
+
+    /// `s = Dᵀ (P x + q)` from `x` (drift control).
+    fn resync(&mut self, dirs: &[f64], m: usize, x: &[f64]) {
+        let mut r = mat_vec(&self.tilt.p, x);
+        for (ri, qi) in r.iter_mut().zip(&self.tilt.q) {
+            *ri += qi;
+        }
+        for (sj, u) in self.s.iter_mut().zip(dirs.chunks_exact(m)) {
+            *sj = dot(u, &r);
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `P v` for row-major square `P`.
+fn mat_vec(p: &[f64], v: &[f64]) -> Vec<f64> {
+    p.chunks_exact(v.len()).map(|row| dot(row, v)).collect()
 }
 
 impl<'a> CoordinateKernel<'a> {
-    pub fn new(geo: Geometry<'a>, null: &[f64], z0: Vec<f64>, rounding: bool) -> Self {
+    pub fn new(
+        geo: Geometry<'a>,
+        null: &[f64],
+        z0: Vec<f64>,
+        rounding: bool,
+        tilt: Option<&Tilt>,
+    ) -> Self {
         let d = geo.d;
         let mut k = CoordinateKernel {
             geo,
@@ -45,8 +112,14 @@ impl<'a> CoordinateKernel<'a> {
             dense: Vec::new(),
             snapshots: rounding.then(|| Snapshots::new(d)),
             rounded: false,
+            tilt: None,
         };
         k.build_lists();
+        if let Some(t) = tilt {
+            let mut x = vec![0.0; k.geo.m];
+            k.geo.recompute(&k.dirs, &k.z, &mut x);
+            k.tilt = Some(TiltState::new(t, &k.dirs, k.geo.m, &x));
+        }
         k
     }
 
@@ -87,6 +160,11 @@ impl<'a> CoordinateKernel<'a> {
         self.z = r.z;
         self.build_lists();
         self.rounded = true;
+        if let Some(t) = self.tilt.take() {
+            let mut x = vec![0.0; self.geo.m];
+            self.geo.recompute(&self.dirs, &self.z, &mut x);
+            self.tilt = Some(TiltState::new(&t.tilt, &self.dirs, self.geo.m, &x));
+        }
     }
 }
 
@@ -203,7 +281,19 @@ impl Kernel for CoordinateKernel<'_> {
         if t_hi <= t_lo || !(t_hi - t_lo).is_finite() {
             return false;
         }
-        let t = t_lo + rng.random::<f64>() * (t_hi - t_lo);
+        let t = match &mut self.tilt {
+            None => t_lo + rng.random::<f64>() * (t_hi - t_lo),
+            Some(ts) => {
+                let d = self.geo.d;
+                let gjj = ts.g[j * d + j];
+                let sigma = 1.0 / (ts.tilt.beta * gjj).sqrt();
+                let t = truncated_normal(-ts.s[j] / gjj, sigma, t_lo, t_hi, rng);
+                for (sk, gk) in ts.s.iter_mut().zip(&ts.g[j * d..(j + 1) * d]) {
+                    *sk += t * gk;
+                }
+                t
+            }
+        };
         self.geo.move_along(x, &self.dirs[j * m..(j + 1) * m], t);
         self.z[j] += t;
         true
@@ -211,6 +301,9 @@ impl Kernel for CoordinateKernel<'_> {
 
     fn refresh(&mut self, x: &mut [f64]) {
         self.geo.recompute(&self.dirs, &self.z, x);
+        if let Some(ts) = &mut self.tilt {
+            ts.resync(&self.dirs, self.geo.m, x);
+        }
     }
 
     fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool, _x: &[f64]) {

@@ -1,0 +1,144 @@
+//! The tilted target `∝ exp(−β J)` on a polytope, coordinate hit-and-run:
+//! exact marginals on a box slice (KS at fixed seeds), β = 0 is the uniform
+//! walk draw for draw, large β concentrates at the minimiser at the rate of
+//! the Laplace approximation, and walks without a tilted kernel refuse it.
+
+mod common;
+use common::*;
+use musclespace_samplers::*;
+use statrs::distribution::{ContinuousCDF, Normal};
+
+/// `J = ½‖x − c‖²`.
+fn around(c: &[f64], beta: f64) -> Tilt {
+    let m = c.len();
+    let mut p = vec![0.0; m * m];
+    for i in 0..m {
+        p[i * m + i] = 1.0;
+    }
+    Tilt {
+        beta,
+        p,
+        q: c.iter().map(|v| -v).collect(),
+    }
+}
+
+fn tn_cdf(mu: f64, sd: f64, lo: f64, hi: f64) -> impl Fn(f64) -> f64 {
+    let z = Normal::new(mu, sd).unwrap();
+    let (fa, fb) = (z.cdf(lo), z.cdf(hi));
+    move |x| (z.cdf(x) - fa) / (fb - fa)
+}
+
+/// On {x ∈ [0,1]³ : x1 + x2 = 0.8} with J = ½‖x − (0.1, 0.5, 0.7)‖² and
+/// β = 10: x1 ~ N(0.2, 1/20) on [0, 0.8] and x3 ~ N(0.7, 1/10) on [0, 1],
+/// independent (complete the square along the slice).
+#[test]
+fn tilted_box_slice_has_the_closed_form_marginals() {
+    let p = box_slice(0.8);
+    for rounding in [false, true] {
+        let cfg = ChainConfig {
+            tilt: Some(around(&[0.1, 0.5, 0.7], 10.0)),
+            ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding }, 1000, 20, 2000)
+        };
+        let (draws, reps) = sample(&p, &cfg, 4, 3);
+        assert!(reps.iter().all(|r| r.rounded == rounding));
+        let n = draws.len() / 3;
+        assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
+        let mut x1: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
+        let mut x3: Vec<f64> = draws.chunks_exact(3).map(|x| x[2]).collect();
+        let d1 = ks_stat(&mut x1, tn_cdf(0.2, (1.0f64 / 20.0).sqrt(), 0.0, 0.8));
+        let d3 = ks_stat(&mut x3, tn_cdf(0.7, (1.0f64 / 10.0).sqrt(), 0.0, 1.0));
+        assert!(d1 < ks_crit(n), "x1 (rounding {rounding}): KS {d1:.4}");
+        assert!(d3 < ks_crit(n), "x3 (rounding {rounding}): KS {d3:.4}");
+        // Not the uniform marginal (the test can tell them apart).
+        let mut u1: Vec<f64> = x1.clone();
+        assert!(ks_stat(&mut u1, |x| x / 0.8) > 5.0 * ks_crit(n));
+    }
+}
+
+#[test]
+fn zero_tilt_is_the_uniform_walk_draw_for_draw() {
+    let (p, _) = random_problem(7, 3, 12);
+    for rounding in [false, true] {
+        let walk = Walk::CoordinateHitAndRun { rounding };
+        let plain = ChainConfig::new(walk, 500, 3, 300);
+        let zero = ChainConfig {
+            tilt: Some(around(&[0.5; 12], 0.0)),
+            ..plain.clone()
+        };
+        let (a, _) = sample(&p, &plain, 2, 1);
+        let (b, _) = sample(&p, &zero, 2, 1);
+        assert_eq!(a.len(), b.len());
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+}
+
+/// A minimiser deep inside (c = 0.5 in [0, 1]⁵, σ = β^{-1/2} = 0.01): the
+/// draws are N(c, I/β) on the slice up to e^{-1250}, so E‖x − c‖² = d/β
+/// (d = 5). Tolerance: 6 standard errors of the mean of a χ²₅/β over the
+/// effective draws (thinning 5 sweeps leaves them nearly independent).
+#[test]
+fn large_tilt_concentrates_at_the_laplace_rate() {
+    let m = 6;
+    let p = FrameProblem {
+        n_rows: 1,
+        n_cols: m,
+        a: vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        b: vec![0.5],
+        lo: vec![0.0; m],
+        hi: vec![1.0; m],
+    };
+    let beta = 1e4;
+    let cfg = ChainConfig {
+        tilt: Some(around(&[0.5; 6], beta)),
+        ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 2000, 25, 500)
+    };
+    let (draws, _) = sample(&p, &cfg, 4, 9);
+    let sq: Vec<f64> = draws
+        .chunks_exact(m)
+        .map(|x| x.iter().map(|v| (v - 0.5) * (v - 0.5)).sum::<f64>() * beta)
+        .collect();
+    let n = sq.len() as f64;
+    let mean = sq.iter().sum::<f64>() / n;
+    let se = (2.0 * 5.0 / n).sqrt();
+    assert!(
+        (mean - 5.0).abs() < 6.0 * se,
+        "β E‖x − c‖² = {mean:.3}, Laplace 5 ± {se:.3}"
+    );
+}
+
+#[test]
+fn walks_without_a_tilted_kernel_refuse_a_tilt() {
+    let (p, _) = random_problem(7, 3, 12);
+    for (name, walk) in walks() {
+        let cfg = ChainConfig {
+            tilt: Some(around(&[0.5; 12], 1.0)),
+            ..ChainConfig::new(walk, 10, 1, 10)
+        };
+        let ok = matches!(walk, Walk::CoordinateHitAndRun { .. });
+        assert_eq!(cfg.validate().is_ok(), ok, "{name}");
+    }
+    let bad = ChainConfig {
+        tilt: Some(around(&[0.5; 12], f64::NAN)),
+        ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 10, 1, 10)
+    };
+    assert!(bad.validate().is_err());
+    // P of the wrong size for the frame.
+    let wrong = ChainConfig {
+        tilt: Some(around(&[0.5; 5], 1.0)),
+        ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 10, 1, 10)
+    };
+    let b = Basis::new(&p).unwrap();
+    let (x0, _) = chebyshev_centre(&p, &b).unwrap();
+    let mut rng = stream(1, 0, 0);
+    let r = run_chain(
+        &p,
+        &b,
+        &x0,
+        &wrong,
+        &mut rng,
+        0,
+        0,
+        &mut CollectSink::default(),
+    );
+    assert!(matches!(r, Err(ChainError::Config(_))), "{r:?}");
+}
