@@ -410,6 +410,9 @@ pub struct SamplingConfig {
     /// Sample each frame in rounds until these targets are met
     /// (`samples_per_frame` is then the cap); absent: a fixed draw count.
     pub stop: Option<StopRule>,
+    /// β of the tilted target `∝ exp(−β J)` (J the static-optimization
+    /// objective); absent or 0: uniform.
+    pub tilt: Option<f64>,
 }
 
 /// `[sampling] stop`: convergence targets of a frame, over every actuator.
@@ -472,10 +475,25 @@ pub const BURN_IN_SWEEPS: u64 = 1000;
 pub const BILLIARD_BURN_IN_PER_DIM: u64 = 20;
 
 impl SamplingConfig {
+    /// β > 0 of `tilt`, if the target is tilted.
+    pub fn beta(&self) -> Option<f64> {
+        self.tilt.filter(|&b| b > 0.0)
+    }
+
+    /// The walk of a frame of null-space dimension `d`: `auto` resolved
+    /// (coordinate hit-and-run for a tilted target, the one walk with an
+    /// exact tilted kernel).
+    pub fn walk_at(&self, d: usize) -> WalkKind {
+        match (self.walk, self.beta()) {
+            (WalkKind::Auto, Some(_)) => WalkKind::CoordinateHitAndRun,
+            (w, _) => w.resolve(d),
+        }
+    }
+
     /// Thinning for a frame of null-space dimension `d`: one sweep of d
     /// steps, or one trajectory for the billiard walk.
     pub fn thin_for(&self, d: usize) -> u64 {
-        let sweep = match self.walk.resolve(d) {
+        let sweep = match self.walk_at(d) {
             WalkKind::Billiard => 1,
             _ => (d as u64).max(1),
         };
@@ -483,7 +501,7 @@ impl SamplingConfig {
     }
     /// Burn-in steps for a frame of null-space dimension `d`.
     pub fn burn_in_for(&self, d: usize) -> u64 {
-        let per_dim = match self.walk.resolve(d) {
+        let per_dim = match self.walk_at(d) {
             WalkKind::Billiard => BILLIARD_BURN_IN_PER_DIM,
             _ => BURN_IN_SWEEPS,
         };
@@ -711,6 +729,21 @@ impl LoadedConfig {
             positive("sampling.start_nudge", Some(s.start_nudge))?;
             if let Some(stop) = &s.stop {
                 self.validate_stop(stop)?;
+            }
+            if let Some(b) = s.tilt {
+                if !(b.is_finite() && b >= 0.0) {
+                    return Err(bad("sampling.tilt", b.to_string(), "a finite number >= 0"));
+                }
+                let exact = matches!(s.walk, WalkKind::Auto | WalkKind::CoordinateHitAndRun);
+                if b > 0.0 && !exact {
+                    return Err(self.key_error(
+                        "sampling.tilt",
+                        format!(
+                            "is sampled by coordinate hit-and-run only (the walk with an exact tilted kernel), not walk = \"{}\"; set walk = \"auto\" or \"coordinate-hit-and-run\"",
+                            s.walk.name()
+                        ),
+                    ));
+                }
             }
             if s.chains_per_frame > MAX_CHAINS_PER_FRAME {
                 return Err(bad(

@@ -170,15 +170,10 @@ fn clamp(x: &mut [f64], lo: &[f64], hi: &[f64]) {
     }
 }
 
-/// J_act for one frame. Returns (x, status, iterations).
-pub fn j_act(
-    spec: &ProblemSpec,
-    fd: &FrameData,
-    opts: &SolveOptions,
-) -> (Vec<f64>, FrameStatus, u32) {
+/// J_act's objective `½xᵀPx + qᵀx = Σx² + Σ_root w_j (b_j − A_j x)²`
+/// (`w_j = 1/F_o,j²`, up to a constant) as (`P` row-major `k × k`, `q`).
+pub fn objective(spec: &ProblemSpec, fd: &FrameData) -> (Vec<f64>, Vec<f64>) {
     let k = fd.n_cols;
-    let (lo, hi) = (&spec.lo, &spec.hi);
-    // Objective ½xᵀPx + qᵀx = Σx² + Σ_root w_j (b_j − A_j x)², w_j = 1/F_o,j².
     let mut p = vec![0.0; k * k];
     let mut q = vec![0.0; k];
     for i in 0..k {
@@ -198,6 +193,18 @@ pub fn j_act(
             }
         }
     }
+    (p, q)
+}
+
+/// J_act for one frame. Returns (x, status, iterations).
+pub fn j_act(
+    spec: &ProblemSpec,
+    fd: &FrameData,
+    opts: &SolveOptions,
+) -> (Vec<f64>, FrameStatus, u32) {
+    let k = fd.n_cols;
+    let (lo, hi) = (&spec.lo, &spec.hi);
+    let (p, q) = objective(spec, fd);
     let pm = csc(k, k, |i, j| if i <= j { p[i * k + j] } else { 0.0 });
     let c = constraints(fd, lo, hi, 0);
     let mut solver = match DefaultSolver::new(&pm, &q, &c.a, &c.b, &c.cones, settings(opts)) {

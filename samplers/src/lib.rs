@@ -23,11 +23,12 @@ pub mod parallel;
 pub mod problem;
 pub mod rng;
 pub mod sink;
+pub mod tilt;
 pub mod truncnorm;
 pub mod walk;
 
 pub use basis::{Basis, BasisError, FIXED_ROW_TOL};
-pub use chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport, Tilt};
+pub use chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
 pub use diagnostics::{ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic};
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
@@ -41,6 +42,7 @@ pub use parallel::{
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
+pub use tilt::Tilt;
 pub use truncnorm::truncated_normal;
 pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM, TAU_PER_CHORD};
 

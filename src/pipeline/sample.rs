@@ -17,7 +17,7 @@ use anyhow::{bail, Result};
 use musclespace_samplers::{
     chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
     Basis, ChainConfig, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink,
-    Start, StepSize, Task, Walk, STREAM_WIDTH,
+    Start, StepSize, Task, Tilt, Walk, STREAM_WIDTH,
 };
 
 /// What happened to one frame's sampling.
@@ -86,7 +86,7 @@ pub struct Prepared {
 
 /// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
 pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
-    match s.walk.resolve(d) {
+    match s.walk_at(d) {
         WalkKind::RandomWalk => Walk::RandomWalk {
             step: match s.step_size {
                 Some(v) => StepSize::Fixed(v),
@@ -356,7 +356,7 @@ pub fn sample_chains(
             ks.par_iter().map(|&k| prepare(&solved, s, k)).collect()
         };
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
-        let cfgs = chain_configs(s, &ok, chains.clone());
+        let cfgs = chain_configs(s, &solved, &ok, chains.clone());
         let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
         let rounds: Vec<RoundFrame> = ok
             .iter()
@@ -385,7 +385,7 @@ pub fn sample_chains(
                 .zip(&ks)
                 .zip(&stop_of)
                 .map(|((pk, &k), stop)| {
-                    frame_run(pk, solved.spec.frames[k], s.walk, &outputs, stop.clone())
+                    frame_run(pk, solved.spec.frames[k], s, &outputs, stop.clone())
                 })
                 .collect()
         };
@@ -402,6 +402,7 @@ pub fn sample_chains(
 /// frame's dimension, the draw count the chain (remainder to the first).
 fn chain_configs(
     s: &SamplingConfig,
+    solved: &SolveOutcome,
     ok: &[&Prepared],
     chains: std::ops::Range<u32>,
 ) -> Vec<ChainConfig> {
@@ -409,12 +410,24 @@ fn chain_configs(
         .flat_map(|p| {
             let d = p.basis.dim;
             let walk = walk_of(s, d);
+            let tilt = tilt_of(s, solved, p.k);
             chains.clone().map(move |c| {
                 let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
-                ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
+                ChainConfig {
+                    tilt: tilt.clone(),
+                    ..ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
+                }
             })
         })
         .collect()
+}
+
+/// Frame `k`'s tilted target under `sampling.tilt`: `exp(−β J)` with J the
+/// static-optimization objective (`static_opt::objective`).
+pub fn tilt_of(s: &SamplingConfig, solved: &SolveOutcome, k: usize) -> Option<Tilt> {
+    let beta = s.beta()?;
+    let (p, q) = crate::static_opt::objective(&solved.spec, &solved.frames[k]);
+    Some(Tilt { beta, p, q })
 }
 
 /// The group's tasks in (frame, chain) order, with `cfgs` in the same order.
@@ -526,7 +539,7 @@ fn run_group_fixed(
 fn frame_run(
     prepared: &Result<Prepared, SkipReason>,
     f: usize,
-    walk: WalkKind,
+    s: &SamplingConfig,
     outputs: &[musclespace_samplers::TaskOutput<RunSink>],
     stop: Option<StopOutcome>,
 ) -> Result<FrameRun> {
@@ -546,7 +559,7 @@ fn frame_run(
     Ok(FrameRun::Sampled {
         diagnostics: FrameDiagnostics::from_chains(&sinks),
         reports,
-        walk: walk.resolve(pr.basis.dim),
+        walk: s.walk_at(pr.basis.dim),
         stop: stop.expect("a sampled frame has a stop outcome"),
         dim: pr.basis.dim,
         rank: pr.basis.rank,

@@ -21,8 +21,8 @@
 
 use super::rounding::Snapshots;
 use super::{Geometry, Kernel};
-use crate::chain::Tilt;
 use crate::rng::Xoshiro256PlusPlus;
+use crate::tilt::Tilt;
 use crate::truncnorm::truncated_normal;
 use rand::RngExt;
 
