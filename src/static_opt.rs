@@ -196,6 +196,58 @@ pub fn objective(spec: &ProblemSpec, fd: &FrameData) -> (Vec<f64>, Vec<f64>) {
     (p, q)
 }
 
+/// J_act's objective as a value, `J(x) = Σx² + Σ_root w_j (b_j − A_j x)²`
+/// over the rows [`objective`] keeps, in O(k · roots) per point; and the
+/// distance of a point's muscles to J_act's (Eq 3.5).
+#[derive(Debug, Clone)]
+pub struct ObjectiveValue {
+    /// (w_j, A_j, b_j) of each weighted, nonzero root row.
+    roots: Vec<(f64, Vec<f64>, f64)>,
+    /// J_act's muscle activations.
+    j_act: Vec<f64>,
+}
+
+impl ObjectiveValue {
+    pub fn new(spec: &ProblemSpec, fd: &FrameData, j_act: &[f64]) -> Self {
+        let k = fd.n_cols;
+        let roots = spec
+            .root_weight
+            .iter()
+            .enumerate()
+            .filter_map(|(j, w)| {
+                let of = (*w)?;
+                let row = &fd.a_root[j * k..(j + 1) * k];
+                (!row.iter().all(|v| *v == 0.0))
+                    .then(|| (1.0 / (of * of), row.to_vec(), fd.b_root[j]))
+            })
+            .collect();
+        ObjectiveValue {
+            roots,
+            j_act: j_act[..spec.muscle_idx.len()].to_vec(),
+        }
+    }
+
+    /// J(x).
+    pub fn value(&self, x: &[f64]) -> f64 {
+        let mut j: f64 = x.iter().map(|v| v * v).sum();
+        for (w, row, b) in &self.roots {
+            let r = b - row.iter().zip(x).map(|(a, v)| a * v).sum::<f64>();
+            j += w * r * r;
+        }
+        j
+    }
+
+    /// ‖x_muscles − J_act‖₂.
+    pub fn distance(&self, x: &[f64]) -> f64 {
+        self.j_act
+            .iter()
+            .zip(x)
+            .map(|(a, v)| (v - a) * (v - a))
+            .sum::<f64>()
+            .sqrt()
+    }
+}
+
 /// J_act for one frame. Returns (x, status, iterations).
 pub fn j_act(
     spec: &ProblemSpec,

@@ -117,8 +117,9 @@ impl DrawWriter for Collect {
 /// Returns a float64 array frames × n × actuators: chain 0's draws first,
 /// each chain in step order, exactly the draws the CLI stores for the same
 /// config and seed. Frames that were not sampled are NaN; with
-/// `diagnostics=True` a dict with `status`, `rhat`, `ess_bulk`, `ess_tail`
-/// (frames × actuators) comes second. The GIL is released while sampling.
+/// `diagnostics=True` a dict with `status`, `walk`, `rhat`, `ess_bulk`,
+/// `ess_tail` (frames × actuators), `mean_j` and `mean_distance_j_act` (per
+/// frame) comes second. The GIL is released while sampling.
 #[pyfunction]
 #[pyo3(signature = (problem, frames=None, *, walk=None, n=None, chains=None, thin=None, burn_in=None, seed=None, radius=None, threads=None, diagnostics=false))]
 #[allow(clippy::too_many_arguments)]
@@ -192,6 +193,20 @@ fn diagnostics_dict<'py>(
         })
         .collect();
     d.set_item("walk", walks)?;
+    // Where each frame's draws sit (NaN for a skipped frame).
+    let (js, ds): (Vec<f64>, Vec<f64>) = runs
+        .iter()
+        .map(|r| match r {
+            FrameRun::Sampled {
+                mean_j,
+                mean_distance,
+                ..
+            } => (*mean_j, *mean_distance),
+            FrameRun::Skipped(_) => (f64::NAN, f64::NAN),
+        })
+        .unzip();
+    d.set_item("mean_j", js)?;
+    d.set_item("mean_distance_j_act", ds)?;
     type Pick = fn(&musclespace_samplers::FrameDiagnostics) -> &Vec<f64>;
     let fields: [(&str, Pick); 3] = [
         ("rhat", |g| &g.rhat),

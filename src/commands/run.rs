@@ -92,7 +92,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
     let mut s = String::from(
         "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,\
          frame_max_residual,frame_max_bound_violation,status,walk,stop,frame_draws,stop_rounds,\
-         stop_criteria,stop_last_muscles\n",
+         stop_criteria,stop_last_muscles,frame_mean_j,frame_mean_distance_j_act\n",
     );
     let names = out.solved.spec.actuator_names();
     for (k, fr) in out.frames.iter().enumerate() {
@@ -104,6 +104,8 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 reports,
                 walk,
                 stop,
+                mean_j,
+                mean_distance,
                 ..
             } => {
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
@@ -111,7 +113,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 let v = FrameVerdict::of(d, reports);
                 let last: Vec<&str> = stop.actuators.iter().map(|&i| names[i].as_str()).collect();
                 let stop_cols = format!(
-                    "{},{},{},{},{}",
+                    "{},{},{},{},{},{mean_j:?},{mean_distance:?}",
                     stop.kind.name(),
                     d.n_draws,
                     stop.rounds,
@@ -141,7 +143,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
             FrameRun::Skipped(why) => {
                 for n in &names {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",,,0,0,,\n",
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",,,0,0,,,NaN,NaN\n",
                         why.to_string().replace('"', "'")
                     ));
                 }
@@ -160,7 +162,7 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let f = out.solved.spec.frames[k];
             let t = out.solved.solutions[k].time_s;
             match fr {
-                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop } => {
+                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop, mean_distance, .. } => {
                     let v = FrameVerdict::of(d, reports);
                     let stopped = match stop.kind {
                         StopKind::Fixed => String::new(),
@@ -168,7 +170,7 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
                     };
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
                     format!(
-                        "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  {}{stopped}",
+                        "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  mean distance to J_act={mean_distance:.3}  {}{stopped}",
                         walk.name(), d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
                     )
                 }

@@ -30,6 +30,10 @@ pub enum FrameRun {
         walk: WalkKind,
         /// Why the frame stopped at its draw count.
         stop: StopOutcome,
+        /// Mean over the draws of J (the static-optimization objective) and
+        /// of the muscles' distance to J_act: where the draws sit.
+        mean_j: f64,
+        mean_distance: f64,
         dim: usize,
         rank: usize,
         condition: f64,
@@ -222,6 +226,44 @@ pub struct RunSink {
     pub diag: DiagnosticsSink,
     pub reducer: Option<FrameReducer>,
     pub round_f32: bool,
+    /// Sums of J and of the distance to J_act over the chain's draws.
+    pub where_: WhereSums,
+}
+
+/// Where a chain's draws sit: running sums of J (the static-optimization
+/// objective) and of the muscles' distance to J_act (Eq 3.5).
+#[derive(Debug, Clone, Default)]
+pub struct WhereSums {
+    pub objective: Option<std::sync::Arc<crate::static_opt::ObjectiveValue>>,
+    pub n: u64,
+    pub sum_j: f64,
+    pub sum_distance: f64,
+}
+
+impl WhereSums {
+    fn add(&mut self, samples: &[f64], m: usize) {
+        let Some(o) = &self.objective else { return };
+        for x in samples.chunks_exact(m) {
+            self.sum_j += o.value(x);
+            self.sum_distance += o.distance(x);
+            self.n += 1;
+        }
+    }
+
+    /// (mean J, mean distance) over the chains' draws, in chain order.
+    pub fn means<'a>(chains: impl Iterator<Item = &'a WhereSums>) -> (f64, f64) {
+        let (mut n, mut j, mut d) = (0u64, 0.0, 0.0);
+        for c in chains {
+            n += c.n;
+            j += c.sum_j;
+            d += c.sum_distance;
+        }
+        if n == 0 {
+            (f64::NAN, f64::NAN)
+        } else {
+            (j / n as f64, d / n as f64)
+        }
+    }
 }
 
 impl HasDiagnostics for RunSink {
@@ -240,6 +282,7 @@ impl SampleSink for RunSink {
         samples: &[f64],
     ) -> Result<bool, Self::Error> {
         self.diag.batch(f, c, first_step, samples)?;
+        self.where_.add(samples, self.diag.mean().len());
         if let Some(r) = &mut self.reducer {
             if self.round_f32 {
                 let rounded: Vec<f64> = samples.iter().map(|&v| v as f32 as f64).collect();
@@ -358,16 +401,10 @@ pub fn sample_chains(
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
         let cfgs = chain_configs(s, &solved, &ok, chains.clone());
         let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
-        let rounds: Vec<RoundFrame> = ok
-            .iter()
-            .map(|p| RoundFrame {
-                frame_idx: solved.spec.frames[p.k],
-                range_min: &solved.solutions[p.k].range_min,
-                range_max: &solved.solutions[p.k].range_max,
-            })
-            .collect();
-        let (outputs, stops) =
-            run_group(s, solved.spec.n_actuators(), &tasks, &rounds, &mut targets)?;
+        let rounds = round_frames(&solved, &ok);
+        let objectives = objectives_of(&solved, &ok);
+        let m = solved.spec.n_actuators();
+        let (outputs, stops) = run_group(s, m, &tasks, &rounds, &objectives, &mut targets)?;
         let mut stops = stops.into_iter();
         let stop_of: Vec<Option<StopOutcome>> = prepared
             .iter()
@@ -396,6 +433,31 @@ pub fn sample_chains(
     }
     p.finish();
     Ok(RunOutcome { solved, frames })
+}
+
+/// What the stop rule reads of each sampled frame (its LP ranges).
+fn round_frames<'a>(solved: &'a SolveOutcome, ok: &[&Prepared]) -> Vec<RoundFrame<'a>> {
+    ok.iter()
+        .map(|p| RoundFrame {
+            frame_idx: solved.spec.frames[p.k],
+            range_min: &solved.solutions[p.k].range_min,
+            range_max: &solved.solutions[p.k].range_max,
+        })
+        .collect()
+}
+
+/// Each sampled frame's J and J_act, for the draws' [`WhereSums`].
+fn objectives_of(
+    solved: &SolveOutcome,
+    ok: &[&Prepared],
+) -> Vec<(usize, std::sync::Arc<crate::static_opt::ObjectiveValue>)> {
+    ok.iter()
+        .map(|p| {
+            let (fd, sol) = (&solved.frames[p.k], &solved.solutions[p.k]);
+            let o = crate::static_opt::ObjectiveValue::new(&solved.spec, fd, &sol.activation);
+            (solved.spec.frames[p.k], std::sync::Arc::new(o))
+        })
+        .collect()
 }
 
 /// One chain config per (frame, chain): thinning and burn-in follow the
@@ -461,6 +523,7 @@ fn run_group(
     m: usize,
     tasks: &[Task],
     rounds: &[RoundFrame],
+    objectives: &[(usize, std::sync::Arc<crate::static_opt::ObjectiveValue>)],
     targets: &mut RunTargets,
 ) -> Result<(
     Vec<musclespace_samplers::TaskOutput<RunSink>>,
@@ -477,6 +540,10 @@ fn run_group(
         diag: DiagnosticsSink::new(m),
         reducer: shared.and_then(|r| r.sink(f)),
         round_f32,
+        where_: WhereSums {
+            objective: objectives.iter().find(|o| o.0 == f).map(|o| o.1.clone()),
+            ..Default::default()
+        },
     };
     let writer = writer.as_deref_mut();
     let (outputs, stops) = match &s.stop {
@@ -556,7 +623,10 @@ fn frame_run(
         }
     }
     let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
+    let (mean_j, mean_distance) = WhereSums::means(mine.iter().map(|o| &o.sink.where_));
     Ok(FrameRun::Sampled {
+        mean_j,
+        mean_distance,
         diagnostics: FrameDiagnostics::from_chains(&sinks),
         reports,
         walk: s.walk_at(pr.basis.dim),

@@ -50,7 +50,7 @@ fn example_runs_and_writes_every_table() {
     }
     let diag = std::fs::read_to_string(tmp.path().join("diagnostics.csv")).unwrap();
     assert!(diag.starts_with(
-        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,frame_max_residual,frame_max_bound_violation,status,walk,stop,frame_draws,stop_rounds,stop_criteria,stop_last_muscles\n"
+        "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,frame_max_residual,frame_max_bound_violation,status,walk,stop,frame_draws,stop_rounds,stop_criteria,stop_last_muscles,frame_mean_j,frame_mean_distance_j_act\n"
     ));
     // 51 frames × 24 actuators + header.
     assert_eq!(diag.lines().count(), 51 * 24 + 1);

@@ -266,6 +266,7 @@ fn the_minimal_config_runs() {
 fn tilt_draws_toward_j_act_as_beta_grows() {
     use musclespace::pipeline::sample::FrameRun;
     let tmp = tempfile::tempdir().unwrap();
+    let where_ = std::cell::RefCell::new(Vec::new());
     let run_beta = |beta: f64| {
         let lc = config(
             &format!(
@@ -283,8 +284,12 @@ fn tilt_draws_toward_j_act_as_beta_grows() {
                     diagnostics,
                     walk,
                     reports,
+                    mean_j,
+                    mean_distance,
                     ..
                 } => {
+                    // Where the draws sit: J and the distance fall with β.
+                    where_.borrow_mut().push((k, *mean_j, *mean_distance));
                     assert_eq!(
                         walk.name(),
                         if beta > 0.0 {
@@ -319,6 +324,21 @@ fn tilt_draws_toward_j_act_as_beta_grows() {
             d0[k],
             d1[k],
             d2[k]
+        );
+        let w: Vec<(f64, f64)> = where_
+            .borrow()
+            .iter()
+            .filter(|r| r.0 == k)
+            .map(|r| (r.1, r.2))
+            .collect();
+        assert_eq!(w.len(), 3);
+        assert!(
+            w[0].0 > w[1].0 && w[1].0 > w[2].0,
+            "frame {k}: mean J {w:?}"
+        );
+        assert!(
+            w[0].1 > w[1].1 && w[1].1 > w[2].1,
+            "frame {k}: mean distance {w:?}"
         );
     }
     let bad = musclespace::config::LoadedConfig::from_str(

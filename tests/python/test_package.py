@@ -146,6 +146,10 @@ def test_sampling_keys_and_diagnostics():
     assert d["walk"] == ["hit-and-run", "hit-and-run"]
     _, auto = ms.sample(p, [0], n=200, chains=2, seed=5, diagnostics=True)
     assert auto["walk"] == ["billiard"]  # auto at d >= 2
+    # Where the draws sit: per frame, finite and positive (J > 0 on any
+    # draw that is not all zeros; no draw equals J_act exactly).
+    assert len(d["mean_j"]) == 2 and len(d["mean_distance_j_act"]) == 2
+    assert all(v > 0 and np.isfinite(v) for v in d["mean_j"] + d["mean_distance_j_act"])
     assert d["rhat"].shape == (2, 24) and np.all(np.isfinite(d["ess_bulk"]))
     # Every draw satisfies the equilibrium (the engine's tolerance is 1e-9 relative).
     a, b = p.equilibrium(10)
