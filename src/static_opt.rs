@@ -197,11 +197,12 @@ pub fn objective(spec: &ProblemSpec, fd: &FrameData) -> (Vec<f64>, Vec<f64>) {
 }
 
 /// J_act's objective as a value, `J(x) = Σx² + Σ_root w_j (b_j − A_j x)²`
-/// over the rows [`objective`] keeps, in O(k · roots) per point; and the
-/// distance of a point's muscles to J_act's (Eq 3.5).
+/// over every weighted root row (with the constants [`objective`] drops),
+/// in O(k · roots) per point; and the distance of a point's muscles to
+/// J_act's (Eq 3.5).
 #[derive(Debug, Clone)]
 pub struct ObjectiveValue {
-    /// (w_j, A_j, b_j) of each weighted, nonzero root row.
+    /// (w_j, A_j, b_j) of each weighted root row.
     roots: Vec<(f64, Vec<f64>, f64)>,
     /// J_act's muscle activations.
     j_act: Vec<f64>,
@@ -216,9 +217,8 @@ impl ObjectiveValue {
             .enumerate()
             .filter_map(|(j, w)| {
                 let of = (*w)?;
-                let row = &fd.a_root[j * k..(j + 1) * k];
-                (!row.iter().all(|v| *v == 0.0))
-                    .then(|| (1.0 / (of * of), row.to_vec(), fd.b_root[j]))
+                let row = fd.a_root[j * k..(j + 1) * k].to_vec();
+                Some((1.0 / (of * of), row, fd.b_root[j]))
             })
             .collect();
         ObjectiveValue {
