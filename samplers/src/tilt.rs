@@ -1,8 +1,9 @@
 //! The tilted target of `ChainConfig::tilt`.
 
 /// A Gaussian tilt of the uniform target: density `∝ exp(−β J(x))` on the
-/// polytope, `J(x) = ½ xᵀ P x + qᵀ x` with `P` symmetric positive definite
-/// (`m × m`, row-major) — the static-optimization objective is one.
+/// polytope, `J(x) = ½ xᵀ P x + qᵀ x` with `P` symmetric positive
+/// semidefinite (`m × m`, row-major; `P = 0` is a linear tilt) — the
+/// static-optimization objective is one (definite).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tilt {
     /// β ≥ 0 (0: uniform).

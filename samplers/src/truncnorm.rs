@@ -89,3 +89,22 @@ fn through_zero(a: f64, b: f64, rng: &mut Xoshiro256PlusPlus) -> f64 {
         }
     }
 }
+
+/// A draw of the density `∝ exp(−rate · x)` on [`lo`, `hi`] (finite bounds,
+/// any sign of `rate`), by its inverse CDF in a form that neither overflows
+/// nor cancels; uniform when `|rate| · (hi − lo) ≤ 1e-12` (the density then
+/// varies by less than a factor e^{1e-12} over the interval).
+pub fn truncated_exponential(rate: f64, lo: f64, hi: f64, rng: &mut Xoshiro256PlusPlus) -> f64 {
+    let w = hi - lo;
+    let u: f64 = rng.random::<f64>();
+    if !(rate.abs() * w > 1e-12) {
+        return lo + u * w;
+    }
+    // Distance from the end where the density is largest, Exp(|rate|)
+    // truncated to [0, w]: −ln(1 − u (1 − e^{−|rate| w})) / |rate|.
+    let k = rate.abs();
+    let mass = -(-k * w).exp_m1();
+    let e = -(-u * mass).ln_1p() / k;
+    let x = if rate > 0.0 { lo + e } else { hi - e };
+    x.clamp(lo, hi)
+}

@@ -142,3 +142,71 @@ fn walks_without_a_tilted_kernel_refuse_a_tilt() {
     );
     assert!(matches!(r, Err(ChainError::Config(_))), "{r:?}");
 }
+
+/// Density of x0 on the triangle {x ≥ 0, Σx = 1} under J = ½‖x‖², up to a
+/// constant: integrating y out, exp(−β a²/2 − β s²/4) erf(√β s / 2), s = 1 − a.
+fn triangle_density(a: f64, beta: f64) -> f64 {
+    let s = 1.0 - a;
+    (-beta * a * a / 2.0 - beta * s * s / 4.0).exp()
+        * statrs::function::erf::erf(beta.sqrt() * s / 2.0)
+}
+
+/// CDF of a density on [0, 1] by Simpson's rule on a fine grid.
+fn cdf_on_unit(f: impl Fn(f64) -> f64) -> impl Fn(f64) -> f64 {
+    let n = 4000;
+    let h = 1.0 / n as f64;
+    let mut acc = vec![0.0; n + 1];
+    for i in 0..n {
+        let (a, b) = (i as f64 * h, (i + 1) as f64 * h);
+        acc[i + 1] = acc[i] + h / 6.0 * (f(a) + 4.0 * f(0.5 * (a + b)) + f(b));
+    }
+    let total = acc[n];
+    move |x: f64| {
+        let i = ((x / h).floor() as usize).min(n - 1);
+        let frac = (x - i as f64 * h) / h;
+        (acc[i] + frac * (acc[i + 1] - acc[i])) / total
+    }
+}
+
+/// The 2-D triangle: a quadratic tilt (closed-form marginal up to a 1-D
+/// quadrature) and a linear one, J = x0 with P = 0 (marginal ∝ (1 − a) e^{−β a}),
+/// where every chord's conditional is the truncated exponential.
+#[test]
+fn tilted_triangle_has_the_closed_form_marginals() {
+    let p = simplex(2);
+    let beta = 6.0;
+    let quad = around(&[0.0; 3], beta);
+    let linear = Tilt {
+        beta,
+        p: vec![0.0; 9],
+        q: vec![1.0, 0.0, 0.0],
+    };
+    let lin_cdf = |a: f64| {
+        let i = |x: f64| {
+            (1.0 - (1.0 - x) * (-beta * x).exp()) / beta - (1.0 - (-beta * x).exp()) / (beta * beta)
+        };
+        i(a) / i(1.0)
+    };
+    let quad_cdf = cdf_on_unit(|a| triangle_density(a, beta));
+    for (name, tilt) in [("quadratic", quad), ("linear", linear)] {
+        for rounding in [false, true] {
+            let cfg = ChainConfig {
+                tilt: Some(tilt.clone()),
+                ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding }, 1000, 20, 2000)
+            };
+            let (draws, _) = sample(&p, &cfg, 4, 21);
+            assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
+            let mut x0: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
+            let n = x0.len();
+            let d = if name == "linear" {
+                ks_stat(&mut x0, lin_cdf)
+            } else {
+                ks_stat(&mut x0, &quad_cdf)
+            };
+            assert!(
+                d < ks_crit(n),
+                "{name} tilt (rounding {rounding}): KS {d:.4}"
+            );
+        }
+    }
+}

@@ -118,3 +118,37 @@ fn location_scale_and_degenerate_intervals() {
     let d = ks(xs, |x| (x + 1.0) / 2.0);
     assert!(d < ks_crit(), "flat: KS {d:.4}");
 }
+
+/// The truncated exponential ∝ e^{−rate x} on [lo, hi]: exact for either
+/// sign of the rate, steep or nearly flat, and uniform at rate 0.
+#[test]
+fn truncated_exponential_is_exact() {
+    for (k, &(rate, lo, hi)) in [
+        (3.0, 0.0, 1.0),
+        (-3.0, 0.0, 1.0),
+        (500.0, 2.0, 2.5),
+        (-500.0, -1.0, 4.0),
+        (1e-6, 0.0, 1.0),
+        (0.0, -1.0, 1.0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(50 + k as u64);
+        let xs: Vec<f64> = (0..N)
+            .map(|_| truncated_exponential(rate, lo, hi, &mut rng))
+            .collect();
+        assert!(xs.iter().all(|x| (lo..=hi).contains(x)));
+        // CDF (1 − e^{−rate (x − lo)}) / (1 − e^{−rate (hi − lo)}); the
+        // uniform where the sampler documents it draws one.
+        let cdf = |x: f64| {
+            if rate.abs() * (hi - lo) <= 1e-12 {
+                (x - lo) / (hi - lo)
+            } else {
+                (-rate * (x - lo)).exp_m1() / (-rate * (hi - lo)).exp_m1()
+            }
+        };
+        let d = ks(xs, cdf);
+        assert!(d < ks_crit(), "rate {rate} on [{lo}, {hi}]: KS {d:.4}");
+    }
+}

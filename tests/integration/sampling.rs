@@ -300,7 +300,7 @@ fn tilt_draws_toward_j_act_as_beta_grows() {
                     );
                     assert!(reports
                         .iter()
-                        .all(|r| r.residual_failures == 0 && r.max_bound_violation == 0.0));
+                        .all(|r| r.residual_failures == 0 && r.max_bound_violation <= 0.0));
                     let a = &out.solved.solutions[k].activation;
                     diagnostics
                         .mean

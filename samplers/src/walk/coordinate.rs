@@ -23,7 +23,7 @@ use super::rounding::Snapshots;
 use super::{Geometry, Kernel};
 use crate::rng::Xoshiro256PlusPlus;
 use crate::tilt::Tilt;
-use crate::truncnorm::truncated_normal;
+use crate::truncnorm::{truncated_exponential, truncated_normal};
 use rand::RngExt;
 
 pub(crate) struct CoordinateKernel<'a> {
@@ -285,9 +285,17 @@ impl Kernel for CoordinateKernel<'_> {
             None => t_lo + rng.random::<f64>() * (t_hi - t_lo),
             Some(ts) => {
                 let d = self.geo.d;
-                let gjj = ts.g[j * d + j];
-                let sigma = 1.0 / (ts.tilt.beta * gjj).sqrt();
-                let t = truncated_normal(-ts.s[j] / gjj, sigma, t_lo, t_hi, rng);
+                let (beta, gjj, sj) = (ts.tilt.beta, ts.g[j * d + j], ts.s[j]);
+                // No curvature along this chord (P only semidefinite): the
+                // quadratic term changes the density by < e^{1e-12} across
+                // it, so the conditional is the exponential of the slope.
+                let flat = !(beta * gjj * (t_hi - t_lo) * (t_hi - t_lo) > 1e-12);
+                let t = if flat {
+                    truncated_exponential(beta * sj, t_lo, t_hi, rng)
+                } else {
+                    let sigma = 1.0 / (beta * gjj).sqrt();
+                    truncated_normal(-sj / gjj, sigma, t_lo, t_hi, rng)
+                };
                 for (sk, gk) in ts.s.iter_mut().zip(&ts.g[j * d..(j + 1) * d]) {
                     *sk += t * gk;
                 }
