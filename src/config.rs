@@ -804,7 +804,8 @@ impl LoadedConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
+    /// Every check of a loaded config (run again after changing it in code).
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let c = &self.config;
         let key = |k: &str, msg: String| self.key_error(k, msg);
         if c.schema_version != SCHEMA_VERSION {

@@ -76,6 +76,10 @@ enum Command {
         #[arg(long = "trajectory", value_name = "NAME=FILE")]
         trajectories: Vec<String>,
     },
+    /// Fits the tilt beta (`sampling.tilt`) to a measured joint force: the
+    /// CRPS of the sampled force distribution per frame, averaged, over a
+    /// beta grid refined by bisection; writes the score curve (CSV, PNG).
+    Calibrate(CalibrateCli),
     /// `run` on the built-in example (gait10dof18musc walking).
     Example {
         #[arg(long, default_value = "out/example")]
@@ -96,6 +100,47 @@ enum Command {
         #[command(subcommand)]
         action: ShardAction,
     },
+}
+
+#[derive(clap::Args)]
+struct CalibrateCli {
+    /// Run configs, one per trial.
+    #[arg(required = true)]
+    configs: Vec<PathBuf>,
+    /// Measured force of each trial (CSV `time,force` or .sto), in
+    /// CONFIG order; one file is used for every trial.
+    #[arg(long, required = true)]
+    measured: Vec<PathBuf>,
+    /// Joint of the measured force (a joint of the inputs' reaction maps).
+    #[arg(long)]
+    joint: String,
+    /// Unit of the measured force.
+    #[arg(long, default_value = "N", value_parser = ["N", "BW"])]
+    measured_unit: String,
+    /// Trials scored but not fitted on (1-based, CONFIG order; e.g. 2,3).
+    #[arg(long, value_delimiter = ',')]
+    hold_out: Vec<usize>,
+    /// The beta grid, ascending (default 0,1,3,10,30,100,300,1000).
+    #[arg(long, value_delimiter = ',')]
+    betas: Option<Vec<f64>>,
+    /// Bisection steps around the grid's best beta.
+    #[arg(long, default_value_t = musclespace::commands::calibrate::DEFAULT_REFINE)]
+    refine: usize,
+    /// Draws per frame (default: each config's samples_per_frame).
+    #[arg(long)]
+    samples_per_frame: Option<u64>,
+    /// Output folder (default: `out/calibrate_<first config name>`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Instead of calibrating: write a simulated reference, per frame the
+    /// joint force of one draw from the target at this beta (a test of
+    /// whether the data can identify beta), as CSV `time,force` in N.
+    #[arg(long, conflicts_with_all = ["measured", "hold_out"])]
+    simulate: Option<f64>,
+    /// Seed of the simulated reference (default: the config's seed + 1,
+    /// so it is not drawn from the chains calibrate scores it with).
+    #[arg(long, requires = "simulate")]
+    simulate_seed: Option<u64>,
 }
 
 #[derive(Subcommand)]
@@ -226,6 +271,7 @@ fn run(cli: Cli) -> Result<Exit> {
             &trajectories,
             cli.force,
         ),
+        Command::Calibrate(c) => calibrate(c),
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {
             action: ShardAction::Run { dir, index },
@@ -255,6 +301,57 @@ fn run(cli: Cli) -> Result<Exit> {
             let out = out.unwrap_or_else(|| cli::default_out(&config));
             cli::run(&lc, &out, cli.progress, cli.threads.is_some(), cli.force)
         }
+    }
+}
+
+fn calibrate(c: CalibrateCli) -> Result<Exit> {
+    let CalibrateCli {
+        configs,
+        measured,
+        joint,
+        measured_unit,
+        hold_out,
+        betas,
+        refine,
+        samples_per_frame,
+        out,
+        simulate,
+        simulate_seed,
+    } = c;
+    use musclespace::commands::calibrate::{CalibrateArgs, Trial, DEFAULT_BETAS};
+    let out = out.unwrap_or_else(|| {
+        let stem = configs[0]
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("run");
+        PathBuf::from("out").join(format!("calibrate_{stem}"))
+    });
+    let trials = match simulate {
+        Some(_) => Vec::new(),
+        None => cli::calibrate_trials(&configs, &measured, &hold_out)?,
+    };
+    let args = CalibrateArgs {
+        trials: trials
+            .into_iter()
+            .map(|(config, measured, held_out)| Trial {
+                config,
+                measured,
+                held_out,
+            })
+            .collect(),
+        joint,
+        unit: if measured_unit == "BW" {
+            musclespace::inputs::measured::ForceUnit::BodyWeight
+        } else {
+            musclespace::inputs::measured::ForceUnit::Newton
+        },
+        betas: betas.unwrap_or_else(|| DEFAULT_BETAS.to_vec()),
+        refine,
+        samples_per_frame,
+    };
+    match simulate {
+        Some(beta) => cli::simulate_reference(&configs, &args, beta, simulate_seed, &out),
+        None => cli::calibrate(&args, &out),
     }
 }
 

@@ -14,6 +14,111 @@ use crate::progress::ProgressMode;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
+/// Pairs `configs` with their measured files (one file for all, or one
+/// each) and marks the 1-based `hold_out` trials.
+pub fn calibrate_trials(
+    configs: &[PathBuf],
+    measured: &[PathBuf],
+    hold_out: &[usize],
+) -> Result<Vec<(PathBuf, PathBuf, bool)>> {
+    if measured.len() != 1 && measured.len() != configs.len() {
+        anyhow::bail!(
+            "--measured given {} times for {} configs: give one file for every trial, or one per config in CONFIG order",
+            measured.len(),
+            configs.len()
+        );
+    }
+    if let Some(&k) = hold_out.iter().find(|&&k| k == 0 || k > configs.len()) {
+        anyhow::bail!(
+            "--hold-out {k}: trials are numbered 1..={} in CONFIG order",
+            configs.len()
+        );
+    }
+    Ok(configs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let m = &measured[if measured.len() == 1 { 0 } else { i }];
+            (c.clone(), m.clone(), hold_out.contains(&(i + 1)))
+        })
+        .collect())
+}
+
+/// `calibrate`: runs it, prints each evaluation and the chosen β, writes
+/// the score curve into `out`.
+pub fn calibrate(args: &crate::commands::calibrate::CalibrateArgs, out: &Path) -> Result<Exit> {
+    use crate::commands::calibrate as cal;
+    let c = cal::calibrate(args, &mut |line| eprintln!("{line}"))?;
+    let files = cal::write(&c, args, out)?;
+    let e = &c.evaluations[c.best];
+    println!(
+        "chosen beta = {} (CRPS {:.4} BW over the fitted trials; the minimum lies in [{}, {}]){}",
+        e.beta,
+        e.crps_fit_bw,
+        c.bracket.0,
+        c.bracket.1,
+        if c.at_edge {
+            "; at the edge of the grid: widen --betas"
+        } else {
+            ""
+        }
+    );
+    if !e.crps_held_out_bw.is_nan() {
+        println!(
+            "held-out trials at that beta: CRPS {:.4} BW",
+            e.crps_held_out_bw
+        );
+    }
+    let bad: Vec<String> = c
+        .evaluations
+        .iter()
+        .filter(|e| !e.converged())
+        .map(|e| e.beta.to_string())
+        .collect();
+    if !bad.is_empty() {
+        println!(
+            "not converged at beta = {} (some frames miss the R-hat / ESS targets: see calibration.csv; more draws per frame or a stop rule help)",
+            bad.join(", ")
+        );
+    }
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    Ok(Exit::Success)
+}
+
+/// `calibrate --simulate BETA`: one simulated reference per config, in `out`.
+pub fn simulate_reference(
+    configs: &[PathBuf],
+    args: &crate::commands::calibrate::CalibrateArgs,
+    beta: f64,
+    seed: Option<u64>,
+    out: &Path,
+) -> Result<Exit> {
+    use crate::commands::calibrate as cal;
+    std::fs::create_dir_all(out)?;
+    for c in configs {
+        let lc = LoadedConfig::load(c)?;
+        let seed = seed.unwrap_or_else(|| lc.config.sampling.as_ref().map_or(0, |s| s.seed) + 1);
+        let rows = cal::simulate_reference(c, args, beta, seed)?;
+        let stem = c.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+        let path = out.join(format!(
+            "simulated_{}_{stem}_beta{beta}_seed{seed}.csv",
+            args.joint
+        ));
+        let mut csv = String::from("time,force\n");
+        for (t, f) in rows {
+            csv.push_str(&format!("{t},{f}\n"));
+        }
+        crate::output::write_atomic(&path, csv.as_bytes())?;
+        println!(
+            "wrote {} (simulated at beta = {beta}, seed {seed}: not measured data)",
+            path.display()
+        );
+    }
+    Ok(Exit::Success)
+}
+
 pub fn default_out(config: &Path) -> PathBuf {
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
     Path::new("out").join(stem)

@@ -9,11 +9,13 @@
 //! Files are written to a temporary name and renamed.
 
 mod band;
+mod calibration;
 mod convergence;
 mod heatmap;
 mod lines;
 
 pub use band::joint_force_band;
+pub use calibration::{calibration_curve, CalibrationCurve};
 pub use convergence::{
     band_convergence, band_widths, curve, range_ratio_convergence, settled_at, study_convergence,
     Curve, StudyPanel,

@@ -3,6 +3,7 @@
 
 mod architecture;
 mod bad_input;
+mod calibrate;
 mod campaign;
 mod cli;
 mod closed_form;
