@@ -327,6 +327,8 @@ pub enum WalkKind {
     CoordinateHitAndRun,
     /// Billiard walk, accelerated form (reflections with columns of N Nᵀ).
     Billiard,
+    /// Exact HMC of the tilted target (`sampling.tilt` > 0 only).
+    ExactHmc,
     /// The default: per frame, the walk this engine measures fastest for
     /// its dimension ([`WalkKind::resolve`]).
     #[default]
@@ -348,6 +350,7 @@ impl WalkKind {
             WalkKind::HitAndRun => "hit-and-run",
             WalkKind::CoordinateHitAndRun => "coordinate-hit-and-run",
             WalkKind::Billiard => "billiard",
+            WalkKind::ExactHmc => "exact-hmc",
             WalkKind::Auto => "auto",
         }
     }
@@ -474,6 +477,10 @@ pub const BURN_IN_SWEEPS: u64 = 1000;
 /// outlast the 1000 sweeps of the other walks.
 pub const BILLIARD_BURN_IN_PER_DIM: u64 = 20;
 
+/// The walk `auto` runs for a tilted target: exact HMC (measured on the
+/// built-in example, see the README's `sampling.tilt`).
+pub const TILTED_AUTO: WalkKind = WalkKind::ExactHmc;
+
 impl SamplingConfig {
     /// β > 0 of `tilt`, if the target is tilted.
     pub fn beta(&self) -> Option<f64> {
@@ -481,11 +488,10 @@ impl SamplingConfig {
     }
 
     /// The walk of a frame of null-space dimension `d`: `auto` resolved
-    /// (coordinate hit-and-run for a tilted target, the one walk with an
-    /// exact tilted kernel).
+    /// (exact HMC for a tilted target: see [`TILTED_AUTO`]).
     pub fn walk_at(&self, d: usize) -> WalkKind {
         match (self.walk, self.beta()) {
-            (WalkKind::Auto, Some(_)) => WalkKind::CoordinateHitAndRun,
+            (WalkKind::Auto, Some(_)) => TILTED_AUTO,
             (w, _) => w.resolve(d),
         }
     }
@@ -494,7 +500,7 @@ impl SamplingConfig {
     /// steps, or one trajectory for the billiard walk.
     pub fn thin_for(&self, d: usize) -> u64 {
         let sweep = match self.walk_at(d) {
-            WalkKind::Billiard => 1,
+            WalkKind::Billiard | WalkKind::ExactHmc => 1,
             _ => (d as u64).max(1),
         };
         self.thin.unwrap_or(sweep)
@@ -502,7 +508,7 @@ impl SamplingConfig {
     /// Burn-in steps for a frame of null-space dimension `d`.
     pub fn burn_in_for(&self, d: usize) -> u64 {
         let per_dim = match self.walk_at(d) {
-            WalkKind::Billiard => BILLIARD_BURN_IN_PER_DIM,
+            WalkKind::Billiard | WalkKind::ExactHmc => BILLIARD_BURN_IN_PER_DIM,
             _ => BURN_IN_SWEEPS,
         };
         self.burn_in.unwrap_or(per_dim * (d as u64).max(1))
@@ -734,16 +740,25 @@ impl LoadedConfig {
                 if !(b.is_finite() && b >= 0.0) {
                     return Err(bad("sampling.tilt", b.to_string(), "a finite number >= 0"));
                 }
-                let exact = matches!(s.walk, WalkKind::Auto | WalkKind::CoordinateHitAndRun);
+                let exact = matches!(
+                    s.walk,
+                    WalkKind::Auto | WalkKind::CoordinateHitAndRun | WalkKind::ExactHmc
+                );
                 if b > 0.0 && !exact {
                     return Err(self.key_error(
                         "sampling.tilt",
                         format!(
-                            "is sampled by coordinate hit-and-run only (the walk with an exact tilted kernel), not walk = \"{}\"; set walk = \"auto\" or \"coordinate-hit-and-run\"",
+                            "is sampled by exact HMC or coordinate hit-and-run only (the walks with an exact tilted kernel), not walk = \"{}\"; set walk = \"auto\", \"exact-hmc\" or \"coordinate-hit-and-run\"",
                             s.walk.name()
                         ),
                     ));
                 }
+            }
+            if s.walk == WalkKind::ExactHmc && s.beta().is_none() {
+                return Err(self.key_error(
+                    "sampling.walk",
+                    "\"exact-hmc\" samples a tilted target only: set sampling.tilt > 0, or another walk".into(),
+                ));
             }
             if s.chains_per_frame > MAX_CHAINS_PER_FRAME {
                 return Err(bad(

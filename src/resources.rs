@@ -129,8 +129,12 @@ pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
     let kept = per_chain.min(DIAG_CAP as f64);
     let diag = tasks * (kept * m * 8.0 + 3.0 * m * 8.0) + 4.0 * c * kept * 8.0;
     memory.push(item("diagnostics", diag));
-    // The billiard walk keeps the m × m projector N Nᵀ per chain.
-    if matches!(s.walk, WalkKind::Billiard | WalkKind::Auto) {
+    // The billiard walk keeps the m × m projector N Nᵀ per chain, exact
+    // HMC its m × m reflection matrix.
+    if matches!(
+        s.walk,
+        WalkKind::Billiard | WalkKind::Auto | WalkKind::ExactHmc
+    ) {
         memory.push(item("walk state", tasks * m * m * 8.0));
     }
     // Reducers: per chain and one merged per frame; the distance histogram

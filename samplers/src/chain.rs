@@ -13,7 +13,8 @@ use crate::rng::Xoshiro256PlusPlus;
 use crate::sink::SampleSink;
 use crate::tilt::Tilt;
 use crate::walk::{
-    BilliardKernel, CoordinateKernel, Geometry, HitAndRunKernel, Kernel, RandomWalkKernel, Walk,
+    BilliardKernel, CoordinateKernel, Geometry, HitAndRunKernel, HmcKernel, Kernel,
+    RandomWalkKernel, Walk,
 };
 use crate::{Basis, FrameProblem};
 use thiserror::Error;
@@ -64,9 +65,15 @@ impl ChainConfig {
             if !(t.beta.is_finite() && t.beta >= 0.0) {
                 return Err("tilt β must be finite and ≥ 0");
             }
-            if t.beta > 0.0 && !matches!(self.walk, Walk::CoordinateHitAndRun { .. }) {
-                return Err("a tilted target is sampled by coordinate hit-and-run only");
+            let tilted = matches!(self.walk, Walk::CoordinateHitAndRun { .. } | Walk::ExactHmc);
+            if t.beta > 0.0 && !tilted {
+                return Err(
+                    "a tilted target is sampled by coordinate hit-and-run or exact HMC only",
+                );
             }
+        }
+        if self.walk == Walk::ExactHmc && !self.tilt.as_ref().is_some_and(|t| t.beta > 0.0) {
+            return Err("exact HMC samples a tilted target: set a tilt with β > 0");
         }
         Ok(())
     }
@@ -171,6 +178,7 @@ enum Driven<'a> {
     HitAndRun(Driver<'a, HitAndRunKernel<'a>>),
     Coordinate(Driver<'a, CoordinateKernel<'a>>),
     Billiard(Driver<'a, BilliardKernel<'a>>),
+    Hmc(Driver<'a, HmcKernel<'a>>),
 }
 
 /// Dispatches once per call (not per step) to the kernel's driver.
@@ -181,6 +189,7 @@ macro_rules! on_driver {
             Driven::HitAndRun($d) => $e,
             Driven::Coordinate($d) => $e,
             Driven::Billiard($d) => $e,
+            Driven::Hmc($d) => $e,
         }
     };
 }
@@ -249,6 +258,11 @@ impl<'a> Chain<'a> {
                 Billiard,
                 BilliardKernel::new(geo, null, start_x, accelerated, rounding)
             ),
+            Walk::ExactHmc => {
+                let tilt = cfg.tilt.as_ref().expect("validated: exact HMC has a tilt");
+                let k = HmcKernel::new(geo, null, tilt).map_err(ChainError::Config)?;
+                burn!(Hmc, k)
+            }
         };
         Ok(Chain { driven })
     }

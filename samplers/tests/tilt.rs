@@ -1,7 +1,29 @@
-//! The tilted target `∝ exp(−β J)` on a polytope, coordinate hit-and-run:
-//! exact marginals on a box slice (KS at fixed seeds), β = 0 is the uniform
-//! walk draw for draw, large β concentrates at the minimiser at the rate of
-//! the Laplace approximation, and walks without a tilted kernel refuse it.
+//! The tilted target `∝ exp(−β J)` on a polytope, coordinate hit-and-run
+//! and exact HMC: exact marginals on a box slice and a triangle (KS at fixed
+//! seeds), β = 0 is the uniform walk draw for draw, large β concentrates at
+//! the minimiser at the rate of the Laplace approximation, and walks without
+//! a tilted kernel refuse it (exact HMC also refuses no tilt, or a tilt that
+//! is not definite).
+
+/// The tilted walks with their (thin, burn-in) for the KS tests: a sweep
+/// thinning of 20 coordinate steps, or one HMC trajectory.
+fn tilted_walks() -> Vec<(&'static str, Walk, u64, u64)> {
+    vec![
+        (
+            "coordinate",
+            Walk::CoordinateHitAndRun { rounding: false },
+            20,
+            2000,
+        ),
+        (
+            "coordinate rounded",
+            Walk::CoordinateHitAndRun { rounding: true },
+            20,
+            2000,
+        ),
+        ("exact HMC", Walk::ExactHmc, 1, 100),
+    ]
+}
 
 mod common;
 use common::*;
@@ -34,21 +56,25 @@ fn tn_cdf(mu: f64, sd: f64, lo: f64, hi: f64) -> impl Fn(f64) -> f64 {
 #[test]
 fn tilted_box_slice_has_the_closed_form_marginals() {
     let p = box_slice(0.8);
-    for rounding in [false, true] {
+    for (rounding, (name, walk, thin, burn)) in tilted_walks()
+        .into_iter()
+        .enumerate()
+        .map(|(k, w)| (k == 1, w))
+    {
         let cfg = ChainConfig {
             tilt: Some(around(&[0.1, 0.5, 0.7], 10.0)),
-            ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding }, 1000, 20, 2000)
+            ..ChainConfig::new(walk, 1000, thin, burn)
         };
         let (draws, reps) = sample(&p, &cfg, 4, 3);
-        assert!(reps.iter().all(|r| r.rounded == rounding));
+        assert!(reps.iter().all(|r| r.rounded == rounding), "{name}");
         let n = draws.len() / 3;
         assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
         let mut x1: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
         let mut x3: Vec<f64> = draws.chunks_exact(3).map(|x| x[2]).collect();
         let d1 = ks_stat(&mut x1, tn_cdf(0.2, (1.0f64 / 20.0).sqrt(), 0.0, 0.8));
         let d3 = ks_stat(&mut x3, tn_cdf(0.7, (1.0f64 / 10.0).sqrt(), 0.0, 1.0));
-        assert!(d1 < ks_crit(n), "x1 (rounding {rounding}): KS {d1:.4}");
-        assert!(d3 < ks_crit(n), "x3 (rounding {rounding}): KS {d3:.4}");
+        assert!(d1 < ks_crit(n), "x1 ({name}): KS {d1:.4}");
+        assert!(d3 < ks_crit(n), "x3 ({name}): KS {d3:.4}");
         // Not the uniform marginal (the test can tell them apart).
         let mut u1: Vec<f64> = x1.clone();
         assert!(ks_stat(&mut u1, |x| x / 0.8) > 5.0 * ks_crit(n));
@@ -88,22 +114,27 @@ fn large_tilt_concentrates_at_the_laplace_rate() {
         hi: vec![1.0; m],
     };
     let beta = 1e4;
-    let cfg = ChainConfig {
-        tilt: Some(around(&[0.5; 6], beta)),
-        ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding: false }, 2000, 25, 500)
-    };
-    let (draws, _) = sample(&p, &cfg, 4, 9);
-    let sq: Vec<f64> = draws
-        .chunks_exact(m)
-        .map(|x| x.iter().map(|v| (v - 0.5) * (v - 0.5)).sum::<f64>() * beta)
-        .collect();
-    let n = sq.len() as f64;
-    let mean = sq.iter().sum::<f64>() / n;
-    let se = (2.0 * 5.0 / n).sqrt();
-    assert!(
-        (mean - 5.0).abs() < 6.0 * se,
-        "β E‖x − c‖² = {mean:.3}, Laplace 5 ± {se:.3}"
-    );
+    for (walk, thin) in [
+        (Walk::CoordinateHitAndRun { rounding: false }, 25),
+        (Walk::ExactHmc, 1),
+    ] {
+        let cfg = ChainConfig {
+            tilt: Some(around(&[0.5; 6], beta)),
+            ..ChainConfig::new(walk, 2000, thin, 500)
+        };
+        let (draws, _) = sample(&p, &cfg, 4, 9);
+        let sq: Vec<f64> = draws
+            .chunks_exact(m)
+            .map(|x| x.iter().map(|v| (v - 0.5) * (v - 0.5)).sum::<f64>() * beta)
+            .collect();
+        let n = sq.len() as f64;
+        let mean = sq.iter().sum::<f64>() / n;
+        let se = (2.0 * 5.0 / n).sqrt();
+        assert!(
+            (mean - 5.0).abs() < 6.0 * se,
+            "{walk:?}: β E‖x − c‖² = {mean:.3}, Laplace 5 ± {se:.3}"
+        );
+    }
 }
 
 #[test]
@@ -141,6 +172,36 @@ fn walks_without_a_tilted_kernel_refuse_a_tilt() {
         &mut CollectSink::default(),
     );
     assert!(matches!(r, Err(ChainError::Config(_))), "{r:?}");
+    // Exact HMC: no tilt, β = 0, and a linear tilt (P = 0, not definite).
+    for tilt in [None, Some(around(&[0.5; 12], 0.0))] {
+        let cfg = ChainConfig {
+            tilt,
+            ..ChainConfig::new(Walk::ExactHmc, 10, 1, 10)
+        };
+        assert!(cfg.validate().is_err());
+    }
+    let linear = ChainConfig {
+        tilt: Some(Tilt {
+            beta: 1.0,
+            p: vec![0.0; 144],
+            q: vec![1.0; 12],
+        }),
+        ..ChainConfig::new(Walk::ExactHmc, 10, 1, 10)
+    };
+    let r = run_chain(
+        &p,
+        &b,
+        &x0,
+        &linear,
+        &mut rng,
+        0,
+        0,
+        &mut CollectSink::default(),
+    );
+    assert!(
+        matches!(r, Err(ChainError::Config(e)) if e.contains("positive definite")),
+        "{r:?}"
+    );
 }
 
 /// Density of x0 on the triangle {x ≥ 0, Σx = 1} under J = ½‖x‖², up to a
@@ -189,10 +250,15 @@ fn tilted_triangle_has_the_closed_form_marginals() {
     };
     let quad_cdf = cdf_on_unit(|a| triangle_density(a, beta));
     for (name, tilt) in [("quadratic", quad), ("linear", linear)] {
-        for rounding in [false, true] {
+        for (walk_name, walk, thin, burn) in tilted_walks() {
+            // Exact HMC needs a definite P: the linear tilt is coordinate-only.
+            if name == "linear" && walk == Walk::ExactHmc {
+                continue;
+            }
+            let rounding = walk_name;
             let cfg = ChainConfig {
                 tilt: Some(tilt.clone()),
-                ..ChainConfig::new(Walk::CoordinateHitAndRun { rounding }, 1000, 20, 2000)
+                ..ChainConfig::new(walk, 1000, thin, burn)
             };
             let (draws, _) = sample(&p, &cfg, 4, 21);
             assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
@@ -203,10 +269,7 @@ fn tilted_triangle_has_the_closed_form_marginals() {
             } else {
                 ks_stat(&mut x0, &quad_cdf)
             };
-            assert!(
-                d < ks_crit(n),
-                "{name} tilt (rounding {rounding}): KS {d:.4}"
-            );
+            assert!(d < ks_crit(n), "{name} tilt ({rounding}): KS {d:.4}");
         }
     }
 }

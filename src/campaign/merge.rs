@@ -150,6 +150,16 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
     Ok((runs, summary_csv))
 }
 
+/// A run's radius in tables: `box` without one.
+fn radius_label(e: &super::spec::RunEntry) -> String {
+    e.radius.map_or("box".into(), |x| format!("{x:?}"))
+}
+
+/// A run's tilt β in tables: `0` (the uniform target) without one.
+fn tilt_label(e: &super::spec::RunEntry) -> String {
+    e.tilt.map_or("0".into(), |b| format!("{b:?}"))
+}
+
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
         format!("\"{}\"", s.replace('"', "'"))
@@ -161,13 +171,24 @@ fn csv_field(s: &str) -> String {
 /// The study's panels for [`crate::plot::study_convergence`]: one per
 /// (input, walk, radius, seed) with at least two sample sizes.
 fn study_panels(rows: &BTreeMap<StudyKey, (f64, f64)>) -> Vec<crate::plot::StudyPanel> {
-    let mut panels: BTreeMap<(String, String, String, u64), crate::plot::StudyPanel> =
-        BTreeMap::new();
-    for ((input, walk, radius, seed, muscle, n), &(p, ind)) in rows {
+    type PanelKey = (String, String, String, String, u64);
+    let mut panels: BTreeMap<PanelKey, crate::plot::StudyPanel> = BTreeMap::new();
+    for ((input, walk, radius, tilt, seed, muscle, n), &(p, ind)) in rows {
+        let b = if tilt == "0" {
+            String::new()
+        } else {
+            format!(" beta={tilt}")
+        };
         let panel = panels
-            .entry((input.clone(), walk.clone(), radius.clone(), *seed))
+            .entry((
+                input.clone(),
+                walk.clone(),
+                radius.clone(),
+                tilt.clone(),
+                *seed,
+            ))
             .or_insert_with(|| crate::plot::StudyPanel {
-                title: format!("{input} {walk} r={radius} seed {seed}: r_i vs N"),
+                title: format!("{input} {walk} r={radius}{b} seed {seed}: r_i vs N"),
                 y_desc: "mean r_i over frames".into(),
                 unit_line: true,
                 muscles: Vec::new(),
@@ -183,7 +204,7 @@ fn study_panels(rows: &BTreeMap<StudyKey, (f64, f64)>) -> Vec<crate::plot::Study
         .collect()
 }
 
-/// (input, walk, radius, seed, joint, N) → the mean band widths over frames
+/// (input, walk, radius, tilt, seed, joint, N) → the mean band widths over frames
 /// in BW: (prefix q05-q95, prefix min-max, independent q05-q95, independent
 /// min-max), NaN where the campaign has no such run.
 type BandRows = BTreeMap<StudyKey, [f64; 4]>;
@@ -192,12 +213,13 @@ fn band_rows(m: &Manifest, runs: &[(String, Tables)]) -> BandRows {
     let mut rows = BandRows::new();
     for (pr, (_, t)) in m.runs.iter().zip(runs) {
         let e = &pr.entry;
-        let radius = e.radius.map_or("box".into(), |x| format!("{x:?}"));
+        let (radius, tilt) = (radius_label(e), tilt_label(e));
         let mut put = |joint: &str, n: u64, w: (f64, f64), prefix: bool| {
             let key = (
                 e.input.clone(),
                 e.walk.clone(),
                 radius.clone(),
+                tilt.clone(),
                 e.base_seed,
                 joint.to_string(),
                 n,
@@ -246,12 +268,12 @@ fn whole_band(t: &Tables, joint: &str) -> (f64, f64) {
 /// `results/convergence_joint_force.csv`.
 fn band_csv(rows: &BandRows) -> String {
     let mut s = String::from(
-        "input,walk,radius,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,\
+        "input,walk,radius,tilt,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,\
          independent_q05_q95_bw,independent_min_max_bw\n",
     );
-    for ((input, walk, radius, seed, joint, n), v) in rows {
+    for ((input, walk, radius, tilt, seed, joint, n), v) in rows {
         s.push_str(&format!(
-            "{},{walk},{radius},{seed},{},{n},{:?},{:?},{:?},{:?}\n",
+            "{},{walk},{radius},{tilt},{seed},{},{n},{:?},{:?},{:?},{:?}\n",
             csv_field(input),
             csv_field(joint),
             v[0],
@@ -267,12 +289,13 @@ fn band_csv(rows: &BandRows) -> String {
 /// q05-q95 and min-max width as two series.
 fn band_panels(rows: &BandRows) -> Vec<crate::plot::StudyPanel> {
     let mut as_rows: BTreeMap<StudyKey, (f64, f64)> = BTreeMap::new();
-    for ((input, walk, radius, seed, joint, n), v) in rows {
+    for ((input, walk, radius, tilt, seed, joint, n), v) in rows {
         for (label, p, ind) in [("q05-q95", v[0], v[2]), ("min-max", v[1], v[3])] {
             let key = (
                 input.clone(),
                 walk.clone(),
                 radius.clone(),
+                tilt.clone(),
                 *seed,
                 format!("{joint} {label}"),
                 *n,
@@ -364,20 +387,21 @@ fn summary_json(m: &Manifest, st: &[ShardState], dir: &Path) -> serde_json::Valu
     })
 }
 
-/// `run,label,input,walk,radius,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame`.
+/// `run,label,input,walk,radius,tilt,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame`.
 pub fn runs_csv(m: &Manifest) -> String {
     let mut s = String::from(
-        "run,label,input,walk,radius,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame\n",
+        "run,label,input,walk,radius,tilt,samples_per_frame,base_seed,seed,study,n_frames,chains_per_frame\n",
     );
     for r in &m.runs {
         let e = &r.entry;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
             e.id,
             csv_field(&e.label),
             csv_field(&e.input),
             e.walk,
-            e.radius.map_or("box".into(), |x| format!("{x:?}")),
+            radius_label(e),
+            tilt_label(e),
             e.samples_per_frame,
             e.base_seed,
             e.seed,
@@ -421,21 +445,22 @@ fn mean_ratio(
 /// muscle, N) with the mean r_LP over frames as a prefix of the longest run
 /// (`prefix_r_lp`, complete checkpoints only) and of an independent run of
 /// N draws (`independent_r_lp`); NaN where the campaign has no such run.
-/// (input, walk, radius, seed, muscle, N) of a sample-size study row.
-pub type StudyKey = (String, String, String, u64, String, u64);
+/// (input, walk, radius, tilt, seed, muscle, N) of a sample-size study row.
+pub type StudyKey = (String, String, String, String, u64, String, u64);
 
 /// The rows of [`convergence_csv`]: (prefix, independent) mean r_LP.
 pub fn convergence_rows(m: &Manifest, runs: &[(String, Tables)]) -> BTreeMap<StudyKey, (f64, f64)> {
     let mut rows: BTreeMap<StudyKey, (f64, f64)> = BTreeMap::new();
     for (pr, (_, t)) in m.runs.iter().zip(runs) {
         let e = &pr.entry;
-        let radius = e.radius.map_or("box".into(), |x| format!("{x:?}"));
+        let (radius, tilt) = (radius_label(e), tilt_label(e));
         let mut put = |n: u64, r: Vec<f64>, prefix: bool| {
             for (i, name) in t.muscle_names.iter().enumerate() {
                 let key = (
                     e.input.clone(),
                     e.walk.clone(),
                     radius.clone(),
+                    tilt.clone(),
                     e.base_seed,
                     name.clone(),
                     n,
@@ -473,10 +498,10 @@ pub fn convergence_rows(m: &Manifest, runs: &[(String, Tables)]) -> BTreeMap<Stu
 /// [`convergence_rows`] as CSV.
 pub fn convergence_csv(m: &Manifest, runs: &[(String, Tables)]) -> String {
     let rows = convergence_rows(m, runs);
-    let mut s = String::from("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n");
-    for ((input, walk, radius, seed, muscle, n), (p, ind)) in rows {
+    let mut s = String::from("input,walk,radius,tilt,seed,muscle,n,prefix_r_lp,independent_r_lp\n");
+    for ((input, walk, radius, tilt, seed, muscle, n), (p, ind)) in rows {
         s.push_str(&format!(
-            "{},{walk},{radius},{seed},{},{n},{p:?},{ind:?}\n",
+            "{},{walk},{radius},{tilt},{seed},{},{n},{p:?},{ind:?}\n",
             csv_field(&input),
             csv_field(&muscle)
         ));

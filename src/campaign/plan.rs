@@ -114,7 +114,7 @@ pub fn plan_shards(runs: &[(usize, u32, bool)], size: ShardSize) -> Vec<ShardSpe
     v
 }
 
-/// The cost model of one (input, walk, radius) from its calibration runs:
+/// The cost model of one (input, walk, radius, tilt) from its calibration runs:
 /// a shard of `F` frames with `N` draws per frame costs
 /// `fixed_s + F · (per_frame_s + per_draw_s · N)` core-seconds.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
@@ -140,6 +140,10 @@ pub struct Calibration {
     pub input: String,
     pub walk: String,
     pub radius: Option<f64>,
+    /// A tilted target runs another walk (coordinate hit-and-run under
+    /// `auto`) at another cost per step.
+    #[serde(default)]
+    pub tilt: Option<f64>,
     /// Chains of the calibration runs (those of the run's first shard).
     pub chains: u32,
     /// (frames, draws per frame, [core-s of each repeat]) of every timed run.
@@ -287,7 +291,7 @@ pub const CALIBRATION_REPEATS: usize = 2;
 
 /// Times real shard computations ([`crate::commands::run::compute_into`]: solve,
 /// sampling, reducers, files) of one and two middle frames at two draw
-/// counts, once per distinct (input, walk, radius), fits [`CostModel`]s and
+/// counts, once per distinct (input, walk, radius, tilt), fits [`CostModel`]s and
 /// sums them over every run's shards. A run under a stop rule is costed at
 /// its cap, `samples_per_frame`.
 pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
@@ -298,7 +302,8 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
         let spec = RunSpec::new(&lc)?;
         let s = spec.sampling;
         let same = |c: &Calibration| {
-            (&c.input, &c.walk, c.radius) == (&r.entry.input, &r.entry.walk, r.entry.radius)
+            (&c.input, &c.walk, c.radius, c.tilt)
+                == (&r.entry.input, &r.entry.walk, r.entry.radius, r.entry.tilt)
         };
         if !cals.iter().any(same) {
             let first = m
@@ -418,6 +423,7 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
         input: r.entry.input.clone(),
         walk: r.entry.walk.clone(),
         radius: r.entry.radius,
+        tilt: r.entry.tilt,
         chains: s.chains_per_frame,
         model: fit(&mean),
         model_low: fit(&min),

@@ -50,6 +50,8 @@ pub struct CampaignInput {
 pub struct Grid {
     pub walk: Option<Vec<String>>,
     pub radius: Option<Vec<f64>>,
+    /// `sampling.tilt` values (β of the target exp(−β J); 0 = uniform).
+    pub tilt: Option<Vec<f64>>,
     pub samples_per_frame: Option<Vec<u64>>,
     pub seed: Option<Vec<u64>>,
 }
@@ -86,11 +88,14 @@ pub struct ShardSize {
 pub struct RunEntry {
     /// `r000`, `r001`, ... in grid order.
     pub id: String,
-    /// `input/walk/r<radius>/n<N>/s<seed>[/study]`.
+    /// `input/walk/r<radius>[/b<tilt>]/n<N>/s<seed>[/study]`.
     pub label: String,
     pub input: String,
     pub walk: String,
     pub radius: Option<f64>,
+    /// `sampling.tilt` of the run (absent: the uniform target).
+    #[serde(default)]
+    pub tilt: Option<f64>,
     pub samples_per_frame: u64,
     /// The grid's seed.
     pub base_seed: u64,
@@ -150,6 +155,7 @@ impl CampaignFile {
         for (k, v) in [
             ("grid.walk", c.grid.walk.as_ref().map(Vec::len)),
             ("grid.radius", c.grid.radius.as_ref().map(Vec::len)),
+            ("grid.tilt", c.grid.tilt.as_ref().map(Vec::len)),
             (
                 "grid.samples_per_frame",
                 c.grid.samples_per_frame.as_ref().map(Vec::len),
@@ -159,6 +165,18 @@ impl CampaignFile {
             if v == Some(0) {
                 return Err(key(k, "an empty list gives no runs; omit the key instead"));
             }
+        }
+        if let Some(b) = c
+            .grid
+            .tilt
+            .iter()
+            .flatten()
+            .find(|b| !(b.is_finite() && **b >= 0.0))
+        {
+            return Err(key(
+                "grid.tilt",
+                &format!("{b} is outside its valid range: a finite number >= 0"),
+            ));
         }
         if let Some(cv) = &c.convergence {
             if cv.n.is_empty() || !cv.n.windows(2).all(|w| w[0] < w[1]) || cv.n[0] == 0 {
@@ -177,7 +195,7 @@ impl CampaignFile {
         Ok(c)
     }
 
-    /// The runs, in grid order (input, walk, radius, samples, seed, study).
+    /// The runs, in grid order (input, walk, radius, tilt, samples, seed, study).
     /// Relative input paths resolve against `base_dir` (the campaign file's
     /// folder); every run config is validated.
     pub fn expand(&self, path: &Path, base_dir: &Path) -> Result<Vec<RunEntry>, ConfigError> {
@@ -192,12 +210,17 @@ impl CampaignFile {
                 .cloned()
                 .unwrap_or_default();
             for walk in &axes.walks {
-                for &radius in &axes.radii {
+                for (&radius, &tilt) in axes
+                    .radii
+                    .iter()
+                    .flat_map(|r| axes.tilts.iter().map(move |t| (r, t)))
+                {
                     for (spf, checkpoints, study) in &axes.sizes {
                         for &seed in &axes.seeds {
                             let point = GridPoint {
                                 walk,
                                 radius,
+                                tilt,
                                 spf: *spf,
                                 checkpoints: checkpoints.as_deref(),
                                 study,
@@ -261,6 +284,12 @@ impl CampaignFile {
                 .get("radius")
                 .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))],
         };
+        let tilts: Vec<Option<f64>> = match &self.grid.tilt {
+            Some(b) => b.iter().map(|&x| Some(x)).collect(),
+            None => vec![base_sampling
+                .get("tilt")
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))],
+        };
         let seeds = match &self.grid.seed {
             Some(s) => s.clone(),
             None => vec![one_int("seed").ok_or_else(|| need("seed"))?],
@@ -292,6 +321,7 @@ impl CampaignFile {
         Ok(Axes {
             walks,
             radii,
+            tilts,
             seeds,
             sizes: sizes
                 .into_iter()
@@ -324,6 +354,7 @@ impl CampaignFile {
 struct Axes {
     walks: Vec<String>,
     radii: Vec<Option<f64>>,
+    tilts: Vec<Option<f64>>,
     seeds: Vec<u64>,
     /// (samples_per_frame, checkpoints, study)
     sizes: Vec<(u64, Option<Vec<u64>>, String)>,
@@ -333,6 +364,7 @@ struct Axes {
 struct GridPoint<'a> {
     walk: &'a str,
     radius: Option<f64>,
+    tilt: Option<f64>,
     spf: u64,
     checkpoints: Option<&'a [u64]>,
     study: &'a str,
@@ -343,7 +375,9 @@ impl GridPoint<'_> {
     fn entry(&self, id: String, input: &str, run_seed: u64, config_toml: String) -> RunEntry {
         let (walk, spf, seed, study) = (self.walk, self.spf, self.seed, self.study);
         let r_label = self.radius.map_or("box".to_string(), |r| format!("r{r}"));
-        let mut label = format!("{input}/{walk}/{r_label}/n{spf}/s{seed}");
+        // The tilt appears only when set, so untilted labels stay as before.
+        let b_label = self.tilt.map_or(String::new(), |b| format!("/b{b}"));
+        let mut label = format!("{input}/{walk}/{r_label}{b_label}/n{spf}/s{seed}");
         if study != "grid" {
             label.push('/');
             label.push_str(study);
@@ -354,6 +388,7 @@ impl GridPoint<'_> {
             input: input.to_string(),
             walk: walk.to_string(),
             radius: self.radius,
+            tilt: self.tilt,
             samples_per_frame: spf,
             base_seed: seed,
             seed: run_seed,
@@ -381,6 +416,10 @@ fn run_table(
     match radius {
         Some(r) => s.insert("radius".into(), toml::Value::Float(r)),
         None => s.remove("radius"),
+    };
+    match p.tilt {
+        Some(b) => s.insert("tilt".into(), toml::Value::Float(b)),
+        None => s.remove("tilt"),
     };
     s.insert("samples_per_frame".into(), int(*spf));
     let run_seed = if study == "independent" {

@@ -106,6 +106,7 @@ pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
         WalkKind::CoordinateHitAndRun | WalkKind::Auto => Walk::CoordinateHitAndRun {
             rounding: s.rounding,
         },
+        WalkKind::ExactHmc => Walk::ExactHmc,
         WalkKind::Billiard => Walk::Billiard {
             accelerated: true,
             rounding: false,

@@ -93,8 +93,9 @@ fn csv_rows(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
 /// frame, a seed the scoring chains do not use) is calibrated back: the
 /// chosen β lies within a factor 2 of β*, and a second simulated trial,
 /// held out, scores better there than at the grid's ends. Measured over 7
-/// simulated references (seeds 2, 11-16; 2000 draws per frame): β̂ between
-/// 22.8 and 40.5, a factor ≤ 1.35 from β*.
+/// simulated references (seeds 2, 11-16; 2000 draws per frame, exact HMC):
+/// β̂ = 30 for every one, its bracket 22.8-40.5 (a factor 1.35); with
+/// coordinate hit-and-run, β̂ between 22.8 and 40.5.
 #[test]
 fn calibrate_recovers_the_beta_of_a_simulated_reference() {
     let tmp = tempfile::tempdir().unwrap();

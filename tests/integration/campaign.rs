@@ -188,14 +188,14 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
         std::fs::remove_dir_all(t.join("offline")).unwrap();
     }
     let conv = std::fs::read_to_string(dir.join("results/convergence.csv")).unwrap();
-    assert!(conv.starts_with("input,walk,radius,seed,muscle,n,prefix_r_lp,independent_r_lp\n"));
+    assert!(conv.starts_with("input,walk,radius,tilt,seed,muscle,n,prefix_r_lp,independent_r_lp\n"));
     assert!(conv.lines().skip(1).all(|l| !l.ends_with("NaN,NaN")));
     // The study's plot: prefixes and independent runs against N.
     let png = std::fs::read(dir.join("results/convergence.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 3000);
     // The band study: prefix and independent widths per joint and N.
     let bands = std::fs::read_to_string(dir.join("results/convergence_joint_force.csv")).unwrap();
-    assert!(bands.starts_with("input,walk,radius,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,independent_q05_q95_bw,independent_min_max_bw\n"));
+    assert!(bands.starts_with("input,walk,radius,tilt,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,independent_q05_q95_bw,independent_min_max_bw\n"));
     for l in bands.lines().skip(1) {
         let v: Vec<f64> = l.split(',').skip(6).map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|w| w.is_finite() && *w > 0.0), "{l}");

@@ -258,7 +258,7 @@ fn the_minimal_config_runs() {
     ));
 }
 
-/// `sampling.tilt = β` on a real frame: `auto` runs coordinate hit-and-run,
+/// `sampling.tilt = β` on a real frame: `auto` runs exact HMC,
 /// every draw stays feasible, and the draws move toward J_act as β grows
 /// (the mean's distance to J_act, and J at the mean, fall); β = 0 is the
 /// uniform run. A walk without a tilted kernel is refused, naming the key.
@@ -292,11 +292,7 @@ fn tilt_draws_toward_j_act_as_beta_grows() {
                     where_.borrow_mut().push((k, *mean_j, *mean_distance));
                     assert_eq!(
                         walk.name(),
-                        if beta > 0.0 {
-                            "coordinate-hit-and-run"
-                        } else {
-                            "billiard"
-                        }
+                        if beta > 0.0 { "exact-hmc" } else { "billiard" }
                     );
                     assert!(reports
                         .iter()
@@ -354,4 +350,14 @@ fn tilt_draws_toward_j_act_as_beta_grows() {
         e.contains("sampling.tilt") && e.contains("coordinate"),
         "{e}"
     );
+    // Exact HMC samples a tilted target only.
+    let e = musclespace::config::LoadedConfig::from_str(
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = 1\nwalk = \"exact-hmc\"\n",
+        &tmp.path().join("c.toml"),
+        tmp.path(),
+    )
+    .err()
+    .expect("exact HMC without a tilt is refused")
+    .to_string();
+    assert!(e.contains("sampling.walk") && e.contains("tilt"), "{e}");
 }

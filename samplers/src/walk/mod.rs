@@ -13,6 +13,9 @@
 //! - [`Walk::Billiard`]: uniform direction, exponential trajectory length,
 //!   specular reflection at the bounds (Polyak & Gryazina 2014); see
 //!   `walk/billiard.rs`.
+//! - [`Walk::ExactHmc`]: for a tilted target only, exact Hamiltonian Monte
+//!   Carlo of the truncated Gaussian (Pakman & Paninski 2014); see
+//!   `walk/hmc.rs`.
 //!
 //! Every kernel keeps `x` (m-vector) and, but for the billiard walk (whose
 //! refresh projects `x` itself: `z = Nᵀ (x − a_p)`), its own `z` in step; `x` is updated
@@ -25,6 +28,7 @@
 mod billiard;
 mod coordinate;
 mod hit_and_run;
+mod hmc;
 mod random_walk;
 mod rounding;
 
@@ -32,6 +36,7 @@ pub(crate) use billiard::BilliardKernel;
 pub use billiard::{REFLECTIONS_PER_DIM, TAU_PER_CHORD};
 pub(crate) use coordinate::CoordinateKernel;
 pub(crate) use hit_and_run::HitAndRunKernel;
+pub(crate) use hmc::HmcKernel;
 pub(crate) use random_walk::RandomWalkKernel;
 
 use crate::rng::Xoshiro256PlusPlus;
@@ -99,6 +104,10 @@ pub enum Walk {
         /// half of burn-in (`walk/billiard.rs`).
         rounding: bool,
     },
+    /// Exact HMC of a tilted target (`ChainConfig::tilt` with β > 0 and P
+    /// positive definite on the null space): harmonic trajectories of time
+    /// π/2 with reflections at the bounds, each trajectory a draw.
+    ExactHmc,
 }
 
 /// A Markov kernel with its private state `z` (the chain driver owns `x`).

@@ -1,0 +1,270 @@
+//! Exact Hamiltonian Monte Carlo for the tilted target (Pakman & Paninski
+//! 2014): the density `∝ exp(−β J)` restricted to the polytope's affine hull
+//! is a Gaussian, so in whitened null-space coordinates `w ~ N(0, I)` the
+//! Hamiltonian flow is exact: `w(t) = w₀ cos t + v sin t`, a fresh velocity
+//! `v ~ N(0, I_d)` per step, travel time `T = π/2` (for the untruncated
+//! Gaussian `w(T) = v`, an independent draw). At a bound the velocity
+//! reflects specularly. The flow preserves volume and the Hamiltonian, and
+//! the reflections keep it reversible, so the truncated Gaussian is exactly
+//! stationary; no step size, no rejection (but past `max_reflections`, where
+//! the step is rejected symmetrically, as in the billiard walk).
+//!
+//! In activation space: `J(a_p + N z) = ½ zᵀ G z + sᵀ z + const` with
+//! `G = Nᵀ P N`, `s = Nᵀ (P a_p + q)`; `β G = L Lᵀ` (Cholesky: `G` must be
+//! positive definite on the null space, as the static-optimization
+//! objective is), centre `c = a_p − N G⁻¹ s` and `M = N L⁻ᵀ`, so
+//! `x = c + M w`. A trajectory is `x(t) = c + p cos t + q sin t` with
+//! `p = x₀ − c`, `q = M v`; the hit time of each bound is closed-form
+//! (`acos`), and the reflection at bound `i` is `V ← V − 2 (V_i / K_ii)
+//! K_{:,i}` with `K = M Mᵀ`: O(m) per reflection, O(m·d) per step for `q`.
+
+use super::{mat_vec, Geometry, Kernel, REFLECTIONS_PER_DIM};
+use crate::rng::Xoshiro256PlusPlus;
+use crate::tilt::Tilt;
+use rand::RngExt;
+use rand_distr::StandardNormal;
+use std::f64::consts::{FRAC_PI_2, TAU};
+
+/// A hit closer than this (in time) to the bound just reflected at is the
+/// reflection itself, not a new hit.
+const SAME_BOUND_DT: f64 = 1e-10;
+
+pub(crate) struct HmcKernel<'a> {
+    geo: Geometry<'a>,
+    null: &'a [f64],
+    /// `c`: the unconstrained Gaussian's mean in activation space.
+    c: Vec<f64>,
+    /// `M = N L⁻ᵀ`, column-major m × d.
+    mdirs: Vec<f64>,
+    /// Columns `K_{:,i}` of `M Mᵀ` for free `i` (m × m).
+    k: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+    v: Vec<f64>,
+    z: Vec<f64>,
+    x0: Vec<f64>,
+    max_reflections: usize,
+}
+
+/// Why the exact HMC kernel cannot be built.
+pub(crate) const NOT_DEFINITE: &str =
+    "exact HMC needs a tilt with β > 0 whose P is positive definite on the polytope's affine hull";
+
+impl<'a> HmcKernel<'a> {
+    pub fn new(geo: Geometry<'a>, null: &'a [f64], tilt: &Tilt) -> Result<Self, &'static str> {
+        let (m, d) = (geo.m, geo.d);
+        // G = Nᵀ P N and s = Nᵀ (P a_p + q).
+        let pn: Vec<f64> = null
+            .chunks_exact(m)
+            .flat_map(|u| p_times(tilt, u))
+            .collect();
+        let mut g = vec![0.0; d * d];
+        for (j, u) in null.chunks_exact(m).enumerate() {
+            for (l, pu) in pn.chunks_exact(m).enumerate() {
+                g[j * d + l] = tilt.beta * dot(u, pu);
+            }
+        }
+        let mut r = p_times(tilt, geo.a_p);
+        r.iter_mut().zip(&tilt.q).for_each(|(ri, qi)| *ri += qi);
+        let s: Vec<f64> = null
+            .chunks_exact(m)
+            .map(|u| tilt.beta * dot(u, &r))
+            .collect();
+        let l = cholesky(&g, d).ok_or(NOT_DEFINITE)?;
+        // μ = −(βG)⁻¹ (β s): two triangular solves.
+        let mut mu = forward(&l, d, &s);
+        mu = backward_t(&l, d, &mu);
+        mu.iter_mut().for_each(|v| *v = -*v);
+        let mut c = geo.a_p.to_vec();
+        for (col, &mj) in null.chunks_exact(m).zip(&mu) {
+            c.iter_mut().zip(col).for_each(|(ci, n)| *ci += n * mj);
+        }
+        // Row i of M solves L y = N_iᵀ.
+        let mut mdirs = vec![0.0; m * d];
+        for i in 0..m {
+            let row: Vec<f64> = (0..d).map(|j| null[j * m + i]).collect();
+            for (j, y) in forward(&l, d, &row).into_iter().enumerate() {
+                mdirs[j * m + i] = y;
+            }
+        }
+        let mut k = vec![0.0; m * m];
+        for &i in &geo.free {
+            let col = &mut k[i * m..(i + 1) * m];
+            for mj in mdirs.chunks_exact(m) {
+                let mij = mj[i];
+                col.iter_mut().zip(mj).for_each(|(kk, &v)| *kk += mij * v);
+            }
+        }
+        Ok(HmcKernel {
+            max_reflections: REFLECTIONS_PER_DIM * d.max(1),
+            geo,
+            null,
+            c,
+            mdirs,
+            k,
+            p: vec![0.0; m],
+            q: vec![0.0; m],
+            v: vec![0.0; d],
+            z: vec![0.0; d],
+            x0: vec![0.0; m],
+        })
+    }
+
+    /// The earliest time in `(0, 2π)` at which `c + p cos t + q sin t`
+    /// leaves the box through a bound of a free muscle, and that muscle;
+    /// `last` is the muscle just reflected at.
+    fn first_hit(&self, last: usize) -> (f64, usize) {
+        let (mut t_min, mut at) = (f64::INFINITY, usize::MAX);
+        for &i in &self.geo.free {
+            let (pi, qi) = (self.p[i], self.q[i]);
+            let r2 = pi * pi + qi * qi;
+            if !(r2 > 0.0) {
+                continue;
+            }
+            let (r, phi) = (r2.sqrt(), qi.atan2(pi));
+            // Leaving through hi: moving up there, t − φ = −acos(k).
+            let up = self.geo.hi[i] - self.c[i];
+            // Leaving through lo: moving down there, t − φ = +acos(k).
+            let down = self.geo.lo[i] - self.c[i];
+            for (b, sign) in [(up, -1.0), (down, 1.0)] {
+                if b * b >= r2 {
+                    continue;
+                }
+                let t = (phi + sign * (b / r).acos()).rem_euclid(TAU);
+                if i == last && t < SAME_BOUND_DT {
+                    continue;
+                }
+                if t < t_min {
+                    (t_min, at) = (t, i);
+                }
+            }
+        }
+        (t_min, at)
+    }
+
+    /// Moves along the trajectory for time `t`: `p, q` rotate, `x = c + p`.
+    fn advance(&mut self, x: &mut [f64], t: f64) {
+        let (s, co) = t.sin_cos();
+        for i in 0..self.geo.m {
+            let (pi, qi) = (self.p[i], self.q[i]);
+            self.p[i] = pi * co + qi * s;
+            self.q[i] = qi * co - pi * s;
+            let v = self.c[i] + self.p[i];
+            let v = if v > self.geo.lo[i] {
+                v
+            } else {
+                self.geo.lo[i]
+            };
+            x[i] = if v < self.geo.hi[i] {
+                v
+            } else {
+                self.geo.hi[i]
+            };
+        }
+    }
+}
+
+impl Kernel for HmcKernel<'_> {
+    fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool {
+        let m = self.geo.m;
+        for vj in self.v.iter_mut() {
+            *vj = rng.sample(StandardNormal);
+        }
+        mat_vec(&self.mdirs, m, &self.v, &mut self.q);
+        for ((pi, xi), ci) in self.p.iter_mut().zip(x.iter()).zip(&self.c) {
+            *pi = xi - ci;
+        }
+        self.x0.copy_from_slice(x);
+        let (mut left, mut last) = (FRAC_PI_2, usize::MAX);
+        for r in 0..=self.max_reflections {
+            let (t, i) = self.first_hit(last);
+            if left <= t {
+                self.advance(x, left);
+                return true;
+            }
+            if r == self.max_reflections {
+                break;
+            }
+            self.advance(x, t);
+            // On the bound exactly, and the velocity turned back inside.
+            let b = if self.q[i] > 0.0 {
+                self.geo.hi[i]
+            } else {
+                self.geo.lo[i]
+            };
+            x[i] = b;
+            self.p[i] = b - self.c[i];
+            let f = 2.0 * self.q[i] / self.k[i * m + i];
+            for (qk, &kk) in self.q.iter_mut().zip(&self.k[i * m..(i + 1) * m]) {
+                *qk -= f * kk;
+            }
+            left -= t;
+            last = i;
+        }
+        x.copy_from_slice(&self.x0);
+        false
+    }
+
+    fn refresh(&mut self, x: &mut [f64]) {
+        // The orthogonal projection onto A x = b (N orthonormal).
+        let m = self.geo.m;
+        for (zj, col) in self.z.iter_mut().zip(self.null.chunks_exact(m)) {
+            *zj = col
+                .iter()
+                .zip(x.iter())
+                .zip(self.geo.a_p)
+                .map(|((n, xi), a)| n * (xi - a))
+                .sum();
+        }
+        self.geo.recompute(self.null, &self.z, x);
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `P u` (P row-major m × m).
+fn p_times(t: &Tilt, u: &[f64]) -> Vec<f64> {
+    t.p.chunks_exact(u.len()).map(|row| dot(row, u)).collect()
+}
+
+/// Lower Cholesky factor of the symmetric `a` (d × d), or `None` when a
+/// pivot is not above `1e-12` of the largest diagonal entry (not definite).
+fn cholesky(a: &[f64], d: usize) -> Option<Vec<f64>> {
+    let scale = (0..d).map(|i| a[i * d + i].abs()).fold(0.0, f64::max);
+    let mut l = vec![0.0; d * d];
+    for j in 0..d {
+        let s: f64 = a[j * d + j] - (0..j).map(|k| l[j * d + k] * l[j * d + k]).sum::<f64>();
+        if !(s > 1e-12 * scale) {
+            return None;
+        }
+        let ljj = s.sqrt();
+        l[j * d + j] = ljj;
+        for i in j + 1..d {
+            let s: f64 = a[i * d + j] - (0..j).map(|k| l[i * d + k] * l[j * d + k]).sum::<f64>();
+            l[i * d + j] = s / ljj;
+        }
+    }
+    Some(l)
+}
+
+/// Solves `L y = b` (L lower, row-major).
+fn forward(l: &[f64], d: usize, b: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; d];
+    for i in 0..d {
+        let s: f64 = (0..i).map(|k| l[i * d + k] * y[k]).sum();
+        y[i] = (b[i] - s) / l[i * d + i];
+    }
+    y
+}
+
+/// Solves `Lᵀ y = b`.
+fn backward_t(l: &[f64], d: usize, b: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; d];
+    for i in (0..d).rev() {
+        let s: f64 = (i + 1..d).map(|k| l[k * d + i] * y[k]).sum();
+        y[i] = (b[i] - s) / l[i * d + i];
+    }
+    y
+}
