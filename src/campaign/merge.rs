@@ -4,7 +4,7 @@
 
 use super::plan::Manifest;
 use super::shard::{states, ShardState};
-use super::Layout;
+use super::{csv_field, Layout};
 use crate::output::write_atomic;
 use crate::reducers::{FrameContext, ReduceConfig, Reduction, Tables};
 use anyhow::{bail, Context, Result};
@@ -147,6 +147,15 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
     if !band_studies.is_empty() {
         crate::plot::study_convergence(&band_studies, &res.join("convergence_joint_force.png"))?;
     }
+    let grid = super::grid::grid_rows(m, &runs);
+    write_atomic(
+        &res.join("grid.csv"),
+        super::grid::grid_csv(&grid).as_bytes(),
+    )?;
+    let sweeps = super::grid::tilt_sweeps(&grid);
+    if !sweeps.is_empty() {
+        crate::plot::tilt_sweep(&sweeps, &res.join("tilt.png"))?;
+    }
     Ok((runs, summary_csv))
 }
 
@@ -158,14 +167,6 @@ fn radius_label(e: &super::spec::RunEntry) -> String {
 /// A run's tilt β in tables: `0` (the uniform target) without one.
 fn tilt_label(e: &super::spec::RunEntry) -> String {
     e.tilt.map_or("0".into(), |b| format!("{b:?}"))
-}
-
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "'"))
-    } else {
-        s.to_string()
-    }
 }
 
 /// The study's panels for [`crate::plot::study_convergence`]: one per

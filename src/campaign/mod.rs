@@ -22,6 +22,7 @@
 //! `results/<id>/` (tables, plots), `results/summary.{csv,json}`,
 //! `results/runs.csv`, `results/convergence.csv`.
 
+pub mod grid;
 pub mod merge;
 pub mod plan;
 pub mod shard;
@@ -118,4 +119,14 @@ pub fn run_all(
         out.merged = Some(merge::merge(dir)?);
     }
     Ok(out)
+}
+
+/// A CSV cell: quoted (inner quotes as ') when it holds a comma, quote or
+/// newline.
+pub(crate) fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "'"))
+    } else {
+        s.to_string()
+    }
 }

@@ -278,18 +278,8 @@ impl CampaignFile {
             // Absent: the run config's default walk.
             None => vec![one_str("walk").unwrap_or_else(|| crate::config::DEFAULT_WALK.into())],
         };
-        let radii: Vec<Option<f64>> = match &self.grid.radius {
-            Some(r) => r.iter().map(|&x| Some(x)).collect(),
-            None => vec![base_sampling
-                .get("radius")
-                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))],
-        };
-        let tilts: Vec<Option<f64>> = match &self.grid.tilt {
-            Some(b) => b.iter().map(|&x| Some(x)).collect(),
-            None => vec![base_sampling
-                .get("tilt")
-                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))],
-        };
+        let radii = float_axis(&self.grid.radius, &base_sampling, "radius");
+        let tilts = float_axis(&self.grid.tilt, &base_sampling, "tilt");
         let seeds = match &self.grid.seed {
             Some(s) => s.clone(),
             None => vec![one_int("seed").ok_or_else(|| need("seed"))?],
@@ -347,6 +337,17 @@ impl CampaignFile {
             }
         }
         base
+    }
+}
+
+/// A numeric grid axis: its values, or the base run's one value of `key`
+/// (absent: `None`).
+fn float_axis(grid: &Option<Vec<f64>>, base_sampling: &toml::Table, key: &str) -> Vec<Option<f64>> {
+    match grid {
+        Some(v) => v.iter().map(|&x| Some(x)).collect(),
+        None => vec![base_sampling
+            .get(key)
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))],
     }
 }
 

@@ -1,6 +1,8 @@
 //! `calibration.png`: the calibration's score (mean CRPS, BW) against the
 //! tilt β on a log axis, fitted and held-out trials, the chosen β marked.
 //! β = 0 (the uniform target) sits one decade left of the smallest β > 0.
+//! `tilt.png` (a campaign's `grid.tilt` sweep): band widths and the mean
+//! distance to J_act against β on the same axis.
 
 use super::{draw_legend, err, render_png};
 use anyhow::Result;
@@ -22,55 +24,24 @@ pub fn calibration_curve(
     joint: &str,
     path: &Path,
 ) -> Result<()> {
-    let (min_pos, zero_at) = beta_axis(&curve.beta);
-    let zero_at = zero_at.floor();
-    let x = |b: f64| if b > 0.0 { b.log10() } else { zero_at };
-    let xs: Vec<f64> = curve.beta.iter().map(|&b| x(b)).collect();
-    let (x0, x1) = xs
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
-    let top = 1.1
-        * curve
-            .fit
-            .iter()
-            .chain(&curve.held_out)
-            .copied()
-            .filter(|v| v.is_finite())
-            .fold(1e-6, f64::max);
-    // Ticks fall where plotters puts them: label β to 3 significant digits,
-    // "0" at the uniform target's position, nothing between it and the
-    // first β > 0 (no β lies there).
-    let label = move |v: &f64| {
-        if !min_pos.is_finite() || *v >= zero_at + 0.99 {
-            sig3(10f64.powf(*v))
-        } else if (*v - zero_at).abs() < 0.05 {
-            "0".to_string()
-        } else {
-            String::new()
-        }
-    };
+    let ys = curve.fit.iter().chain(&curve.held_out).copied();
     render_png(path, (900, 480), |root| {
-        let mut c = ChartBuilder::on(root)
-            .caption(
-                format!("calibration of the tilt beta: {joint} force, CRPS against the reference"),
-                ("sans-serif", 16),
-            )
-            .margin(10)
-            .x_label_area_size(36)
-            .y_label_area_size(60)
-            .build_cartesian_2d((x0 - 0.2)..(x1 + 0.2), 0.0..top)
-            .map_err(err)?;
-        c.configure_mesh()
-            .disable_mesh()
-            .x_desc("beta (log scale; 0 = uniform)")
-            .y_desc("mean CRPS per frame, BW")
-            .x_label_formatter(&label)
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(err)?;
-        let cx = x(chosen);
+        let caption =
+            format!("calibration of the tilt beta: {joint} force, CRPS against the reference");
+        let (mut c, xs, top) = beta_chart(
+            root,
+            &caption,
+            16,
+            &curve.beta,
+            ys,
+            "mean CRPS per frame, BW",
+        )?;
+        let (min_pos, zero_at) = beta_axis(&curve.beta);
+        let cx = if chosen > 0.0 || !min_pos.is_finite() {
+            chosen.log10()
+        } else {
+            zero_at.floor()
+        };
         c.draw_series(LineSeries::new(
             vec![(cx, 0.0), (cx, top)],
             BLACK.mix(0.4).stroke_width(1),
@@ -84,26 +55,27 @@ pub fn calibration_curve(
             (&curve.fit, RGBColor(30, 90, 200), "fitted trials"),
             (&curve.held_out, RGBColor(220, 30, 30), "held-out trials"),
         ] {
-            let pts: Vec<(f64, f64)> = xs
-                .iter()
-                .zip(vals)
-                .filter(|(_, v)| v.is_finite())
-                .map(|(&a, &v)| (a, v))
-                .collect();
-            draw_curve(&mut c, pts, col, name)?;
+            draw_curve(&mut c, &xs, vals, col, name)?;
         }
         draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
 }
 
-/// One score curve: a line with a dot per evaluated β (nothing if empty).
+/// One curve at `xs`: a line with a dot per finite value (nothing if none).
 fn draw_curve<'a, DB: DrawingBackend + 'a>(
     c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
-    pts: Vec<(f64, f64)>,
+    xs: &[f64],
+    vals: &[f64],
     col: RGBColor,
     name: &str,
 ) -> Result<()> {
+    let pts: Vec<(f64, f64)> = xs
+        .iter()
+        .zip(vals)
+        .filter(|(_, v)| v.is_finite())
+        .map(|(&a, &v)| (a, v))
+        .collect();
     if pts.is_empty() {
         return Ok(());
     }
@@ -144,4 +116,130 @@ fn sig3(v: f64) -> String {
     } else {
         s
     }
+}
+
+/// One `grid.tilt` sweep: per β (ascending), each joint's mean q05-q95
+/// band width (BW) and the mean distance to J_act.
+pub struct TiltSweep {
+    pub title: String,
+    pub beta: Vec<f64>,
+    pub joints: Vec<(String, Vec<f64>)>,
+    pub distance: Vec<f64>,
+}
+
+const JOINT_COLOURS: [RGBColor; 4] = [
+    RGBColor(30, 90, 200),
+    RGBColor(220, 30, 30),
+    RGBColor(20, 150, 60),
+    RGBColor(130, 60, 170),
+];
+
+/// `tilt.png`: one row per sweep, band widths left, mean distance right.
+pub fn tilt_sweep(sweeps: &[TiltSweep], path: &Path) -> Result<()> {
+    let h = 380 * sweeps.len().max(1) as u32;
+    render_png(path, (1100, h), |root| {
+        for (row, sw) in root
+            .split_evenly((sweeps.len().max(1), 1))
+            .iter()
+            .zip(sweeps)
+        {
+            let (left, right) = row.split_horizontally(620);
+            let width: Vec<(String, Vec<f64>, RGBColor)> = sw
+                .joints
+                .iter()
+                .enumerate()
+                .map(|(k, (j, v))| (j.clone(), v.clone(), JOINT_COLOURS[k % JOINT_COLOURS.len()]))
+                .collect();
+            sweep_panel(
+                &left,
+                sw,
+                &width,
+                &format!("{}: q05-q95 band width", sw.title),
+                "mean band width over frames, BW",
+            )?;
+            let dist = vec![("distance".to_string(), sw.distance.clone(), BLACK)];
+            sweep_panel(
+                &right,
+                sw,
+                &dist,
+                "mean distance to J_act",
+                "mean over draws and frames",
+            )?;
+        }
+        Ok(())
+    })
+}
+
+fn sweep_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    sw: &TiltSweep,
+    series: &[(String, Vec<f64>, RGBColor)],
+    caption: &str,
+    y_desc: &str,
+) -> Result<()> {
+    let ys = series.iter().flat_map(|s| s.1.iter()).copied();
+    let (mut c, xs, _) = beta_chart(area, caption, 14, &sw.beta, ys, y_desc)?;
+    for (name, vals, col) in series {
+        draw_curve(&mut c, &xs, vals, *col, name)?;
+    }
+    draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
+    Ok(())
+}
+
+/// A chart over β on a log axis (β = 0 one decade below the smallest β > 0,
+/// labelled "0") and y from 0 to 1.1 × the largest finite of `ys`; also
+/// each β's x position and the y top.
+#[allow(clippy::type_complexity)]
+fn beta_chart<'a, DB: DrawingBackend + 'a>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    caption: &str,
+    caption_size: u32,
+    beta: &[f64],
+    ys: impl Iterator<Item = f64>,
+    y_desc: &str,
+) -> Result<(
+    ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    Vec<f64>,
+    f64,
+)> {
+    let (min_pos, zero_at) = beta_axis(beta);
+    let zero_at = zero_at.floor();
+    let xs: Vec<f64> = beta
+        .iter()
+        .map(|&b| if b > 0.0 { b.log10() } else { zero_at })
+        .collect();
+    let (x0, x1) = xs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let top = 1.1 * ys.filter(|v| v.is_finite()).fold(1e-6, f64::max);
+    // Ticks fall where plotters puts them: β to 3 significant digits, "0"
+    // at the uniform target's position, nothing between it and the first
+    // β > 0 (no β lies there).
+    let label = move |v: &f64| {
+        if !min_pos.is_finite() || *v >= zero_at + 0.99 {
+            sig3(10f64.powf(*v))
+        } else if (*v - zero_at).abs() < 0.05 {
+            "0".to_string()
+        } else {
+            String::new()
+        }
+    };
+    let mut c = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", caption_size))
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(60)
+        .build_cartesian_2d((x0 - 0.2)..(x1 + 0.2), 0.0..top)
+        .map_err(err)?;
+    c.configure_mesh()
+        .disable_mesh()
+        .x_desc("beta (log scale; 0 = uniform)")
+        .y_desc(y_desc)
+        .x_label_formatter(&label)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(err)?;
+    Ok((c, xs, top))
 }

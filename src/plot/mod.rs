@@ -15,7 +15,7 @@ mod heatmap;
 mod lines;
 
 pub use band::joint_force_band;
-pub use calibration::{calibration_curve, CalibrationCurve};
+pub use calibration::{calibration_curve, tilt_sweep, CalibrationCurve, TiltSweep};
 pub use convergence::{
     band_convergence, band_widths, curve, range_ratio_convergence, settled_at, study_convergence,
     Curve, StudyPanel,

@@ -86,6 +86,8 @@ pub struct FrameReducer {
     pub(super) seg_min: Vec<f64>,
     pub(super) seg_max: Vec<f64>,
     pub(super) dist: Histogram,
+    /// Exact mean of the distances (the histogram's is binned).
+    pub(super) dist_sum: FixedSum,
     pub(super) joints: Vec<JointAcc>,
     pub(super) met: Option<MetAcc>,
 }
@@ -143,6 +145,7 @@ impl FrameReducer {
             seg_min: vec![f64::INFINITY; n_seg * m],
             seg_max: vec![f64::NEG_INFINITY; n_seg * m],
             dist: Histogram::new(db.max, db.n_bins),
+            dist_sum: FixedSum::default(),
             joints,
             met,
             ctx,
@@ -174,7 +177,9 @@ impl FrameReducer {
             *l = l.min(x);
             *h = h.max(x);
         }
-        self.dist.add(sq_dist4(a, &ctx.j_act).sqrt());
+        let dist = sq_dist4(a, &ctx.j_act).sqrt();
+        self.dist.add(dist);
+        self.dist_sum.add(dist);
         for (j, acc) in self.joints.iter_mut().enumerate() {
             let f = joint_force_kernel(&ctx.joints[j].f0, &acc.gs, a);
             let norm = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
@@ -239,6 +244,7 @@ impl FrameReducer {
             *a = a.max(*b);
         }
         self.dist.merge(&other.dist);
+        self.dist_sum.merge(&other.dist_sum);
         for (a, b) in self.joints.iter_mut().zip(&other.joints) {
             a.min_n = a.min_n.min(b.min_n);
             a.max_n = a.max_n.max(b.max_n);
@@ -307,6 +313,7 @@ impl FrameReducer {
             ratio_lp,
             ratio_box,
             distance: self.dist.clone(),
+            mean_distance: self.dist_sum.mean(),
             joints,
             met,
             convergence,

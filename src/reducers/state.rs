@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// Version of the JSON layout below.
-pub const STATE_SCHEMA_VERSION: u32 = 2;
+pub const STATE_SCHEMA_VERSION: u32 = 3;
 
 fn bits(v: &[f64]) -> Vec<u64> {
     v.iter().map(|x| x.to_bits()).collect()
@@ -65,6 +65,8 @@ struct FrameState {
     seg_min: Vec<u64>,
     seg_max: Vec<u64>,
     dist: HistState,
+    /// The distances' fixed-point sums (count, sum, sum of squares).
+    dist_sum: (u64, String, String),
     joints: Vec<JointState>,
     met: Option<MetState>,
 }
@@ -85,6 +87,11 @@ fn save(r: &FrameReducer) -> FrameState {
             counts: r.dist.counts.clone(),
             overflow: r.dist.overflow,
         },
+        dist_sum: (
+            r.dist_sum.n,
+            r.dist_sum.sum.to_string(),
+            r.dist_sum.sum_sq.to_string(),
+        ),
         joints: r
             .joints
             .iter()
@@ -151,6 +158,9 @@ fn load(
     r.seg_max = unbits(&s.seg_max);
     r.dist.counts = s.dist.counts;
     r.dist.overflow = s.dist.overflow;
+    r.dist_sum.n = s.dist_sum.0;
+    r.dist_sum.sum = s.dist_sum.1.parse().map_err(|_| bad("distance sum"))?;
+    r.dist_sum.sum_sq = s.dist_sum.2.parse().map_err(|_| bad("distance sum"))?;
     for (j, js) in r.joints.iter_mut().zip(s.joints) {
         same(js.hist.counts.len(), j.hist.counts.len(), "force bins")?;
         j.min_n = f64::from_bits(js.min_n);

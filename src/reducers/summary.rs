@@ -90,6 +90,8 @@ pub struct FrameSummary {
     pub ratio_box: Vec<f64>,
     /// Histogram of d_k = ‖a_k − a_act‖₂ (Eq 3.5).
     pub distance: Histogram,
+    /// Mean distance to J_act over the draws (NaN without draws).
+    pub mean_distance: f64,
     pub joints: Vec<JointSummary>,
     /// `None` without a measured force or without joints.
     pub met: Option<MetSummary>,

@@ -197,7 +197,7 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     let bands = std::fs::read_to_string(dir.join("results/convergence_joint_force.csv")).unwrap();
     assert!(bands.starts_with("input,walk,radius,tilt,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,independent_q05_q95_bw,independent_min_max_bw\n"));
     for l in bands.lines().skip(1) {
-        let v: Vec<f64> = l.split(',').skip(6).map(|x| x.parse().unwrap()).collect();
+        let v: Vec<f64> = l.split(',').skip(7).map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|w| w.is_finite() && *w > 0.0), "{l}");
         assert!(
             v[0] <= v[1] && v[2] <= v[3],
@@ -651,4 +651,72 @@ fn slurm_array_campaign_with_a_fault_equals_single_process() {
         m.shards.len(),
         m.shards.len()
     )));
+}
+
+/// `grid.tilt` sweeps β in one campaign: one run per tilt (labelled `/b<β>`,
+/// `sampling.tilt` in its config, exact HMC under `auto`), a cost
+/// calibration per tilt, and `results/grid.csv` / `tilt.png` with the band
+/// and the mean distance to J_act per β (the distance falls with β, the
+/// band narrows). A negative tilt is refused naming the key.
+#[test]
+fn tilt_grid_sweeps_beta_in_one_campaign() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let text = "schema_version = 1\nname = \"tilt\"\n\
+         [[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [grid]\ntilt = [0.0, 10.0, 100.0]\nseed = [2]\n\
+         [shards]\nframes = 2\nchains = 2\n\
+         [run.frames]\nstride = 17\n\
+         [run.sampling]\nsamples_per_frame = 1000\nchains_per_frame = 2\n\
+         [run.reduce]\njoints = [\"knee_r\"]\n\
+         [run.output]\nstore_samples = false\nplots = false\n";
+    let file = t.join("tilt.toml");
+    std::fs::write(&file, text).unwrap();
+    let dir = t.join("c");
+    let p = plan(&file, &dir, true).unwrap();
+    let m = Manifest::load(&dir).unwrap();
+    let labels: Vec<&str> = m.runs.iter().map(|r| r.entry.label.as_str()).collect();
+    assert_eq!(labels.len(), 3);
+    assert!(
+        labels[0].contains("/b0/") && labels[2].contains("/b100/"),
+        "{labels:?}"
+    );
+    assert!(m.runs[1].entry.config_toml.contains("tilt = 10.0"));
+    let e = p.estimate.unwrap();
+    assert_eq!(e.calibrations.len(), 3, "one cost calibration per tilt");
+    let o = run_all(&dir, ProgressMode::None, true).unwrap();
+    assert!(o.failed.is_empty(), "{:?}", o.failed);
+    let sh = m.shards.iter().find(|s| s.run == 1).unwrap().index;
+    let diag =
+        std::fs::read_to_string(Layout::new(&dir).shard(sh).join("diagnostics.csv")).unwrap();
+    assert!(diag.contains(",exact-hmc,"), "{diag}");
+    let grid = std::fs::read_to_string(dir.join("results/grid.csv")).unwrap();
+    let head: Vec<&str> = grid.lines().next().unwrap().split(',').collect();
+    let col = |k: &str| head.iter().position(|h| *h == k).unwrap();
+    let rows: Vec<Vec<&str>> = grid
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 3, "{grid}");
+    let val = |r: &Vec<&str>, k: &str| -> f64 { r[col(k)].parse().unwrap() };
+    let tilts: Vec<f64> = rows.iter().map(|r| val(r, "tilt")).collect();
+    assert_eq!(tilts, vec![0.0, 10.0, 100.0]);
+    for w in rows.windows(2) {
+        assert!(
+            val(&w[1], "mean_distance_j_act") < val(&w[0], "mean_distance_j_act"),
+            "{grid}"
+        );
+        assert!(
+            val(&w[1], "mean_q05_q95_width_bw") < val(&w[0], "mean_q05_q95_width_bw"),
+            "{grid}"
+        );
+    }
+    let png = std::fs::read(dir.join("results/tilt.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 5000);
+    let runs = std::fs::read_to_string(dir.join("results/runs.csv")).unwrap();
+    assert!(runs.starts_with("run,label,input,walk,radius,tilt,"));
+    let bad = text.replace("tilt = [0.0, 10.0, 100.0]", "tilt = [-1.0]");
+    let e = CampaignFile::parse(&bad, &file).err().unwrap().to_string();
+    assert!(e.contains("grid.tilt"), "{e}");
 }
