@@ -40,6 +40,8 @@ REPO = Path(__file__).resolve().parents[2]
 SIZES = {"5x43": (5, 43), "13x92": (13, 92), "30x300": (30, 300)}
 WALKS = ["coordinate-hit-and-run", "hit-and-run", "random-walk", "billiard", "auto"]
 HOPSY = ["chrr", "billiard"]
+# The walks with an exact kernel for the tilted target exp(-beta J) (sampling.tilt).
+TILTED_WALKS = ["exact-hmc", "coordinate-hit-and-run"]
 CHAINS = 4
 TOL = 1e-9  # feasibility: |A x - b|_inf / max(1, |b|_inf) and bound violation
 # Real frames: (label, committed config, fixture folder). gait10dof18musc has
@@ -200,9 +202,9 @@ def read_run(path):
 
 def engine_steps(walk, d, draws_per_chain):
     """Chain steps of one chain at the engine's defaults (src/config.rs
-    thin_for / burn_in_for): thin d and 1000 d burn-in; billiard (and auto
-    at d >= 2) thin 1 and 20 d trajectories."""
-    billiard = walk == "billiard" or (walk == "auto" and d >= 2)
+    thin_for / burn_in_for): thin d and 1000 d burn-in; billiard and exact
+    HMC (and auto at d >= 2) thin 1 and 20 d trajectories."""
+    billiard = walk in ("billiard", "exact-hmc") or (walk == "auto" and d >= 2)
     thin, burn = (1, 20 * max(d, 1)) if billiard else (max(d, 1), 1000 * max(d, 1))
     return burn + draws_per_chain * thin
 
@@ -492,18 +494,26 @@ def check_radius_box(r, cfg):
 
 
 def engine_rows(args, label, cfg, folder, A, b):
-    """Every engine walk on one instance; returns (rows, first good result)."""
+    """Every engine walk on one instance, then the tilted walks at each
+    --tilts beta (sampling.tilt); returns (rows, first good result)."""
     rows, first = [], None
-    for walk in args.walks:
+    runs = [(walk, None) for walk in args.walks]
+    runs += [(walk, beta) for beta in args.tilts for walk in TILTED_WALKS]
+    for walk, beta in runs:
         load0 = os.getloadavg()[0]
-        r = engine_run(args, engine_config(cfg, walk, args.draws, args.seed), folder / walk)
+        conf = engine_config(cfg, walk, args.draws, args.seed)
+        name, sub = walk, walk
+        if beta is not None:
+            conf["sampling"]["tilt"] = beta
+            name, sub = f"{walk} tilt {beta:g}", f"{walk}-tilt{beta:g}"
+        r = engine_run(args, conf, folder / sub)
         r["load"] = f"{load0:.2f}-{os.getloadavg()[0]:.2f}"
         if r["ok"]:
             r["note"] = check_radius_box(r, cfg)
             first = first or r
         lo, hi = (r["lo"], r["hi"]) if r["ok"] else (None, None)
-        rows.append(finish_row(label, f"engine {walk}", r, A, b, lo, hi))
-        print(f"  engine {walk}: {short(rows[-1])}", flush=True)
+        rows.append(finish_row(label, f"engine {name}", r, A, b, lo, hi))
+        print(f"  engine {name}: {short(rows[-1])}", flush=True)
     return rows, first
 
 
@@ -677,10 +687,12 @@ def write_report(args, rows, loads, started):
 # --------------------------------------------------------------------- main
 
 FULL = {"draws": 100_000, "sizes": "5x43,13x92,30x300", "walks": ",".join(WALKS),
+        "tilts": "10,100",
         "hopsy": ",".join(HOPSY), "real": True, "hopsy_round_max_d": 100,
         "out": REPO / "results" / "bench" / "peers.md"}
 QUICK = {"draws": 4000, "sizes": "5x43,13x92",
-         "walks": "coordinate-hit-and-run,billiard,auto", "hopsy": "chrr", "real": False,
+         "walks": "coordinate-hit-and-run,billiard,auto", "tilts": "30", "hopsy": "chrr",
+         "real": False,
          "hopsy_round_max_d": 0, "out": REPO / "target" / "peers" / "quick" / "peers.md"}
 
 
@@ -693,6 +705,9 @@ def parse_args():
     p.add_argument("--sizes", help="comma list of " + ", ".join(SIZES) + " (all)")
     p.add_argument("--walks", help="comma list of engine walks (all five)")
     p.add_argument("--hopsy", help="comma list of chrr, billiard, or 'none' (both)")
+    p.add_argument("--tilts", help="comma list of beta > 0: each runs the tilted walks ("
+                   + ", ".join(TILTED_WALKS) + ") on the target exp(-beta J), or 'none' "
+                   "(10,100; --quick: 30)")
     p.add_argument("--hopsy-draws", type=int,
                    help="hopsy's draws per instance, if not --draws (hopsy's 30x300 "
                         "takes hours at 1e5)")
@@ -721,6 +736,12 @@ def parse_args():
     args.sizes = [s for s in args.sizes.split(",") if s]
     args.walks = [w for w in args.walks.split(",") if w]
     args.hopsy = [h for h in args.hopsy.split(",") if h and h != "none"]
+    try:
+        args.tilts = [float(b) for b in args.tilts.split(",") if b and b != "none"]
+    except ValueError:
+        p.error(f"--tilts: not a list of numbers: {args.tilts}")
+    if any(not (b > 0) for b in args.tilts):
+        p.error("--tilts: every beta must be > 0 (beta = 0 is the uniform target of --walks)")
     for name, got, known in (("size", args.sizes, SIZES), ("walk", args.walks, WALKS),
                              ("hopsy sampler", args.hopsy, HOPSY)):
         if set(got) - set(known):
