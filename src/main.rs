@@ -105,15 +105,15 @@ enum Command {
 #[derive(clap::Args)]
 struct CalibrateCli {
     /// Run configs, one per trial.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "replot")]
     configs: Vec<PathBuf>,
     /// Measured force of each trial (CSV `time,force` or .sto), in
     /// CONFIG order; one file is used for every trial.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present_any = ["simulate", "replot"])]
     measured: Vec<PathBuf>,
     /// Joint of the measured force (a joint of the inputs' reaction maps).
-    #[arg(long)]
-    joint: String,
+    #[arg(long, required_unless_present = "replot")]
+    joint: Option<String>,
     /// Unit of the measured force.
     #[arg(long, default_value = "N", value_parser = ["N", "BW"])]
     measured_unit: String,
@@ -141,6 +141,10 @@ struct CalibrateCli {
     /// so it is not drawn from the chains calibrate scores it with).
     #[arg(long, requires = "simulate")]
     simulate_seed: Option<u64>,
+    /// Only redraw `calibration.png` in --out from its `calibration.csv`
+    /// and `calibration.json` (no sampling).
+    #[arg(long, requires = "out", conflicts_with_all = ["configs", "measured", "joint", "hold_out", "simulate"])]
+    replot: bool,
 }
 
 #[derive(Subcommand)]
@@ -317,7 +321,15 @@ fn calibrate(c: CalibrateCli) -> Result<Exit> {
         out,
         simulate,
         simulate_seed,
+        replot,
     } = c;
+    if replot {
+        let out = out.expect("clap: --replot requires --out");
+        let png = musclespace::commands::calibrate::replot(&out)?;
+        println!("wrote {}", png.display());
+        return Ok(Exit::Success);
+    }
+    let joint = joint.expect("clap: --joint is required without --replot");
     use musclespace::commands::calibrate::{CalibrateArgs, Trial, DEFAULT_BETAS};
     let out = out.unwrap_or_else(|| {
         let stem = configs[0]

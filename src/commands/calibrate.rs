@@ -662,3 +662,50 @@ fn summary_json(c: &Calibration, args: &CalibrateArgs) -> serde_json::Value {
         "held_out_best_beta": held_best,
     })
 }
+
+/// Redraws `dir/calibration.png` from the `calibration.csv` and
+/// `calibration.json` a calibration wrote there.
+pub fn replot(dir: &Path) -> Result<PathBuf> {
+    let (csv, json) = (dir.join("calibration.csv"), dir.join("calibration.json"));
+    let read =
+        |p: &Path| std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()));
+    let j: serde_json::Value = serde_json::from_str(&read(&json)?)
+        .with_context(|| format!("{}: not JSON", json.display()))?;
+    let chosen = j["chosen_beta"]
+        .as_f64()
+        .with_context(|| format!("{}: no number 'chosen_beta'", json.display()))?;
+    let joint = j["joint"].as_str().unwrap_or("").to_string();
+    let text = read(&csv)?;
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |k: &str| {
+        head.iter()
+            .position(|h| *h == k)
+            .with_context(|| format!("{}: no column '{k}'", csv.display()))
+    };
+    let (cb, cf, ch) = (col("beta")?, col("crps_fit_bw")?, col("crps_held_out_bw")?);
+    let mut curve = crate::plot::CalibrationCurve {
+        beta: Vec::new(),
+        fit: Vec::new(),
+        held_out: Vec::new(),
+    };
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        let num = |c: usize| -> Result<f64> {
+            cells.get(c).and_then(|v| v.parse().ok()).with_context(|| {
+                format!(
+                    "{}: line {}: column {} is not a number",
+                    csv.display(),
+                    i + 2,
+                    head[c]
+                )
+            })
+        };
+        curve.beta.push(num(cb)?);
+        curve.fit.push(num(cf)?);
+        curve.held_out.push(num(ch)?);
+    }
+    let png = dir.join("calibration.png");
+    crate::plot::calibration_curve(&curve, chosen, &joint, &png)?;
+    Ok(png)
+}

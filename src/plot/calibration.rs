@@ -24,17 +24,26 @@ pub fn calibration_curve(
     joint: &str,
     path: &Path,
 ) -> Result<()> {
-    let ys = curve.fit.iter().chain(&curve.held_out).copied();
+    // The score on a log axis: the minimum is a few percent below its
+    // neighbours, while β = 0 scores tens of times higher.
+    let lg = |v: &Vec<f64>| -> Vec<f64> {
+        v.iter()
+            .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
+            .collect()
+    };
+    let (fit, held_out) = (lg(&curve.fit), lg(&curve.held_out));
+    let ys = fit.iter().chain(&held_out).copied();
     render_png(path, (900, 480), |root| {
         let caption =
             format!("calibration of the tilt beta: {joint} force, CRPS against the reference");
-        let (mut c, xs, top) = beta_chart(
+        let (mut c, xs, (bottom, top)) = beta_chart(
             root,
             &caption,
             16,
             &curve.beta,
             ys,
-            "mean CRPS per frame, BW",
+            "mean CRPS per frame, BW (log scale)",
+            true,
         )?;
         let (min_pos, zero_at) = beta_axis(&curve.beta);
         let cx = if chosen > 0.0 || !min_pos.is_finite() {
@@ -43,7 +52,7 @@ pub fn calibration_curve(
             zero_at.floor()
         };
         c.draw_series(LineSeries::new(
-            vec![(cx, 0.0), (cx, top)],
+            vec![(cx, bottom), (cx, top)],
             BLACK.mix(0.4).stroke_width(1),
         ))
         .map_err(err)?
@@ -52,8 +61,8 @@ pub fn calibration_curve(
             PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1))
         });
         for (vals, col, name) in [
-            (&curve.fit, RGBColor(30, 90, 200), "fitted trials"),
-            (&curve.held_out, RGBColor(220, 30, 30), "held-out trials"),
+            (&fit, RGBColor(30, 90, 200), "fitted trials"),
+            (&held_out, RGBColor(220, 30, 30), "held-out trials"),
         ] {
             draw_curve(&mut c, &xs, vals, col, name)?;
         }
@@ -178,7 +187,7 @@ fn sweep_panel(
     y_desc: &str,
 ) -> Result<()> {
     let ys = series.iter().flat_map(|s| s.1.iter()).copied();
-    let (mut c, xs, _) = beta_chart(area, caption, 14, &sw.beta, ys, y_desc)?;
+    let (mut c, xs, _) = beta_chart(area, caption, 14, &sw.beta, ys, y_desc, false)?;
     for (name, vals, col) in series {
         draw_curve(&mut c, &xs, vals, *col, name)?;
     }
@@ -187,8 +196,9 @@ fn sweep_panel(
 }
 
 /// A chart over β on a log axis (β = 0 one decade below the smallest β > 0,
-/// labelled "0") and y from 0 to 1.1 × the largest finite of `ys`; also
-/// each β's x position and the y top.
+/// labelled "0") and y from 0 to 1.1 × the largest finite of `ys` (with
+/// `log_y`, `ys` are log10 values: their range ± 0.1, labelled 10^y); also
+/// each β's x position and the y range.
 #[allow(clippy::type_complexity)]
 fn beta_chart<'a, DB: DrawingBackend + 'a>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
@@ -197,10 +207,11 @@ fn beta_chart<'a, DB: DrawingBackend + 'a>(
     beta: &[f64],
     ys: impl Iterator<Item = f64>,
     y_desc: &str,
+    log_y: bool,
 ) -> Result<(
     ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     Vec<f64>,
-    f64,
+    (f64, f64),
 )> {
     let (min_pos, zero_at) = beta_axis(beta);
     let zero_at = zero_at.floor();
@@ -213,7 +224,25 @@ fn beta_chart<'a, DB: DrawingBackend + 'a>(
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
             (a.min(v), b.max(v))
         });
-    let top = 1.1 * ys.filter(|v| v.is_finite()).fold(1e-6, f64::max);
+    let ys: Vec<f64> = ys.filter(|v| v.is_finite()).collect();
+    let (bottom, top) = if log_y {
+        let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if lo.is_finite() {
+            (lo - 0.1, hi + 0.1)
+        } else {
+            (-1.0, 1.0)
+        }
+    } else {
+        (0.0, 1.1 * ys.iter().copied().fold(1e-6, f64::max))
+    };
+    let y_label = move |v: &f64| {
+        if log_y {
+            sig3(10f64.powf(*v))
+        } else {
+            sig3(*v)
+        }
+    };
     // Ticks fall where plotters puts them: β to 3 significant digits, "0"
     // at the uniform target's position, nothing between it and the first
     // β > 0 (no β lies there).
@@ -231,15 +260,16 @@ fn beta_chart<'a, DB: DrawingBackend + 'a>(
         .margin(10)
         .x_label_area_size(36)
         .y_label_area_size(60)
-        .build_cartesian_2d((x0 - 0.2)..(x1 + 0.2), 0.0..top)
+        .build_cartesian_2d((x0 - 0.2)..(x1 + 0.2), bottom..top)
         .map_err(err)?;
     c.configure_mesh()
         .disable_mesh()
         .x_desc("beta (log scale; 0 = uniform)")
         .y_desc(y_desc)
         .x_label_formatter(&label)
+        .y_label_formatter(&y_label)
         .label_style(("sans-serif", 12))
         .draw()
         .map_err(err)?;
-    Ok((c, xs, top))
+    Ok((c, xs, (bottom, top)))
 }

@@ -187,6 +187,10 @@ fn calibrate_recovers_the_beta_of_a_simulated_reference() {
     }
     let png = std::fs::read(dir.join("calibration.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000);
+    // --replot redraws the same figure from the tables alone.
+    std::fs::remove_file(dir.join("calibration.png")).unwrap();
+    ok(bin().args(["calibrate", "--replot", "--out"]).arg(&dir));
+    assert_eq!(std::fs::read(dir.join("calibration.png")).unwrap(), png);
     assert!(stdout.contains("chosen beta ="), "{stdout}");
 }
 
