@@ -112,8 +112,12 @@ impl<'a> HmcKernel<'a> {
 
     /// The earliest time in `(0, 2π)` at which `c + p cos t + q sin t`
     /// leaves the box through a bound of a free muscle, and that muscle;
-    /// `last` is the muscle just reflected at.
-    fn first_hit(&self, last: usize) -> (f64, usize) {
+    /// `last` is the muscle just reflected at. Muscles that cannot reach a
+    /// bound within the time `left` (≤ π/2) left in the step are skipped
+    /// without trigonometry, so the result decides the step exactly as the
+    /// full search would: a hit after `left` is never used.
+    fn first_hit(&self, last: usize, left: f64) -> (f64, usize) {
+        let (sl, cl) = left.sin_cos();
         let (mut t_min, mut at) = (f64::INFINITY, usize::MAX);
         for &i in &self.geo.free {
             let (pi, qi) = (self.p[i], self.q[i]);
@@ -121,11 +125,31 @@ impl<'a> HmcKernel<'a> {
             if !(r2 > 0.0) {
                 continue;
             }
-            let (r, phi) = (r2.sqrt(), qi.atan2(pi));
+            let r = r2.sqrt();
             // Leaving through hi: moving up there, t − φ = −acos(k).
             let up = self.geo.hi[i] - self.c[i];
             // Leaving through lo: moving down there, t − φ = +acos(k).
             let down = self.geo.lo[i] - self.c[i];
+            // The deviation's range over [0, left]: its end values, or ±r
+            // where its derivative changes sign inside (once at most on an
+            // interval shorter than π; the tests lean to ±r, and a slack far
+            // above round-off keeps every reachable bound in the search).
+            let (end, vel_end) = (pi * cl + qi * sl, qi * cl - pi * sl);
+            let top = if qi >= 0.0 && vel_end <= 0.0 {
+                r
+            } else {
+                pi.max(end)
+            };
+            let bottom = if qi <= 0.0 && vel_end >= 0.0 {
+                -r
+            } else {
+                pi.min(end)
+            };
+            let slack = 1e-9 * r + 1e-12;
+            if top < up - slack && bottom > down + slack {
+                continue;
+            }
+            let phi = qi.atan2(pi);
             for (b, sign) in [(up, -1.0), (down, 1.0)] {
                 if b * b >= r2 {
                     continue;
@@ -177,7 +201,7 @@ impl Kernel for HmcKernel<'_> {
         self.x0.copy_from_slice(x);
         let (mut left, mut last) = (FRAC_PI_2, usize::MAX);
         for r in 0..=self.max_reflections {
-            let (t, i) = self.first_hit(last);
+            let (t, i) = self.first_hit(last, left);
             if left <= t {
                 self.advance(x, left);
                 return true;
