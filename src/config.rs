@@ -416,7 +416,49 @@ pub struct SamplingConfig {
     /// β of the tilted target `∝ exp(−β J)` (J the static-optimization
     /// objective); absent or 0: uniform.
     pub tilt: Option<f64>,
+    /// Start each chain in a frame from its last draw in the frame before,
+    /// within segments of frames ([`WarmStartConfig`]); absent: every frame
+    /// starts cold.
+    pub warm_start: Option<WarmStartConfig>,
 }
+
+/// `[sampling] warm_start`: the run's frames (positions in the config's
+/// frame list) are cut into segments of `segment_frames`; a segment's first
+/// frame starts cold, every later frame starts chain c from chain c's last
+/// draw in the frame before, carried to the new bounds (its relative place
+/// in each muscle's box), projected onto the new polytope and pulled toward
+/// its Chebyshev centre by `margin`, with the shorter `burn_in`. A
+/// frame after a skipped one, or whose polytope moved so far that the
+/// projected point is more than twice as far from the centre as the new
+/// boundary ([`WARM_FALLBACK_LAMBDA`]), starts cold. Segments depend on the
+/// config only, so draws do not depend on threads or shards (campaign
+/// shards hold whole segments).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WarmStartConfig {
+    /// Frames per segment; default [`DEFAULT_WARM_SEGMENT_FRAMES`].
+    pub segment_frames: Option<usize>,
+    /// Burn-in steps of a warm frame; default [`WARM_BURN_IN_SWEEPS`] sweeps
+    /// of d steps (billiard, exact HMC: [`BILLIARD_WARM_BURN_IN_PER_DIM`]·d
+    /// trajectories).
+    pub burn_in: Option<u64>,
+    /// Fraction of the way to the Chebyshev centre a warm start is pulled;
+    /// default [`DEFAULT_WARM_MARGIN`].
+    pub margin: Option<f64>,
+}
+
+/// Default `sampling.warm_start.segment_frames`.
+pub const DEFAULT_WARM_SEGMENT_FRAMES: usize = 10;
+/// Default warm burn-in, sweeps of d steps (results/warm_start).
+pub const WARM_BURN_IN_SWEEPS: u64 = 100;
+/// Default warm billiard / exact-HMC burn-in, trajectories per dimension.
+pub const BILLIARD_WARM_BURN_IN_PER_DIM: u64 = 2;
+/// Default `sampling.warm_start.margin`.
+pub const DEFAULT_WARM_MARGIN: f64 = 0.01;
+/// A warm start whose `λ_max` (how far toward the projected previous point
+/// the new polytope reaches, 1 = all the way) is below this starts cold:
+/// the polytope jumped (a radius box around a J_act that moved).
+pub const WARM_FALLBACK_LAMBDA: f64 = 0.5;
 
 /// `[sampling] stop`: convergence targets of a frame, over every actuator.
 /// The frame runs in rounds of fixed totals (`first_round` draws, then
@@ -505,6 +547,30 @@ impl SamplingConfig {
         };
         self.thin.unwrap_or(sweep)
     }
+    /// Frames per warm-start segment: 1 (every frame cold) without
+    /// `warm_start`.
+    pub fn segment_frames(&self) -> usize {
+        self.warm_start.as_ref().map_or(1, |w| {
+            w.segment_frames.unwrap_or(DEFAULT_WARM_SEGMENT_FRAMES)
+        })
+    }
+
+    /// Burn-in steps of a warm-started frame of null-space dimension `d`.
+    pub fn warm_burn_in_for(&self, d: usize) -> u64 {
+        let per_dim = match self.walk_at(d) {
+            WalkKind::Billiard | WalkKind::ExactHmc => BILLIARD_WARM_BURN_IN_PER_DIM,
+            _ => WARM_BURN_IN_SWEEPS,
+        };
+        let w = self.warm_start.as_ref().and_then(|w| w.burn_in);
+        w.unwrap_or(per_dim * (d as u64).max(1))
+    }
+
+    /// `warm_start.margin` (its default when absent).
+    pub fn warm_margin(&self) -> f64 {
+        let w = self.warm_start.as_ref().and_then(|w| w.margin);
+        w.unwrap_or(DEFAULT_WARM_MARGIN)
+    }
+
     /// Burn-in steps for a frame of null-space dimension `d`.
     pub fn burn_in_for(&self, d: usize) -> u64 {
         let per_dim = match self.walk_at(d) {
@@ -736,6 +802,9 @@ impl LoadedConfig {
             if let Some(stop) = &s.stop {
                 self.validate_stop(stop)?;
             }
+            if let Some(w) = &s.warm_start {
+                self.validate_warm(s, w)?;
+            }
             if let Some(b) = s.tilt {
                 if !(b.is_finite() && b >= 0.0) {
                     return Err(bad("sampling.tilt", b.to_string(), "a finite number >= 0"));
@@ -776,6 +845,34 @@ impl LoadedConfig {
                     ));
                 }
             }
+        }
+        Ok(())
+    }
+
+    fn validate_warm(&self, s: &SamplingConfig, w: &WarmStartConfig) -> Result<(), ConfigError> {
+        let bad = |k: &str, v: String, range: &str| {
+            Err(self.out_of_range(&format!("sampling.warm_start.{k}"), v, range))
+        };
+        if w.segment_frames == Some(0) {
+            return bad("segment_frames", "0".into(), "at least 1");
+        }
+        if let Some(m) = w.margin.filter(|m| !(*m > 0.0 && *m < 1.0)) {
+            return bad("margin", m.to_string(), "0 < margin < 1");
+        }
+        if let (Some(wb), Some(b)) = (w.burn_in, s.burn_in) {
+            if wb > b {
+                return bad(
+                    "burn_in",
+                    wb.to_string(),
+                    &format!("at most sampling.burn_in ({b})"),
+                );
+            }
+        }
+        if s.start == StartKind::Metabolica {
+            return Err(self.key_error(
+                "sampling.warm_start",
+                "is not read with start = \"metabolica\": that mode starts every frame next to J_act by design; use another start or remove warm_start".into(),
+            ));
         }
         Ok(())
     }

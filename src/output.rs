@@ -261,3 +261,13 @@ pub fn read_frame_table(path: &Path) -> Result<(Vec<String>, Vec<f64>, Vec<Vec<f
     }
     Ok((names, times, rows))
 }
+
+/// A CSV cell: quoted (inner quotes as ') when it holds a comma, quote or
+/// newline.
+pub fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "'"))
+    } else {
+        s.to_string()
+    }
+}

@@ -37,6 +37,18 @@ pub struct ChainConfig {
     /// Target `∝ exp(−β J(x))` instead of uniform (coordinate hit-and-run
     /// only); `None` or `β = 0`: uniform.
     pub tilt: Option<Tilt>,
+    /// Coordinate hit-and-run with rounding: start on these directions (m ×
+    /// d column-major, activation space: a warm start's previous frame's
+    /// [`Chain::axes`]), projected onto this frame's null space; the burn-in
+    /// then does not round again. Ignored by other walks, or when they do
+    /// not fit (another d, or far-apart null spaces).
+    pub axes: Option<std::sync::Arc<Vec<f64>>>,
+    /// Billiard walk: also take the initial diameter estimate along the
+    /// basis through this point (length m, in the polytope). A warm start
+    /// passes the frame's Chebyshev centre: its own start, a point of the
+    /// frame before's distribution, sees shorter chords, and a short burn-in
+    /// would freeze too short a trajectory. Ignored by other walks.
+    pub chord_point: Option<std::sync::Arc<Vec<f64>>>,
 }
 
 impl ChainConfig {
@@ -50,6 +62,8 @@ impl ChainConfig {
             batch: 256,
             refresh_every: 1000,
             tilt: None,
+            axes: None,
+            chord_point: None,
         }
     }
 
@@ -246,18 +260,25 @@ impl<'a> Chain<'a> {
             }
             Walk::CoordinateHitAndRun { rounding } => {
                 let tilt = cfg.tilt.as_ref().filter(|t| t.beta > 0.0);
+                let carried = cfg.axes.as_deref().map(Vec::as_slice);
                 burn!(
                     Coordinate,
-                    CoordinateKernel::new(geo, null, z0, rounding, tilt)
+                    CoordinateKernel::new(geo, null, z0, rounding, tilt, carried)
                 )
             }
             Walk::Billiard {
                 accelerated,
                 rounding,
-            } => burn!(
-                Billiard,
-                BilliardKernel::new(geo, null, start_x, accelerated, rounding)
-            ),
+            } => {
+                let point = cfg.chord_point.as_deref().map(Vec::as_slice);
+                if point.is_some_and(|p| p.len() != m || !problem.is_feasible(p)) {
+                    return Err(ChainError::Start(
+                        "chord_point must be a feasible point of length m".into(),
+                    ));
+                }
+                let k = BilliardKernel::new(geo, null, start_x, accelerated, rounding, point);
+                burn!(Billiard, k)
+            }
             Walk::ExactHmc => {
                 let tilt = cfg.tilt.as_ref().expect("validated: exact HMC has a tilt");
                 let k = HmcKernel::new(geo, null, tilt).map_err(ChainError::Config)?;
@@ -287,6 +308,18 @@ impl<'a> Chain<'a> {
     /// The chain's generator, in its current state.
     pub fn rng(&self) -> &Xoshiro256PlusPlus {
         on_driver!(&self.driven, d => &d.rng)
+    }
+
+    /// The chain's current point (after emitting: its last draw), length m;
+    /// a warm start of the next frame begins from it.
+    pub fn state(&self) -> &[f64] {
+        on_driver!(&self.driven, d => &d.x)
+    }
+
+    /// The rounded directions a warm start of the next frame can carry
+    /// ([`ChainConfig::axes`]); `None` unless the kernel rounded.
+    pub fn axes(&self) -> Option<Vec<f64>> {
+        on_driver!(&self.driven, d => d.kernel.axes())
     }
 }
 

@@ -326,6 +326,85 @@ pub fn dispersed_start(
     Ok(x)
 }
 
+/// A chain's start in a frame from its last point `prev` in the frame
+/// before (a warm start): `prev` projected orthogonally onto this frame's
+/// `{A x = b}`, then moved toward the Chebyshev centre `centre` onto the
+/// segment `centre + λ (proj − centre)`, `λ = (1 − margin) · λ_max` with
+/// `λ_max = min(1, largest λ inside the bounds)`. Deterministic (no random
+/// numbers). The point is inside by at least `margin` times the Chebyshev
+/// radius (every slack is affine along the segment).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarmStart {
+    /// The start point, length m.
+    pub x: Vec<f64>,
+    /// `λ` used.
+    pub lambda: f64,
+    /// `λ_max`: 1 when the projection is inside the bounds; small when this
+    /// frame's polytope moved away from the previous point.
+    pub lambda_max: f64,
+}
+
+/// See [`WarmStart`]; `margin ∈ (0, 1)`.
+pub fn warm_start(
+    problem: &FrameProblem,
+    basis: &Basis,
+    centre: &[f64],
+    prev: &[f64],
+    margin: f64,
+) -> Result<WarmStart, InteriorError> {
+    let m = problem.n_cols;
+    let bad = |reason: &str| InteriorError::BadPoint {
+        reason: reason.into(),
+    };
+    if !(margin > 0.0 && margin < 1.0) {
+        return Err(bad("warm-start margin not in (0, 1)"));
+    }
+    if prev.len() != m || prev.iter().any(|v| !v.is_finite()) {
+        return Err(bad("previous point has the wrong length or is not finite"));
+    }
+    if basis.dim == 0 {
+        return Err(InteriorError::ZeroDimensional);
+    }
+    let mut z = vec![0.0; basis.dim];
+    basis.to_z(prev, &mut z);
+    let mut proj = vec![0.0; m];
+    basis.to_x(&z, &mut proj);
+    let delta: Vec<f64> = proj.iter().zip(centre).map(|(p, c)| p - c).collect();
+    // Components at round-off level (relative to the largest) do not limit
+    // λ, as in `dispersed_start`.
+    let scale = delta.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let lambda_max = (0..m)
+        .filter(|&i| basis.is_free(i) && delta[i].abs() > 1e-12 * scale)
+        .map(|i| {
+            let room = if delta[i] > 0.0 {
+                problem.hi[i] - centre[i]
+            } else {
+                problem.lo[i] - centre[i]
+            };
+            room / delta[i]
+        })
+        .fold(1.0f64, f64::min)
+        .max(0.0);
+    let lambda = (1.0 - margin) * lambda_max;
+    let mut x: Vec<f64> = centre
+        .iter()
+        .zip(&delta)
+        .map(|(c, d)| c + lambda * d)
+        .collect();
+    if inscribed_radius(problem, basis, &x) <= 0.0 {
+        return Err(bad("warm start is not strictly inside the bounds"));
+    }
+    clamp_into(problem, &mut x);
+    if !problem.is_feasible(&x) {
+        return Err(bad("warm start violates A x = b beyond the tolerance"));
+    }
+    Ok(WarmStart {
+        x,
+        lambda,
+        lambda_max,
+    })
+}
+
 enum StepKind {
     Fraction(f64),
     Absolute(f64),

@@ -10,7 +10,9 @@
 //!
 //! Invariants: no IO (files, network, printing); every emitted draw satisfies
 //! `lo ≤ x ≤ hi` exactly and `‖A x − b‖∞ ≤ 1e-9 · max(1, ‖b‖∞)`; the draws of
-//! a (seed, frame, chain) do not depend on threads or sharding.
+//! a (seed, frame, chain) do not depend on threads or sharding (with a
+//! [`warm_start`], they also depend on the chain's earlier frames, which the
+//! caller keeps together).
 
 #![deny(dead_code)]
 
@@ -32,12 +34,12 @@ pub use chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
 pub use diagnostics::{ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic};
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
-    chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, InteriorError, Start,
-    NO_INTERIOR_RTOL,
+    chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, warm_start, InteriorError,
+    Start, WarmStart, NO_INTERIOR_RTOL,
 };
 pub use parallel::{
-    advance_tasks, advance_tasks_ordered, run_tasks, run_tasks_ordered, start_tasks, LiveTask,
-    Task, TaskOutput, STREAM_QUEUE, STREAM_WIDTH,
+    advance_tasks, advance_tasks_ordered, run_tasks, run_tasks_ordered, start_tasks, ChainEnd,
+    LiveTask, Task, TaskOutput, STREAM_QUEUE, STREAM_WIDTH,
 };
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};

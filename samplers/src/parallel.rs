@@ -6,7 +6,7 @@
 //! sorted by `(frame_idx, chain_idx)`. Linear algebra inside the kernels is
 //! plain sequential loops (faer is only used with `Par::Seq`).
 
-use crate::chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
+use crate::chain::{Chain, ChainConfig, ChainError, ChainReport};
 use crate::rng::stream;
 use crate::sink::SampleSink;
 use crate::{Basis, FrameProblem};
@@ -30,23 +30,22 @@ pub struct Task<'a> {
 }
 
 impl Task<'_> {
-    /// Runs the chain on its own stream `stream(seed, frame_idx, chain_idx)`.
+    /// Runs the chain on its own stream `stream(seed, frame_idx, chain_idx)`
+    /// (the draws of [`crate::run_chain`]); also returns where it ended.
     fn run<S: SampleSink>(
         &self,
         seed: u64,
         sink: &mut S,
-    ) -> Result<ChainReport, ChainError<S::Error>> {
-        let mut rng = stream(seed, self.frame_idx as u64, self.chain_idx as u64);
-        run_chain(
-            self.problem,
-            self.basis,
-            self.start,
-            self.cfg,
-            &mut rng,
-            self.frame_idx,
-            self.chain_idx,
-            sink,
-        )
+    ) -> (Result<ChainReport, ChainError<S::Error>>, Option<ChainEnd>) {
+        let rng = stream(seed, self.frame_idx as u64, self.chain_idx as u64);
+        let mut chain = match Chain::start(self.problem, self.basis, self.start, self.cfg, rng) {
+            Ok(c) => c,
+            Err(e) => return (Err(e), None),
+        };
+        match chain.emit(self.cfg.samples, self.frame_idx, self.chain_idx, sink) {
+            Ok(()) => (Ok(chain.report()), Some(ChainEnd::of(&chain))),
+            Err(e) => (Err(e), None),
+        }
     }
 }
 
@@ -61,6 +60,26 @@ pub struct TaskOutput<S: SampleSink> {
     pub sink: S,
     /// Report, or why the chain failed.
     pub report: Result<ChainReport, ChainError<S::Error>>,
+    /// Where the chain ended, `None` when it failed.
+    pub end: Option<ChainEnd>,
+}
+
+/// A chain's final state, for a warm start of its next frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainEnd {
+    /// Its last point (length m).
+    pub x: Vec<f64>,
+    /// Its rounded directions ([`Chain::axes`]).
+    pub axes: Option<Vec<f64>>,
+}
+
+impl ChainEnd {
+    fn of(c: &Chain<'_>) -> Self {
+        ChainEnd {
+            x: c.state().to_vec(),
+            axes: c.axes(),
+        }
+    }
 }
 
 /// Runs all tasks on the current rayon pool (use `ThreadPool::install` to
@@ -76,12 +95,13 @@ where
         .with_max_len(1)
         .map(|t| {
             let mut sink = make_sink(t.frame_idx, t.chain_idx);
-            let report = t.run(seed, &mut sink);
+            let (report, end) = t.run(seed, &mut sink);
             TaskOutput {
                 frame_idx: t.frame_idx,
                 chain_idx: t.chain_idx,
                 sink,
                 report,
+                end,
             }
         })
         .collect();
@@ -198,7 +218,7 @@ where
         threads,
         |(t, out), outbox| {
             let mut sink = make_sink(t.frame_idx, t.chain_idx);
-            let report = t.run(
+            let (report, end) = t.run(
                 seed,
                 &mut Forward {
                     inner: &mut sink,
@@ -210,6 +230,7 @@ where
                 chain_idx: t.chain_idx,
                 sink,
                 report,
+                end,
             });
         },
         |i, first, rows| write(&tasks[i], first, rows),
@@ -253,11 +274,13 @@ fn emit_live<E, T: SampleSink<Error = E>>(
 impl<S: SampleSink> LiveTask<'_, S> {
     /// The task's final output.
     pub fn finish(self) -> TaskOutput<S> {
+        let end = self.chain.as_ref().ok().map(ChainEnd::of);
         TaskOutput {
             frame_idx: self.frame_idx,
             chain_idx: self.chain_idx,
             sink: self.sink,
             report: self.chain.map(|c| c.report()),
+            end,
         }
     }
 }

@@ -121,12 +121,4 @@ pub fn run_all(
     Ok(out)
 }
 
-/// A CSV cell: quoted (inner quotes as ') when it holds a comma, quote or
-/// newline.
-pub(crate) fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "'"))
-    } else {
-        s.to_string()
-    }
-}
+pub(crate) use crate::output::csv_field;

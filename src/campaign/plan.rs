@@ -91,27 +91,47 @@ impl Manifest {
 /// into shards of at most `size.frames` frames × `size.chains` chains, in
 /// (run, frames, chains) order. Every (run, frame, chain) is in exactly one
 /// shard. A run under a stop rule keeps every chain of a frame in one shard
-/// (the rule reads R̂ and ESS over all of them).
-pub fn plan_shards(runs: &[(usize, u32, bool)], size: ShardSize) -> Vec<ShardSpec> {
+/// (the rule reads R̂ and ESS over all of them). With warm starts a shard
+/// holds whole segments: its frame count is `size.frames` rounded up to a
+/// multiple of the run's `segment_frames`.
+pub fn plan_shards(runs: &[RunShape], size: ShardSize) -> Vec<ShardSpec> {
     assert!(
         size.frames > 0 && size.chains > 0,
         "shard size must be positive"
     );
     let mut v = Vec::new();
-    for (run, &(n_frames, n_chains, split)) in runs.iter().enumerate() {
-        let per = if split { size.chains } else { n_chains.max(1) };
-        for f0 in (0..n_frames).step_by(size.frames) {
+    for (run, r) in runs.iter().enumerate() {
+        let (n_frames, n_chains) = (r.n_frames, r.chains);
+        let per = if r.split_chains {
+            size.chains
+        } else {
+            n_chains.max(1)
+        };
+        let l = r.segment_frames.max(1);
+        let step = size.frames.div_ceil(l) * l;
+        for f0 in (0..n_frames).step_by(step) {
             for c0 in (0..n_chains).step_by(per as usize) {
                 v.push(ShardSpec {
                     index: v.len(),
                     run,
-                    frames: [f0, (f0 + size.frames).min(n_frames)],
+                    frames: [f0, (f0 + step).min(n_frames)],
                     chains: [c0, (c0 + per).min(n_chains)],
                 });
             }
         }
     }
     v
+}
+
+/// What [`plan_shards`] needs of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunShape {
+    pub n_frames: usize,
+    pub chains: u32,
+    /// Chains may go to different shards (not under a stop rule).
+    pub split_chains: bool,
+    /// `sampling.warm_start` segment length (1 without warm starts).
+    pub segment_frames: usize,
 }
 
 /// The cost model of one (input, walk, radius, tilt) from its calibration runs:
@@ -206,6 +226,35 @@ pub struct PlanOutcome {
     pub estimate: Option<Estimate>,
 }
 
+/// Each expanded run with its shape for [`plan_shards`].
+fn planned_runs(
+    entries: Vec<RunEntry>,
+    campaign: &Path,
+    base_dir: &Path,
+) -> Result<(Vec<PlannedRun>, Vec<RunShape>)> {
+    let mut runs = Vec::new();
+    let mut shape = Vec::new();
+    for e in entries {
+        let lc = LoadedConfig::from_str(&e.config_toml, campaign, base_dir)?;
+        let (_, spec) = crate::load::problem(&lc).map_err(anyhow::Error::from)?;
+        let s = RunSpec::new(&lc)?.sampling;
+        shape.push(RunShape {
+            n_frames: spec.frames.len(),
+            chains: s.chains_per_frame,
+            split_chains: s.stop.is_none(),
+            segment_frames: s.segment_frames(),
+        });
+        runs.push(PlannedRun {
+            n_frames: spec.frames.len(),
+            chains_per_frame: s.chains_per_frame,
+            store_samples: lc.config.output.store_samples,
+            split_chains: s.stop.is_none(),
+            entry: e,
+        });
+    }
+    Ok((runs, shape))
+}
+
 /// Expands `campaign` into `dir` (manifest, run configs, estimate). An
 /// existing folder must hold the same manifest (planning is idempotent).
 pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome> {
@@ -226,23 +275,7 @@ pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome>
             .unwrap_or("campaign")
             .to_string()
     });
-    let mut runs = Vec::new();
-    for e in entries {
-        let lc = LoadedConfig::from_str(&e.config_toml, campaign, &base_dir)?;
-        let (_, spec) = crate::load::problem(&lc).map_err(anyhow::Error::from)?;
-        let s = RunSpec::new(&lc)?.sampling;
-        runs.push(PlannedRun {
-            n_frames: spec.frames.len(),
-            chains_per_frame: s.chains_per_frame,
-            store_samples: lc.config.output.store_samples,
-            split_chains: s.stop.is_none(),
-            entry: e,
-        });
-    }
-    let shape: Vec<(usize, u32, bool)> = runs
-        .iter()
-        .map(|r| (r.n_frames, r.chains_per_frame, r.split_chains))
-        .collect();
+    let (runs, shape) = planned_runs(entries, campaign, &base_dir)?;
     let manifest = Manifest {
         schema_version: MANIFEST_SCHEMA_VERSION,
         name,
@@ -368,6 +401,9 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
     let mut s = spec.sampling.clone();
     s.chains_per_frame = chains.max(1);
     s.stop = None;
+    // Timed frames may sit inside a warm-start segment; cold burn-in makes
+    // the estimate an upper bound for a warm run.
+    s.warm_start = None;
     let n1 = (10 * s.chains_per_frame as u64).max(spec.sampling.samples_per_frame / 20);
     let k = r.n_frames / 2;
     let two = if k + 2 <= r.n_frames {

@@ -9,7 +9,7 @@ use crate::commands::solve;
 use crate::config::LoadedConfig;
 use crate::output::write_atomic;
 use crate::pipeline::sample::{
-    inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets, StopKind,
+    inputs_hash, sample_chains, ChainStart, FrameRun, RunOutcome, RunTargets, StartUsed, StopKind,
 };
 use crate::pipeline::RunSpec;
 use crate::pipeline::SolveOutcome;
@@ -153,6 +153,60 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
     s
 }
 
+/// `starts.csv` (only with `sampling.warm_start`): how every chain of every
+/// sampled frame started, and the burn-in it ran.
+pub fn starts_csv(out: &RunOutcome, warm: bool) -> Option<String> {
+    if !warm {
+        return None;
+    }
+    let mut s = String::from("frame,time_s,chain,start,lambda,burn_in_steps\n");
+    for (k, fr) in out.frames.iter().enumerate() {
+        let FrameRun::Sampled { starts, .. } = fr else {
+            continue;
+        };
+        let (f, t) = (out.solved.spec.frames[k], out.solved.solutions[k].time_s);
+        for st in starts {
+            let lambda = match st.used {
+                StartUsed::Warm { lambda } => lambda,
+                _ => f64::NAN,
+            };
+            s.push_str(&format!(
+                "{f},{t},{},{},{lambda},{}\n",
+                st.chain,
+                crate::output::csv_field(&st.used.name()),
+                st.burn_in
+            ));
+        }
+    }
+    Some(s)
+}
+
+/// "  start warm 3/4 burn-in 4300" for a frame with a warm-started chain or
+/// a fallback (nothing for a frame that started cold by the rule).
+fn start_note(starts: &[ChainStart]) -> String {
+    let warm: Vec<&ChainStart> = starts
+        .iter()
+        .filter(|s| matches!(s.used, StartUsed::Warm { .. }))
+        .collect();
+    let fallback = starts
+        .iter()
+        .filter(|s| matches!(s.used, StartUsed::Fallback(_)))
+        .count();
+    let mut note = String::new();
+    if let Some(w) = warm.first() {
+        note += &format!(
+            "  start warm {}/{} burn-in {}",
+            warm.len(),
+            starts.len(),
+            w.burn_in
+        );
+    }
+    if fallback > 0 {
+        note += &format!("  start cold-fallback {fallback}/{}", starts.len());
+    }
+    note
+}
+
 /// One line per frame for the terminal.
 pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
     out.frames
@@ -162,13 +216,14 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let f = out.solved.spec.frames[k];
             let t = out.solved.solutions[k].time_s;
             match fr {
-                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop, mean_distance, .. } => {
+                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop, mean_distance, starts, .. } => {
                     let v = FrameVerdict::of(d, reports);
                     let stopped = match stop.kind {
                         StopKind::Fixed => String::new(),
                         k => format!("  stop={} after {} rounds", k.name(), stop.rounds),
                     };
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
+                    let stopped = stopped + &start_note(starts);
                     format!(
                         "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  mean distance to J_act={mean_distance:.3}  {}{stopped}",
                         walk.name(), d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()
@@ -254,6 +309,9 @@ pub fn run_spec_to_dir(spec: &RunSpec, dir: &Path, progress: ProgressMode) -> Re
         &dir.join("diagnostics.csv"),
         diagnostics_csv(&out).as_bytes(),
     )?;
+    if let Some(st) = starts_csv(&out, spec.sampling.warm_start.is_some()) {
+        write_atomic(&dir.join("starts.csv"), st.as_bytes())?;
+    }
     let all: Vec<(usize, f64)> = out
         .solved
         .spec
@@ -453,5 +511,8 @@ pub fn compute_into(
         &tmp.join("diagnostics.csv"),
         diagnostics_csv(&out).as_bytes(),
     )?;
+    if let Some(st) = starts_csv(&out, spec.sampling.warm_start.is_some()) {
+        write_atomic(&tmp.join("starts.csv"), st.as_bytes())?;
+    }
     Ok(out)
 }

@@ -16,8 +16,8 @@ use crate::stream::{Precision, SampleWriter};
 use anyhow::{bail, Result};
 use musclespace_samplers::{
     chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
-    Basis, ChainConfig, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem, SampleSink,
-    Start, StepSize, Task, Tilt, Walk, STREAM_WIDTH,
+    Basis, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem,
+    SampleSink, Start, StepSize, Task, Tilt, Walk, STREAM_WIDTH,
 };
 
 /// What happened to one frame's sampling.
@@ -30,6 +30,8 @@ pub enum FrameRun {
         walk: WalkKind,
         /// Why the frame stopped at its draw count.
         stop: StopOutcome,
+        /// How each chain (of the run's chain range, in order) started.
+        starts: Vec<ChainStart>,
         /// Mean over the draws of J (the static-optimization objective) and
         /// of the muscles' distance to J_act: where the draws sit.
         mean_j: f64,
@@ -86,6 +88,8 @@ pub struct Prepared {
     pub basis: Basis,
     /// Start point of every chain of the frame (index = chain).
     pub starts: Vec<Vec<f64>>,
+    /// The Chebyshev centre (warm starts are pulled toward it).
+    pub centre: Vec<f64>,
 }
 
 /// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
@@ -146,6 +150,7 @@ pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutco
     let frames = crate::static_opt::frame_data(&spec, &inputs);
     let solutions = crate::static_opt::solve_all(&spec, &frames, &solve.options, &|| {});
     Ok(SolveOutcome {
+        positions: positions.to_vec(),
         frames,
         inputs,
         spec,
@@ -195,6 +200,7 @@ pub fn prepare(
             problem,
             basis,
             starts,
+            centre: cheb,
         });
     }
     let start = match s.start {
@@ -218,6 +224,7 @@ pub fn prepare(
         problem,
         basis,
         starts: vec![start; s.chains_per_frame as usize],
+        centre: cheb,
     })
 }
 
@@ -380,11 +387,12 @@ pub fn sample_chains(
             s.chains_per_frame
         );
     }
+    check_whole_segments(&solved, s)?;
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let n_chains = (chains.end - chains.start).max(1) as usize;
     // Stored draws are streamed in a fixed interleaved order over the tasks
-    // of a group, so a storing group is a fixed STREAM_WIDTH tasks (never
+    // of a wave, so a storing group is a fixed STREAM_WIDTH tasks (never
     // the thread count: the file must not depend on it). Without storage,
     // about two tasks per thread balance the pool.
     let group = if targets.writer.is_some() {
@@ -392,48 +400,292 @@ pub fn sample_chains(
     } else {
         (2 * rayon::current_num_threads()).div_ceil(n_chains).max(1)
     };
-    let mut frames = Vec::with_capacity(n_frames);
-    for start in (0..n_frames).step_by(group) {
-        let ks: Vec<usize> = (start..(start + group).min(n_frames)).collect();
-        let prepared: Vec<Result<Prepared, SkipReason>> = {
-            use rayon::prelude::*;
-            ks.par_iter().map(|&k| prepare(&solved, s, k)).collect()
-        };
-        let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
-        let cfgs = chain_configs(s, &solved, &ok, chains.clone());
-        let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
-        let rounds = round_frames(&solved, &ok);
-        let objectives = objectives_of(&solved, &ok);
-        let m = solved.spec.n_actuators();
-        let (outputs, stops) = run_group(s, m, &tasks, &rounds, &objectives, &mut targets)?;
-        let mut stops = stops.into_iter();
-        let stop_of: Vec<Option<StopOutcome>> = prepared
-            .iter()
-            .map(|p| {
-                p.as_ref()
-                    .ok()
-                    .map(|_| stops.next().expect("one outcome per sampled frame"))
-            })
-            .collect();
-        // R-hat and ESS in parallel over the group's frames.
-        let runs: Vec<Result<FrameRun>> = {
-            use rayon::prelude::*;
-            prepared
-                .par_iter()
-                .zip(&ks)
-                .zip(&stop_of)
-                .map(|((pk, &k), stop)| {
-                    frame_run(pk, solved.spec.frames[k], s, &outputs, stop.clone())
-                })
-                .collect()
-        };
-        for fr in runs {
-            frames.push(fr?);
+    let mut frames: Vec<Option<FrameRun>> = vec![None; n_frames];
+    // Chain end points of the frames the next wave warm-starts from.
+    let mut carry: Vec<Option<Vec<Option<ChainEnd>>>> = vec![None; n_frames];
+    for wave in waves(&solved.positions, s.segment_frames(), group) {
+        let ran = sample_wave(s, &solved, &mut targets, chains.clone(), &wave, &mut carry)?;
+        for (k, fr) in wave.iter().zip(ran) {
+            frames[*k] = Some(fr?);
             p.tick();
         }
     }
     p.finish();
+    let frames = frames
+        .into_iter()
+        .map(|f| f.expect("every frame is in one wave"))
+        .collect();
     Ok(RunOutcome { solved, frames })
+}
+
+/// Frame indices `k` in the order they run: segments of `l` positions
+/// (position / l), `group` segments at a time, and within a group one wave
+/// per offset in the segment (the frames at that offset of every segment).
+/// With `l` = 1 a wave is `group` consecutive frames.
+fn waves(positions: &[usize], l: usize, group: usize) -> Vec<Vec<usize>> {
+    let mut segments: Vec<Vec<usize>> = Vec::new();
+    for (k, &p) in positions.iter().enumerate() {
+        match segments.last_mut() {
+            Some(seg) if positions[seg[0]] / l == p / l => seg.push(k),
+            _ => segments.push(vec![k]),
+        }
+    }
+    let mut out = Vec::new();
+    for g in segments.chunks(group) {
+        let longest = g.iter().map(Vec::len).max().unwrap_or(0);
+        for j in 0..longest {
+            out.push(g.iter().filter_map(|seg| seg.get(j).copied()).collect());
+        }
+    }
+    out
+}
+
+/// With warm starts, a frame inside a segment needs the frame before it in
+/// the same run: a shard or a frame selection must not cut a segment.
+fn check_whole_segments(solved: &SolveOutcome, s: &SamplingConfig) -> Result<()> {
+    let l = s.segment_frames();
+    let pos = &solved.positions;
+    for (k, &p) in pos.iter().enumerate() {
+        if p % l != 0 && (k == 0 || pos[k - 1] + 1 != p) {
+            let seg = p / l;
+            bail!(
+                "sampling.warm_start: frame position {p} is inside warm-start segment {seg} \
+                 (positions {}..{}, segment_frames = {l}) but frame position {} is not in this \
+                 run; select whole segments",
+                seg * l,
+                (seg + 1) * l,
+                p - 1
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Samples one wave (frames `wave`, chains `chains`): prepares the frames,
+/// starts warm frames from `carry`, runs the chains and stores their end
+/// points in `carry` for the next wave.
+fn sample_wave(
+    s: &SamplingConfig,
+    solved: &SolveOutcome,
+    targets: &mut RunTargets,
+    chains: std::ops::Range<u32>,
+    wave: &[usize],
+    carry: &mut [Option<Vec<Option<ChainEnd>>>],
+) -> Result<Vec<Result<FrameRun>>> {
+    let mut prepared: Vec<Result<Prepared, SkipReason>> = {
+        use rayon::prelude::*;
+        wave.par_iter().map(|&k| prepare(solved, s, k)).collect()
+    };
+    let (starts, axes): (Vec<Vec<ChainStart>>, Vec<Vec<Carried>>) = prepared
+        .iter_mut()
+        .map(|pr| match pr {
+            Ok(pr) => warm_starts(s, solved, pr, carry, chains.clone())
+                .into_iter()
+                .unzip(),
+            Err(_) => (Vec::new(), Vec::new()),
+        })
+        .unzip();
+    let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
+    let mut cfgs = chain_configs(s, solved, &ok, chains.clone());
+    let per_task = starts.iter().flatten().zip(axes.into_iter().flatten());
+    for (cfg, (st, ax)) in cfgs.iter_mut().zip(per_task) {
+        cfg.burn_in = st.burn_in;
+        cfg.axes = ax.axes;
+        cfg.chord_point = ax.chord_point;
+    }
+    let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
+    let rounds = round_frames(solved, &ok);
+    let objectives = objectives_of(solved, &ok);
+    let m = solved.spec.n_actuators();
+    let (outputs, stops) = run_group(s, m, &tasks, &rounds, &objectives, targets)?;
+    if s.segment_frames() > 1 {
+        keep_ends(solved, wave, &outputs, chains.start, carry);
+    }
+    let mut stops = stops.into_iter();
+    let stop_of: Vec<Option<StopOutcome>> = prepared
+        .iter()
+        .map(|p| {
+            p.as_ref()
+                .ok()
+                .map(|_| stops.next().expect("one outcome per sampled frame"))
+        })
+        .collect();
+    // R-hat and ESS in parallel over the wave's frames.
+    use rayon::prelude::*;
+    Ok(prepared
+        .par_iter()
+        .zip(wave)
+        .zip(&stop_of)
+        .zip(starts)
+        .map(|(((pk, &k), stop), st)| {
+            frame_run(pk, solved.spec.frames[k], s, &outputs, stop.clone(), st)
+        })
+        .collect())
+}
+
+/// Stores each chain's end of the wave's frames in `carry` (`None` when the
+/// chain failed or was stopped early: its next frame starts cold),
+/// and frees the frames before them.
+fn keep_ends(
+    solved: &SolveOutcome,
+    wave: &[usize],
+    outputs: &[musclespace_samplers::TaskOutput<RunSink>],
+    c0: u32,
+    carry: &mut [Option<Vec<Option<ChainEnd>>>],
+) {
+    for &k in wave {
+        if k > 0 {
+            carry[k - 1] = None;
+        }
+        let f = solved.spec.frames[k];
+        let mut ends: Vec<Option<ChainEnd>> = Vec::new();
+        for o in outputs.iter().filter(|o| o.frame_idx == f) {
+            let c = o.chain_idx - c0 as usize;
+            ends.resize(c + 1, None);
+            let early = o.report.as_ref().map_or(true, |r| r.stopped_early);
+            ends[c] = if early { None } else { o.end.clone() };
+        }
+        carry[k] = (!ends.is_empty()).then_some(ends);
+    }
+}
+
+/// How a chain of a frame started.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StartUsed {
+    /// The config's start rule (`sampling.start`).
+    Cold,
+    /// From the chain's last draw in the frame before; `lambda` of
+    /// [`musclespace_samplers::WarmStart`].
+    Warm { lambda: f64 },
+    /// Cold although inside a segment, and why.
+    Fallback(String),
+}
+
+impl StartUsed {
+    /// The name in `starts.csv`.
+    pub fn name(&self) -> String {
+        match self {
+            StartUsed::Cold => "cold".into(),
+            StartUsed::Warm { .. } => "warm".into(),
+            StartUsed::Fallback(why) => format!("cold-fallback: {why}"),
+        }
+    }
+}
+
+/// A chain's start and the burn-in it ran.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainStart {
+    /// The chain's index in the frame.
+    pub chain: u32,
+    pub used: StartUsed,
+    pub burn_in: u64,
+}
+
+/// `x` of the frame before carried to this frame's bounds: each muscle
+/// keeps its relative place in its box, `lo + (x − lo_before)/(hi_before −
+/// lo_before)·(hi − lo)` (the identity for the same bounds; a radius box
+/// moves with J_act, and its draws with it). A box without width (below
+/// 1e-12 of its bounds' scale) keeps `x`.
+fn to_new_box(x: &[f64], lo_before: &[f64], hi_before: &[f64], p: &FrameProblem) -> Vec<f64> {
+    (0..x.len())
+        .map(|i| {
+            let w = hi_before[i] - lo_before[i];
+            let scale = lo_before[i].abs().max(hi_before[i].abs()).max(1.0);
+            if w > 1e-12 * scale {
+                p.lo[i] + (x[i] - lo_before[i]) / w * (p.hi[i] - p.lo[i])
+            } else {
+                x[i]
+            }
+        })
+        .collect()
+}
+
+/// What a warm chain carries into its kernel: the frame before's rounded
+/// directions, and the point for the billiard's first chords (the centre).
+#[derive(Default)]
+struct Carried {
+    axes: Option<std::sync::Arc<Vec<f64>>>,
+    chord_point: Option<std::sync::Arc<Vec<f64>>>,
+}
+
+/// Each chain's start in frame `pr` (chain order), with the directions it
+/// carries: a segment's first frame keeps its cold starts; a later one is
+/// warm-started from the frame before's chain ends (replacing
+/// `pr.starts`), or falls back to cold.
+fn warm_starts(
+    s: &SamplingConfig,
+    solved: &SolveOutcome,
+    pr: &mut Prepared,
+    carry: &[Option<Vec<Option<ChainEnd>>>],
+    chains: std::ops::Range<u32>,
+) -> Vec<(ChainStart, Carried)> {
+    let d = pr.basis.dim;
+    let cold = |chain, used| {
+        let st = ChainStart {
+            chain,
+            used,
+            burn_in: s.burn_in_for(d),
+        };
+        (st, Carried::default())
+    };
+    let l = s.segment_frames();
+    let k = pr.k;
+    if solved.positions[k] % l == 0 {
+        return chains.map(|c| cold(c, StartUsed::Cold)).collect();
+    }
+    let Some(ends) = &carry[k - 1] else {
+        let why = "the frame before was not sampled";
+        return chains
+            .map(|c| cold(c, StartUsed::Fallback(why.into())))
+            .collect();
+    };
+    let c0 = chains.start;
+    let centre = std::sync::Arc::new(pr.centre.clone());
+    chains
+        .map(|c| {
+            let Some(prev) = &ends[(c - c0) as usize] else {
+                return cold(
+                    c,
+                    StartUsed::Fallback(
+                        "the chain failed or stopped early in the frame before".into(),
+                    ),
+                );
+            };
+            let before = &solved.solutions[k - 1];
+            let x = to_new_box(&prev.x, &before.lo, &before.hi, &pr.problem);
+            let w = musclespace_samplers::warm_start(
+                &pr.problem,
+                &pr.basis,
+                &pr.centre,
+                &x,
+                s.warm_margin(),
+            );
+            match w {
+                Err(e) => cold(c, StartUsed::Fallback(e.to_string())),
+                Ok(w) if w.lambda_max < crate::config::WARM_FALLBACK_LAMBDA => cold(
+                    c,
+                    StartUsed::Fallback(format!(
+                        "the polytope moved (lambda_max {:.3} < {})",
+                        w.lambda_max,
+                        crate::config::WARM_FALLBACK_LAMBDA
+                    )),
+                ),
+                Ok(w) => {
+                    pr.starts[c as usize] = w.x;
+                    let st = ChainStart {
+                        chain: c,
+                        used: StartUsed::Warm { lambda: w.lambda },
+                        burn_in: s.warm_burn_in_for(d),
+                    };
+                    let carried = Carried {
+                        axes: prev.axes.clone().map(std::sync::Arc::new),
+                        chord_point: Some(centre.clone()),
+                    };
+                    (st, carried)
+                }
+            }
+        })
+        .collect()
 }
 
 /// What the stop rule reads of each sampled frame (its LP ranges).
@@ -610,6 +862,7 @@ fn frame_run(
     s: &SamplingConfig,
     outputs: &[musclespace_samplers::TaskOutput<RunSink>],
     stop: Option<StopOutcome>,
+    starts: Vec<ChainStart>,
 ) -> Result<FrameRun> {
     let pr = match prepared {
         Err(why) => return Ok(FrameRun::Skipped(why.clone())),
@@ -632,6 +885,7 @@ fn frame_run(
         reports,
         walk: s.walk_at(pr.basis.dim),
         stop: stop.expect("a sampled frame has a stop outcome"),
+        starts,
         dim: pr.basis.dim,
         rank: pr.basis.rank,
         condition: pr.basis.condition,
@@ -669,4 +923,38 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
         }
     }
     format!("fnv1a64:{h:016x}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A radius box that moved carries each muscle to the same relative
+    /// place; unchanged bounds and boxes without width keep the point.
+    #[test]
+    fn points_keep_their_place_in_a_moved_box() {
+        let p = FrameProblem {
+            n_rows: 0,
+            n_cols: 3,
+            a: Vec::new(),
+            b: Vec::new(),
+            lo: vec![0.2, 0.0, 0.5],
+            hi: vec![0.4, 1.0, 0.5],
+        };
+        let x = to_new_box(&[0.15, 0.3, 0.7], &[0.1, 0.0, 0.7], &[0.3, 1.0, 0.7], &p);
+        let want = [0.25, 0.3, 0.7];
+        for (a, b) in x.iter().zip(want) {
+            assert!((a - b).abs() < 1e-15, "{x:?}");
+        }
+        // A width at round-off (1e-15) is no box: x is kept, not amplified
+        // to the middle of [0, 1].
+        let one = FrameProblem {
+            n_cols: 1,
+            lo: vec![0.0],
+            hi: vec![1.0],
+            ..p
+        };
+        let x = to_new_box(&[0.5 + 1e-15], &[0.5], &[0.5 + 1e-15], &one);
+        assert!((x[0] - 0.5).abs() < 1e-14, "{x:?}");
+    }
 }

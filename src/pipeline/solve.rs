@@ -20,6 +20,10 @@ pub struct SolveOutcome {
     pub frames: Vec<FrameData>,
     /// J_Fj / J_Fmatch when the config has a [joint_load] table.
     pub joint_load: Option<JointLoadOutcome>,
+    /// Each frame's position in the config's frame list (0..n for a whole
+    /// run; a shard's or a selection's own): warm-start segments are cut
+    /// by position.
+    pub positions: Vec<usize>,
 }
 
 impl SolveOutcome {
@@ -40,7 +44,9 @@ pub fn solve(spec: &SolveSpec, progress: ProgressMode) -> Result<SolveOutcome> {
     let frames = frame_data(&problem, &inputs);
     let solutions = solve_all(&problem, &frames, &spec.options, &|| p.tick());
     p.finish();
+    let positions = (0..frames.len()).collect();
     let mut out = SolveOutcome {
+        positions,
         inputs,
         spec: problem,
         solutions,

@@ -3,7 +3,7 @@
 //! shard is retried; a shard killed mid-write is not done and is redone),
 //! and a real Slurm array + afterok merge (skips without Slurm unless CI=true).
 
-use musclespace::campaign::plan::{plan, plan_shards, Manifest};
+use musclespace::campaign::plan::{plan, plan_shards, Manifest, RunShape};
 use musclespace::campaign::shard::{shard_state, ShardState};
 use musclespace::campaign::spec::{CampaignFile, ShardSize};
 use musclespace::campaign::{run_all, Layout, FAIL_ENV, PAUSE_ENV};
@@ -23,15 +23,27 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
     #[test]
     fn shard_plan_covers_every_run_frame_chain_exactly_once(
-        runs in proptest::collection::vec((1usize..40, 1u32..9, proptest::bool::ANY), 1..6),
+        runs in proptest::collection::vec((1usize..40, 1u32..9, proptest::bool::ANY, 1usize..6), 1..6),
         frames in 1usize..12,
         chains in 1u32..7,
     ) {
-        let shards = plan_shards(&runs, ShardSize { frames, chains });
+        let shapes: Vec<RunShape> = runs
+            .iter()
+            .map(|&(n_frames, chains, split_chains, segment_frames)| RunShape {
+                n_frames,
+                chains,
+                split_chains,
+                segment_frames,
+            })
+            .collect();
+        let shards = plan_shards(&shapes, ShardSize { frames, chains });
         let mut seen: BTreeMap<(usize, usize, u32), usize> = BTreeMap::new();
         for (i, s) in shards.iter().enumerate() {
             prop_assert_eq!(s.index, i);
-            prop_assert!(s.frames[0] < s.frames[1] && s.frames[1] - s.frames[0] <= frames);
+            // Whole warm-start segments: the size rounded up to them.
+            let l = runs[s.run].3;
+            prop_assert!(s.frames[0] < s.frames[1] && s.frames[1] - s.frames[0] <= frames.div_ceil(l) * l);
+            prop_assert_eq!(s.frames[0] % l, 0);
             prop_assert!(s.chains[0] < s.chains[1]);
             if runs[s.run].2 {
                 prop_assert!(s.chains[1] - s.chains[0] <= chains);
@@ -45,14 +57,14 @@ proptest! {
                 }
             }
         }
-        let total: usize = runs.iter().map(|&(f, c, _)| f * c as usize).sum();
+        let total: usize = runs.iter().map(|&(f, c, _, _)| f * c as usize).sum();
         prop_assert_eq!(seen.len(), total);
         prop_assert!(seen.values().all(|&n| n == 1));
         for (&(r, f, c), _) in &seen {
             prop_assert!(f < runs[r].0 && c < runs[r].1);
         }
         // Deterministic.
-        prop_assert_eq!(plan_shards(&runs, ShardSize { frames, chains }), shards);
+        prop_assert_eq!(plan_shards(&shapes, ShardSize { frames, chains }), shards);
     }
 }
 
@@ -719,4 +731,59 @@ fn tilt_grid_sweeps_beta_in_one_campaign() {
     let bad = text.replace("tilt = [0.0, 10.0, 100.0]", "tilt = [-1.0]");
     let e = CampaignFile::parse(&bad, &file).err().unwrap().to_string();
     assert!(e.contains("grid.tilt"), "{e}");
+}
+
+/// With warm starts a shard holds whole segments (3 frames asked, segments
+/// of 2: shards of 4), chains still split; the merged results and every
+/// shard's stored samples equal a direct run's, and each shard keeps its
+/// `starts.csv`.
+#[test]
+fn warm_start_campaign_equals_the_direct_run_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let file = t.join("warm.toml");
+    std::fs::write(
+        &file,
+        "schema_version = 1\nname = \"warm\"\n\
+         [[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [shards]\nframes = 3\nchains = 2\n\
+         [run.frames]\nstride = 5\n\
+         [run.sampling]\nwalk = \"coordinate-hit-and-run\"\nseed = 9\nsamples_per_frame = 900\nchains_per_frame = 3\nburn_in = 400\nwarm_start = { segment_frames = 2, burn_in = 40 }\n\
+         [run.reduce]\njoints = [\"knee_r\"]\n\
+         [run.output]\nstore_samples = true\n",
+    )
+    .unwrap();
+    let dir = t.join("c");
+    let p = plan(&file, &dir, false).unwrap();
+    // 11 frames (stride 5 of 51) in shards of 4, 4, 3 frames × chains 0..2, 2..3.
+    let frames: Vec<[usize; 2]> = p.manifest.shards.iter().map(|s| s.frames).collect();
+    assert_eq!(frames, [[0, 4], [0, 4], [4, 8], [4, 8], [8, 11], [8, 11]]);
+    let o = run_all(&dir, ProgressMode::None, true).unwrap();
+    assert!(o.failed.is_empty() && o.ran.len() == 6);
+    let m = Manifest::load(&dir).unwrap();
+    let lc = m.run_config(&dir, 0).unwrap();
+    let direct = t.join("direct");
+    run_to_dir(&lc, &direct, ProgressMode::None).unwrap();
+    let merged = dir.join("results").join(&m.runs[0].entry.id);
+    std::fs::remove_file(merged.join("config.toml")).unwrap();
+    assert_same_tree(&merged, &direct.join("reduced"));
+    let files: Vec<PathBuf> = (0..6)
+        .map(|i| Layout::new(&dir).shard(i).join("samples.mcap"))
+        .collect();
+    let (tables, notes) = musclespace::commands::reduce::reduce_files(&files, None).unwrap();
+    assert!(notes.is_empty());
+    musclespace::commands::reduce::write_tables(&tables, &t.join("offline")).unwrap();
+    assert_same_tree(&t.join("offline"), &direct.join("reduced"));
+    // Each shard's starts are the direct run's rows for its frames and chains.
+    let direct_starts = std::fs::read_to_string(direct.join("starts.csv")).unwrap();
+    let mut rows: Vec<String> = Vec::new();
+    for i in 0..6 {
+        let s = std::fs::read_to_string(Layout::new(&dir).shard(i).join("starts.csv")).unwrap();
+        rows.extend(s.lines().skip(1).map(String::from));
+    }
+    let mut want: Vec<String> = direct_starts.lines().skip(1).map(String::from).collect();
+    rows.sort();
+    want.sort();
+    assert_eq!(rows, want);
+    assert!(want.iter().any(|r| r.contains(",warm,")));
 }

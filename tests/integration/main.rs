@@ -21,3 +21,4 @@ mod sampling;
 mod solve_fixtures;
 mod stop_rule;
 mod stream;
+mod warm_start;

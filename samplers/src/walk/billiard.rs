@@ -13,8 +13,9 @@
 //! reflection instead of O(m·d) for recomputing `N w` (the plain form).
 //!
 //! `τ` is the largest chord length seen (a diameter estimate): from the start
-//! point along every basis column, then along every burn-in direction; at
-//! the end of burn-in it is frozen at [`TAU_PER_CHORD`] times that.
+//! point (and [`crate::ChainConfig::chord_point`], if given) along every
+//! basis column, then along every burn-in direction; at the end of burn-in
+//! it is frozen at [`TAU_PER_CHORD`] times that.
 //!
 //! Rounding (`rounding: true`, `walk/rounding.rs`): positions are recorded
 //! over the first half of burn-in; at its midpoint the directions become
@@ -67,6 +68,7 @@ impl<'a> BilliardKernel<'a> {
         x: &[f64],
         accelerated: bool,
         rounding: bool,
+        chord_point: Option<&[f64]>,
     ) -> Self {
         let (m, d) = (geo.m, geo.d);
         let mut k = BilliardKernel {
@@ -87,6 +89,9 @@ impl<'a> BilliardKernel<'a> {
         };
         k.build_reflections();
         k.tau = k.basis_chord(x);
+        if let Some(c) = chord_point {
+            k.tau = k.tau.max(k.basis_chord(c));
+        }
         k
     }
 
