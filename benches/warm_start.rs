@@ -12,7 +12,8 @@
 //! exceeds that with probability ~2e-4 per point, under 1 % over a grid).
 //!
 //! Run: `cargo bench --bench warm_start -- [--walk coordinate-hit-and-run |
-//! billiard] [--radius 0.1] [--out results/warm_start/transient_<...>.csv]`
+//! billiard] [--radius 0.1] [--modes warm,chebyshev,dispersed]
+//! [--out results/warm_start/transient_<...>.csv]`
 //! (gait2392's right leg, frames 0.80-0.92 s, from ../shared). Under `cargo
 //! test` it runs once at a tiny size on the built-in example.
 
@@ -193,7 +194,8 @@ fn main() {
     );
     let mut rows = Vec::new();
     let mut needed = Vec::new();
-    for mode in ["warm", "chebyshev", "dispersed"] {
+    let modes = arg("--modes").unwrap_or_else(|| "warm,chebyshev,dispersed".into());
+    for mode in modes.split(',') {
         let mut pts = Vec::new();
         for &b in &grid {
             let steps = if d_unit { b * d } else { b };

@@ -426,13 +426,13 @@ pub struct SamplingConfig {
 /// frame list) are cut into segments of `segment_frames`; a segment's first
 /// frame starts cold, every later frame starts chain c from chain c's last
 /// draw in the frame before, carried to the new bounds (its relative place
-/// in each muscle's box), projected onto the new polytope and pulled toward
-/// its Chebyshev centre by `margin`, with the shorter `burn_in`. A
-/// frame after a skipped one, or whose polytope moved so far that the
-/// projected point is more than twice as far from the centre as the new
-/// boundary ([`WARM_FALLBACK_LAMBDA`]), starts cold. Segments depend on the
-/// config only, so draws do not depend on threads or shards (campaign
-/// shards hold whole segments).
+/// in each muscle's box), moved onto the new polytope (alternating
+/// projections) and pulled toward its Chebyshev centre by `margin`, with
+/// the shorter `burn_in`. A frame after a skipped one starts cold, and so
+/// does a chain whose point the projections leave more than twice as far
+/// from the centre as the new boundary ([`WARM_FALLBACK_LAMBDA`]).
+/// Segments depend on the config only, so draws do not depend on threads
+/// or shards (campaign shards hold whole segments).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WarmStartConfig {
@@ -440,7 +440,8 @@ pub struct WarmStartConfig {
     pub segment_frames: Option<usize>,
     /// Burn-in steps of a warm frame; default [`WARM_BURN_IN_SWEEPS`] sweeps
     /// of d steps (billiard, exact HMC: [`BILLIARD_WARM_BURN_IN_PER_DIM`]·d
-    /// trajectories).
+    /// trajectories; coordinate hit-and-run with rounding: the cold
+    /// burn-in).
     pub burn_in: Option<u64>,
     /// Fraction of the way to the Chebyshev centre a warm start is pulled;
     /// default [`DEFAULT_WARM_MARGIN`].
@@ -449,7 +450,11 @@ pub struct WarmStartConfig {
 
 /// Default `sampling.warm_start.segment_frames`.
 pub const DEFAULT_WARM_SEGMENT_FRAMES: usize = 10;
-/// Default warm burn-in, sweeps of d steps (results/warm_start).
+/// Default warm burn-in, sweeps of d steps (results/warm_start), of the
+/// walks without a rounding to estimate. Coordinate hit-and-run with
+/// rounding keeps [`BURN_IN_SWEEPS`]: its rounding needs them (from a short
+/// burn-in it costs more ESS than it gains, and axes carried from the frame
+/// before go stale: measured on gait2392 and Rajagopal's leg).
 pub const WARM_BURN_IN_SWEEPS: u64 = 100;
 /// Default warm billiard / exact-HMC burn-in, trajectories per dimension.
 pub const BILLIARD_WARM_BURN_IN_PER_DIM: u64 = 2;
@@ -457,7 +462,7 @@ pub const BILLIARD_WARM_BURN_IN_PER_DIM: u64 = 2;
 pub const DEFAULT_WARM_MARGIN: f64 = 0.01;
 /// A warm start whose `λ_max` (how far toward the projected previous point
 /// the new polytope reaches, 1 = all the way) is below this starts cold:
-/// the polytope jumped (a radius box around a J_act that moved).
+/// the polytope jumped further than the projections could follow.
 pub const WARM_FALLBACK_LAMBDA: f64 = 0.5;
 
 /// `[sampling] stop`: convergence targets of a frame, over every actuator.
@@ -556,9 +561,13 @@ impl SamplingConfig {
     }
 
     /// Burn-in steps of a warm-started frame of null-space dimension `d`.
+    /// Coordinate hit-and-run with rounding keeps the cold burn-in: its
+    /// rounding is estimated again in every frame (see
+    /// [`WARM_BURN_IN_SWEEPS`]).
     pub fn warm_burn_in_for(&self, d: usize) -> u64 {
         let per_dim = match self.walk_at(d) {
             WalkKind::Billiard | WalkKind::ExactHmc => BILLIARD_WARM_BURN_IN_PER_DIM,
+            WalkKind::CoordinateHitAndRun if self.rounding => BURN_IN_SWEEPS,
             _ => WARM_BURN_IN_SWEEPS,
         };
         let w = self.warm_start.as_ref().and_then(|w| w.burn_in);

@@ -37,12 +37,6 @@ pub struct ChainConfig {
     /// Target `∝ exp(−β J(x))` instead of uniform (coordinate hit-and-run
     /// only); `None` or `β = 0`: uniform.
     pub tilt: Option<Tilt>,
-    /// Coordinate hit-and-run with rounding: start on these directions (m ×
-    /// d column-major, activation space: a warm start's previous frame's
-    /// [`Chain::axes`]), projected onto this frame's null space; the burn-in
-    /// then does not round again. Ignored by other walks, or when they do
-    /// not fit (another d, or far-apart null spaces).
-    pub axes: Option<std::sync::Arc<Vec<f64>>>,
     /// Billiard walk: also take the initial diameter estimate along the
     /// basis through this point (length m, in the polytope). A warm start
     /// passes the frame's Chebyshev centre: its own start, a point of the
@@ -62,7 +56,6 @@ impl ChainConfig {
             batch: 256,
             refresh_every: 1000,
             tilt: None,
-            axes: None,
             chord_point: None,
         }
     }
@@ -260,10 +253,9 @@ impl<'a> Chain<'a> {
             }
             Walk::CoordinateHitAndRun { rounding } => {
                 let tilt = cfg.tilt.as_ref().filter(|t| t.beta > 0.0);
-                let carried = cfg.axes.as_deref().map(Vec::as_slice);
                 burn!(
                     Coordinate,
-                    CoordinateKernel::new(geo, null, z0, rounding, tilt, carried)
+                    CoordinateKernel::new(geo, null, z0, rounding, tilt)
                 )
             }
             Walk::Billiard {
@@ -314,12 +306,6 @@ impl<'a> Chain<'a> {
     /// a warm start of the next frame begins from it.
     pub fn state(&self) -> &[f64] {
         on_driver!(&self.driven, d => &d.x)
-    }
-
-    /// The rounded directions a warm start of the next frame can carry
-    /// ([`ChainConfig::axes`]); `None` unless the kernel rounded.
-    pub fn axes(&self) -> Option<Vec<f64>> {
-        on_driver!(&self.driven, d => d.kernel.axes())
     }
 }
 

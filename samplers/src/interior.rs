@@ -327,9 +327,10 @@ pub fn dispersed_start(
 }
 
 /// A chain's start in a frame from its last point `prev` in the frame
-/// before (a warm start): `prev` projected orthogonally onto this frame's
-/// `{A x = b}`, then moved toward the Chebyshev centre `centre` onto the
-/// segment `centre + λ (proj − centre)`, `λ = (1 − margin) · λ_max` with
+/// before (a warm start): `prev` moved onto this frame's `{A x = b}` by
+/// alternating projections onto it and clamps into the box (a few, until
+/// the projection is inside), then toward the Chebyshev centre `centre` onto
+/// the segment `centre + λ (proj − centre)`, `λ = (1 − margin) · λ_max` with
 /// `λ_max = min(1, largest λ inside the bounds)`. Deterministic (no random
 /// numbers). The point is inside by at least `margin` times the Chebyshev
 /// radius (every slack is affine along the segment).
@@ -342,6 +343,40 @@ pub struct WarmStart {
     /// `λ_max`: 1 when the projection is inside the bounds; small when this
     /// frame's polytope moved away from the previous point.
     pub lambda_max: f64,
+}
+
+/// Most alternating projections of [`onto_polytope`].
+const WARM_PROJECTIONS: usize = 50;
+
+/// `x` moved onto `{A x = b}` near the box: orthogonal projections onto the
+/// affine set alternating with clamps into the box (von Neumann), until the
+/// projection is inside the box to round-off or [`WARM_PROJECTIONS`]. Only
+/// the coordinates that leave their bounds move much, so a point of a
+/// neighbouring frame keeps its place where it can (one projection and
+/// then a pull toward the centre would move every coordinate).
+fn onto_polytope(problem: &FrameProblem, basis: &Basis, x: &[f64]) -> Vec<f64> {
+    let m = problem.n_cols;
+    let mut z = vec![0.0; basis.dim];
+    let mut proj = vec![0.0; m];
+    let mut y = x.to_vec();
+    let width = (0..m)
+        .map(|i| problem.hi[i] - problem.lo[i])
+        .fold(0.0f64, f64::max)
+        .max(f64::MIN_POSITIVE);
+    for _ in 0..WARM_PROJECTIONS {
+        basis.to_z(&y, &mut z);
+        basis.to_x(&z, &mut proj);
+        let outside = (0..m)
+            .filter(|&i| basis.is_free(i))
+            .map(|i| (problem.lo[i] - proj[i]).max(proj[i] - problem.hi[i]))
+            .fold(0.0f64, f64::max);
+        if outside <= 1e-12 * width {
+            break;
+        }
+        y.copy_from_slice(&proj);
+        clamp_into(problem, &mut y);
+    }
+    proj
 }
 
 /// See [`WarmStart`]; `margin ∈ (0, 1)`.
@@ -365,10 +400,7 @@ pub fn warm_start(
     if basis.dim == 0 {
         return Err(InteriorError::ZeroDimensional);
     }
-    let mut z = vec![0.0; basis.dim];
-    basis.to_z(prev, &mut z);
-    let mut proj = vec![0.0; m];
-    basis.to_x(&z, &mut proj);
+    let proj = onto_polytope(problem, basis, prev);
     let delta: Vec<f64> = proj.iter().zip(centre).map(|(p, c)| p - c).collect();
     // Components at round-off level (relative to the largest) do not limit
     // λ, as in `dispersed_start`.

@@ -69,15 +69,12 @@ pub struct TaskOutput<S: SampleSink> {
 pub struct ChainEnd {
     /// Its last point (length m).
     pub x: Vec<f64>,
-    /// Its rounded directions ([`Chain::axes`]).
-    pub axes: Option<Vec<f64>>,
 }
 
 impl ChainEnd {
     fn of(c: &Chain<'_>) -> Self {
         ChainEnd {
             x: c.state().to_vec(),
-            axes: c.axes(),
         }
     }
 }

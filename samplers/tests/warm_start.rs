@@ -2,7 +2,8 @@
 //! end state, or one pushed onto bounds), the start in a perturbed next
 //! frame is feasible and inside by at least `margin` times the Chebyshev
 //! radius; when the previous point already lies in the new polytope it is
-//! kept (up to the margin's pull toward the centre).
+//! kept (up to the margin's pull toward the centre). The billiard walk's
+//! `chord_point`.
 
 mod common;
 use common::*;
@@ -101,71 +102,56 @@ fn warm_start_refuses_bad_input() {
     }
 }
 
-/// Coordinate hit-and-run on axes carried from a neighbouring frame: they
-/// become an orthonormal basis of this frame's null space, the chain counts
-/// as rounded without re-rounding, and the target stays uniform (the
-/// d-simplex's marginals are Beta(1, d), KS at α = 1e-3).
+/// The billiard walk's first diameter estimate at `chord_point` (a warm
+/// start passes the Chebyshev centre): from a start near a vertex it is
+/// then at least the longest basis chord through the centre, so a short
+/// burn-in keeps a long trajectory; the target stays uniform (the
+/// d-simplex's marginals are Beta(1, d), KS at α = 1e-3), and a point off
+/// the polytope is refused.
 #[test]
-fn carried_axes_fit_the_new_frame_and_keep_the_target_uniform() {
+fn billiard_chord_point_sets_the_first_diameter_estimate() {
     let d = 6;
-    let target = simplex(d);
-    let m = target.n_cols;
-    // The frame before: the simplex with its row perturbed by up to 10 %.
-    let mut before = simplex(d);
-    before.a = (0..m)
-        .map(|i| 1.0 + 0.1 * ((i as f64 * 1.7).sin()))
-        .collect();
-    let b0 = Basis::new(&before).unwrap();
-    let (c0, _) = chebyshev_centre(&before, &b0).unwrap();
-    let walk = Walk::CoordinateHitAndRun { rounding: true };
-    let cfg0 = ChainConfig::new(walk, 10, 1, 2000);
-    let mut chain = Chain::start::<()>(&before, &b0, &c0, &cfg0, stream(1, 0, 0)).unwrap();
-    chain.emit(10, 0, 0, &mut CollectSink::default()).unwrap();
-    assert!(chain.report().rounded, "the frame before rounded");
-    let axes = chain.axes().expect("rounded axes");
-    assert_eq!(axes.len(), m * d);
-
-    let basis = Basis::new(&target).unwrap();
-    let (x0, _) = chebyshev_centre(&target, &basis).unwrap();
-    // Too short a burn-in to round (fewer than 2d snapshots): only the
-    // carried axes can make it rounded. Draws 200 steps apart, as in the
-    // uniformity tests, so the KS bound for independent draws applies.
-    let mut cfg = ChainConfig::new(walk, 5, 200, 4);
-    cfg.axes = Some(std::sync::Arc::new(axes));
-    let mut draws = Vec::new();
-    for c in 0..400 {
-        let mut chain = Chain::start::<()>(&target, &basis, &x0, &cfg, stream(2, 0, c)).unwrap();
+    let p = simplex(d);
+    let m = p.n_cols;
+    let basis = Basis::new(&p).unwrap();
+    let (centre, _) = chebyshev_centre(&p, &basis).unwrap();
+    // Near the vertex e_0: every basis chord through it is short.
+    let mut near: Vec<f64> = vec![0.01 / d as f64; m];
+    near[0] = 0.99;
+    let walk = Walk::Billiard {
+        accelerated: true,
+        rounding: false,
+    };
+    let tau = |point: Option<&Vec<f64>>| {
+        let mut cfg = ChainConfig::new(walk, 1, 1, 0);
+        cfg.chord_point = point.map(|c| std::sync::Arc::new(c.clone()));
+        let chain = Chain::start::<()>(&p, &basis, &near, &cfg, stream(1, 0, 0)).unwrap();
+        chain.report().trajectory_length.unwrap()
+    };
+    let (plain, at_centre) = (tau(None), tau(Some(&centre)));
+    // Every basis chord through the centre is longer than 1/d here.
+    assert!(
+        at_centre > 2.0 * plain && at_centre >= TAU_PER_CHORD / d as f64,
+        "tau {plain} from the start, {at_centre} with the centre"
+    );
+    // Draws 22 trajectories from the start, one per chain: independent.
+    let mut cfg = ChainConfig::new(walk, 1, 20, 2);
+    cfg.chord_point = Some(std::sync::Arc::new(centre.clone()));
+    let mut xs = Vec::new();
+    for c in 0..2000 {
+        let mut chain = Chain::start::<()>(&p, &basis, &near, &cfg, stream(3, 0, c)).unwrap();
         let mut sink = CollectSink::default();
-        chain.emit(cfg.samples, 0, c as usize, &mut sink).unwrap();
-        assert!(chain.report().rounded, "carried axes count as rounded");
-        let dirs = chain.axes().unwrap();
-        for j in 0..d {
-            let col = &dirs[j * m..(j + 1) * m];
-            // In ker A (A = 1ᵀ) and orthonormal.
-            assert!(col.iter().sum::<f64>().abs() < 1e-12);
-            for k in 0..d {
-                let dot: f64 = col
-                    .iter()
-                    .zip(&dirs[k * m..(k + 1) * m])
-                    .map(|(a, b)| a * b)
-                    .sum();
-                assert!(
-                    (dot - f64::from(j == k)).abs() < 1e-12,
-                    "axes {j}, {k}: {dot}"
-                );
-            }
-        }
-        draws.extend(sink.samples);
+        chain.emit(1, 0, c as usize, &mut sink).unwrap();
+        xs.extend(sink.samples);
     }
-    let n = draws.len() / m;
+    let n = xs.len() / m;
     for i in [0, 3, d] {
-        let mut xi: Vec<f64> = draws.chunks_exact(m).map(|x| x[i]).collect();
+        let mut xi: Vec<f64> = xs.chunks_exact(m).map(|x| x[i]).collect();
         let ks = ks_stat(&mut xi, |x| 1.0 - (1.0 - x.clamp(0.0, 1.0)).powi(d as i32));
         assert!(ks < ks_crit(n), "x{i}: KS {ks} >= {}", ks_crit(n));
     }
-    // Axes of another dimension do not fit: the chain rounds by itself.
-    let mut other = ChainConfig::new(walk, 10, 1, 4);
-    other.axes = Some(std::sync::Arc::new(vec![0.5; m * (d - 1)]));
-    let chain = Chain::start::<()>(&target, &basis, &x0, &other, stream(3, 0, 0)).unwrap();
-    assert!(!chain.report().rounded);
+    let mut bad = ChainConfig::new(walk, 1, 1, 0);
+    bad.chord_point = Some(std::sync::Arc::new(vec![2.0; m]));
+    let r = Chain::start::<()>(&p, &basis, &near, &bad, stream(1, 0, 0));
+    assert!(matches!(r, Err(ChainError::Start(_))));
 }

@@ -490,7 +490,6 @@ fn sample_wave(
     let per_task = starts.iter().flatten().zip(axes.into_iter().flatten());
     for (cfg, (st, ax)) in cfgs.iter_mut().zip(per_task) {
         cfg.burn_in = st.burn_in;
-        cfg.axes = ax.axes;
         cfg.chord_point = ax.chord_point;
     }
     let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
@@ -600,16 +599,15 @@ fn to_new_box(x: &[f64], lo_before: &[f64], hi_before: &[f64], p: &FrameProblem)
         .collect()
 }
 
-/// What a warm chain carries into its kernel: the frame before's rounded
-/// directions, and the point for the billiard's first chords (the centre).
+/// What a warm chain carries into its kernel: the point for the
+/// billiard's first chords (the frame's centre; the chain's own start, a
+/// point of the frame before's distribution, sees shorter ones).
 #[derive(Default)]
 struct Carried {
-    axes: Option<std::sync::Arc<Vec<f64>>>,
     chord_point: Option<std::sync::Arc<Vec<f64>>>,
 }
 
-/// Each chain's start in frame `pr` (chain order), with the directions it
-/// carries: a segment's first frame keeps its cold starts; a later one is
+/// Each chain's start in frame `pr` (chain order), with what it carries: a segment's first frame keeps its cold starts; a later one is
 /// warm-started from the frame before's chain ends (replacing
 /// `pr.starts`), or falls back to cold.
 fn warm_starts(
@@ -678,7 +676,6 @@ fn warm_starts(
                         burn_in: s.warm_burn_in_for(d),
                     };
                     let carried = Carried {
-                        axes: prev.axes.clone().map(std::sync::Arc::new),
                         chord_point: Some(centre.clone()),
                     };
                     (st, carried)

@@ -51,7 +51,7 @@ fn starts(dir: &Path) -> Vec<(usize, u32, String, f64, u64)> {
 
 /// Warm runs (full box and a radius box that moves with J_act) are
 /// byte-identical on 1 and 2 threads; segments start cold, later frames
-/// warm with the shorter burn-in, and the radius box's jumps fall back.
+/// warm with the shorter burn-in.
 #[test]
 fn warm_runs_are_thread_independent_and_start_as_documented() {
     let tmp = tempfile::tempdir().unwrap();
@@ -100,13 +100,9 @@ fn warm_runs_are_thread_independent_and_start_as_documented() {
                 }
             }
         }
-        match name {
-            "full" => assert_eq!((warm, fallback), (12 * 3, 0), "the full box never jumps"),
-            _ => assert!(
-                warm > 0 && fallback > 0,
-                "radius: {warm} warm, {fallback} fallbacks"
-            ),
-        }
+        // Carried to the moved box and projected back in, no start falls
+        // back, not even where the radius box moves with J_act.
+        assert_eq!((warm, fallback), (12 * 3, 0), "{name}");
         // Every draw feasible: the diagnostics' own checks.
         let diag = String::from_utf8(bytes("t1/diagnostics.csv")).unwrap();
         assert!(

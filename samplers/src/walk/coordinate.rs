@@ -94,44 +94,24 @@ fn mat_vec(p: &[f64], v: &[f64]) -> Vec<f64> {
 }
 
 impl<'a> CoordinateKernel<'a> {
-    /// With `rounding` and `carried` axes (another frame's, see
-    /// [`super::rounding::carry_axes`]) that fit this frame, the walk starts
-    /// on them and the burn-in does not round again.
     pub fn new(
         geo: Geometry<'a>,
         null: &[f64],
         z0: Vec<f64>,
         rounding: bool,
         tilt: Option<&Tilt>,
-        carried: Option<&[f64]>,
     ) -> Self {
-        let (d, m) = (geo.d, geo.m);
-        let axes = carried
-            .filter(|_| rounding)
-            .and_then(|p| super::rounding::carry_axes(null, m, d, p));
-        let (dirs, z, rounded) = match axes {
-            Some(dirs) => {
-                // z in the new directions: Dᵀ (N z0), both bases orthonormal.
-                let mut v = vec![0.0; m];
-                super::mat_vec(null, m, &z0, &mut v);
-                let z = dirs
-                    .chunks_exact(m)
-                    .map(|col| col.iter().zip(&v).map(|(a, b)| a * b).sum())
-                    .collect();
-                (dirs, z, true)
-            }
-            None => (null.to_vec(), z0, false),
-        };
+        let d = geo.d;
         let mut k = CoordinateKernel {
             geo,
-            dirs,
-            z,
+            dirs: null.to_vec(),
+            z: z0,
             idx: Vec::new(),
             recip: Vec::new(),
             off: Vec::new(),
             dense: Vec::new(),
-            snapshots: (rounding && !rounded).then(|| Snapshots::new(d)),
-            rounded,
+            snapshots: rounding.then(|| Snapshots::new(d)),
+            rounded: false,
             tilt: None,
         };
         k.build_lists();
@@ -348,9 +328,5 @@ impl Kernel for CoordinateKernel<'_> {
 
     fn rounded(&self) -> bool {
         self.rounded
-    }
-
-    fn axes(&self) -> Option<Vec<f64>> {
-        self.rounded.then(|| self.dirs.clone())
     }
 }

@@ -132,11 +132,6 @@ pub(crate) trait Kernel {
     fn trajectory_length(&self) -> Option<f64> {
         None
     }
-    /// The rounded directions (m × d, column-major, activation space), when
-    /// rounding was applied (coordinate hit-and-run only).
-    fn axes(&self) -> Option<Vec<f64>> {
-        None
-    }
 }
 
 /// Shared read-only geometry of one frame.

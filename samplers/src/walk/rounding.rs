@@ -109,46 +109,6 @@ impl Axes {
     }
 }
 
-/// Directions carried from another frame (`prev`, m × d column-major in
-/// activation space, e.g. its rounded axes) made a basis of this frame's
-/// null space: each column projected with `N Nᵀ`, then orthonormalised in
-/// order (Gram-Schmidt, twice). `None` when the dimension differs or a
-/// column loses more than half its length (the null spaces are far apart).
-pub(crate) fn carry_axes(null: &[f64], m: usize, d: usize, prev: &[f64]) -> Option<Vec<f64>> {
-    if prev.len() != m * d || d == 0 {
-        return None;
-    }
-    let mut out = vec![0.0; m * d];
-    let mut c = vec![0.0; d];
-    for j in 0..d {
-        let p = &prev[j * m..(j + 1) * m];
-        // u = N (Nᵀ p).
-        for (cl, col) in c.iter_mut().zip(null.chunks_exact(m)) {
-            *cl = col.iter().zip(p).map(|(a, b)| a * b).sum();
-        }
-        let mut u = vec![0.0; m];
-        for (col, &cl) in null.chunks_exact(m).zip(&c) {
-            u.iter_mut().zip(col).for_each(|(ui, ni)| *ui += ni * cl);
-        }
-        for _ in 0..2 {
-            for k in 0..j {
-                let q = &out[k * m..(k + 1) * m];
-                let dot: f64 = q.iter().zip(&u).map(|(a, b)| a * b).sum();
-                u.iter_mut().zip(q).for_each(|(ui, qi)| *ui -= dot * qi);
-            }
-        }
-        let norm = u.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(norm >= 0.5) {
-            return None;
-        }
-        out[j * m..(j + 1) * m]
-            .iter_mut()
-            .zip(&u)
-            .for_each(|(o, ui)| *o = ui / norm);
-    }
-    Some(out)
-}
-
 pub(crate) struct RotatedDirs {
     pub dirs: Vec<f64>,
     pub z: Vec<f64>,
