@@ -49,14 +49,21 @@ fn starts(dir: &Path) -> Vec<(usize, u32, String, f64, u64)> {
         .collect()
 }
 
-/// Warm runs (full box and a radius box that moves with J_act) are
-/// byte-identical on 1 and 2 threads; segments start cold, later frames
+/// Warm runs (full box, a radius box that moves with J_act, and in rounds
+/// under a stop rule) are byte-identical on 1 and 2 threads; segments start cold, later frames
 /// warm with the shorter burn-in.
 #[test]
 fn warm_runs_are_thread_independent_and_start_as_documented() {
     let tmp = tempfile::tempdir().unwrap();
-    for (name, extra) in [("full", ""), ("radius", "radius = 0.1\n")] {
-        let t = tmp.path().join(name);
+    for (name, extra) in [
+        ("full", ""),
+        ("radius", "radius = 0.1\n"),
+        (
+            "stop rule",
+            "stop = { ess_bulk = 100, first_round = 600 }\n",
+        ),
+    ] {
+        let t = tmp.path().join(name.replace(' ', "_"));
         std::fs::create_dir_all(&t).unwrap();
         let lc = config(
             &format!("{BASE}[frames]\nstride = 3\n{SAMPLING}{extra}warm_start = {{ segment_frames = 4, burn_in = 86 }}\n[reduce]\njoints = [\"knee_r\"]\n"),
