@@ -75,7 +75,7 @@ proptest! {
         prop_assert!((w.lambda - (1.0 - margin) * w.lambda_max).abs() <= 1e-15);
         // Unperturbed frame and an interior previous point: it stays where it
         // was, pulled toward the centre by the margin only.
-        if eps == 0.0 && kind != 2 {
+        if same && kind != 2 {
             prop_assert_eq!(w.lambda_max, 1.0);
             for i in 0..m {
                 let want = c1[i] + (1.0 - margin) * (prev[i] - c1[i]);
