@@ -476,7 +476,7 @@ fn sample_wave(
         use rayon::prelude::*;
         wave.par_iter().map(|&k| prepare(solved, s, k)).collect()
     };
-    let (starts, axes): (Vec<Vec<ChainStart>>, Vec<Vec<Carried>>) = prepared
+    let (starts, carried): (Vec<Vec<ChainStart>>, Vec<Vec<Carried>>) = prepared
         .iter_mut()
         .map(|pr| match pr {
             Ok(pr) => warm_starts(s, solved, pr, carry, chains.clone())
@@ -487,10 +487,10 @@ fn sample_wave(
         .unzip();
     let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
     let mut cfgs = chain_configs(s, solved, &ok, chains.clone());
-    let per_task = starts.iter().flatten().zip(axes.into_iter().flatten());
-    for (cfg, (st, ax)) in cfgs.iter_mut().zip(per_task) {
+    let per_task = starts.iter().flatten().zip(carried.into_iter().flatten());
+    for (cfg, (st, ca)) in cfgs.iter_mut().zip(per_task) {
         cfg.burn_in = st.burn_in;
-        cfg.chord_point = ax.chord_point;
+        cfg.chord_point = ca.chord_point;
     }
     let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
     let rounds = round_frames(solved, &ok);
