@@ -18,7 +18,9 @@ fn a_second_writer_into_one_output_folder_is_refused() {
         let p = tmp.path().join(format!("s{seed}.toml"));
         std::fs::write(
             &p,
-            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = {seed}\nsamples_per_frame = {n}\n"),
+            // No stored samples: A is long without needing disk for them (the
+            // run's size check would refuse a 5e6-draw sample file on a small disk).
+            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = {seed}\nsamples_per_frame = {n}\n[output]\nstore_samples = false\n"),
         )
         .unwrap();
         p
