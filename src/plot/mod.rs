@@ -177,31 +177,60 @@ where
 }
 
 /// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
-/// (default deflate level, adaptive filter; atomically).
+/// (fast deflate with the Sub filter, or zlib when that comes out large;
+/// atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
-    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType};
     ensure_font()?;
     let (w, h) = size;
-    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    // White from the start: the same pixels as a fill, one pass fewer.
+    let mut rgb = vec![255u8; w as usize * h as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
         draw(&root)?;
         root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
-    let mut png = Vec::new();
-    // zlib level 6 with adaptive filters: measured on a one-frame run's six
-    // plots, 24 % fewer instructions than level 9 and 2 % smaller files;
-    // the fast (fdeflate) mode costs 2.8x fewer but its files are 1.7x larger.
-    PngEncoder::new_with_quality(&mut png, CompressionType::Default, FilterType::Adaptive)
-        .write_image(&rgb, w, h, image::ColorType::Rgb8)
-        .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
+    // Encoding was most of a small run's fixed cost: on a one-frame run's
+    // eight plots fast deflate (fdeflate) with the Sub filter took 3.5 ms,
+    // zlib level 6 with adaptive filters 61 ms, for files 2.5x larger (40-80
+    // KB). Large many-coloured plots (heatmaps of 100 frames) come out 4x
+    // larger that way, so a file above FAST_PNG_MAX_BYTES is encoded again
+    // at level 6.
+    let png = encode_png(&rgb, size, CompressionType::Fast, FilterType::Sub, path)?;
+    let png = if png.len() > FAST_PNG_MAX_BYTES {
+        encode_png(
+            &rgb,
+            size,
+            CompressionType::Default,
+            FilterType::Adaptive,
+            path,
+        )?
+    } else {
+        png
+    };
     crate::output::write_atomic(path, &png)
+}
+
+/// Largest PNG kept from the fast encoder (see [`render_png`]).
+const FAST_PNG_MAX_BYTES: usize = 128 * 1024;
+
+fn encode_png(
+    rgb: &[u8],
+    (w, h): (u32, u32),
+    compression: image::codecs::png::CompressionType,
+    filter: image::codecs::png::FilterType,
+    path: &Path,
+) -> Result<Vec<u8>> {
+    use image::ImageEncoder;
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(&mut png, compression, filter)
+        .write_image(rgb, w, h, image::ColorType::Rgb8)
+        .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
+    Ok(png)
 }
 
 /// Writes every plot for `t` into `dir`; returns their manifest lines (pass
