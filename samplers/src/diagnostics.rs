@@ -33,12 +33,20 @@ pub fn split_chains(chains: &[&[f64]]) -> Vec<Vec<f64>> {
 
 /// Rank-normalises pooled draws: average ranks `r` (ties), `Φ⁻¹((r − 3/8)/(S + 1/4))`.
 pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    rank_normalise_sorted(chains).0
+}
+
+/// [`rank_normalise`] and the pooled draws in ascending order (its sort,
+/// reused for the median and the tail quantiles).
+fn rank_normalise_sorted(chains: &[Vec<f64>]) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut all: Vec<(f64, usize, usize)> = chains
         .iter()
         .enumerate()
         .flat_map(|(c, v)| v.iter().enumerate().map(move |(i, &x)| (x, c, i)))
         .collect();
-    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Unstable is enough: elements equal under total_cmp are bitwise equal
+    // and get one (average) rank, so the order among them cannot show.
+    all.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let s = all.len() as f64;
     let normal = Normal::standard();
     // Φ⁻¹ of the integer ranks depends only on S: computed once per S and
@@ -73,7 +81,7 @@ pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
         }
         i = j + 1;
     }
-    out
+    (out, all.into_iter().map(|t| t.0).collect())
 }
 
 fn is_constant(chains: &[Vec<f64>]) -> bool {
@@ -182,22 +190,37 @@ pub fn rhat_and_ess_bulk(chains: &[&[f64]]) -> (f64, f64) {
     if !valid(&split) {
         return (f64::NAN, f64::NAN);
     }
-    let ranked = rank_normalise(&split);
-    let ess = if is_constant(&split) {
+    let (r, e, _) = rhat_and_ess_of_split(chains, &split);
+    (r, e)
+}
+
+/// [`rhat`], [`ess_bulk`] and [`ess_tail`] from one split and one sort
+/// of the pooled draws (what the per-frame diagnostics need per actuator).
+pub fn rhat_ess_bulk_tail(chains: &[&[f64]]) -> (f64, f64, f64) {
+    let split = split_chains(chains);
+    if !valid(&split) {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let (r, e, sorted) = rhat_and_ess_of_split(chains, &split);
+    (r, e, tail_of_split(chains, &split, &sorted))
+}
+
+/// R̂, bulk ESS and the sorted pooled draws of valid split chains.
+fn rhat_and_ess_of_split(chains: &[&[f64]], split: &[Vec<f64>]) -> (f64, f64, Vec<f64>) {
+    let (ranked, sorted) = rank_normalise_sorted(split);
+    let ess = if is_constant(split) {
         total_draws(chains)
     } else {
         ess_of(&ranked)
     };
     let bulk = rhat_of(&ranked);
-    let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
-    pooled.sort_by(f64::total_cmp);
-    let med = pooled[pooled.len() / 2];
+    let med = sorted[sorted.len() / 2];
     let folded: Vec<Vec<f64>> = split
         .iter()
         .map(|c| c.iter().map(|x| (x - med).abs()).collect())
         .collect();
     let tail = rhat_of(&rank_normalise(&folded));
-    (bulk.max(tail), ess)
+    (bulk.max(tail), ess, sorted)
 }
 
 /// Classic split-R̂ on raw draws.
@@ -231,12 +254,17 @@ pub fn ess_tail(chains: &[&[f64]]) -> f64 {
     if !valid(&split) {
         return f64::NAN;
     }
-    if is_constant(&split) {
+    let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
+    pooled.sort_unstable_by(f64::total_cmp);
+    tail_of_split(chains, &split, &pooled)
+}
+
+/// [`ess_tail`] of valid split chains with their pooled draws `sorted`.
+fn tail_of_split(chains: &[&[f64]], split: &[Vec<f64>], sorted: &[f64]) -> f64 {
+    if is_constant(split) {
         return total_draws(chains);
     }
-    let mut pooled: Vec<f64> = split.iter().flatten().copied().collect();
-    pooled.sort_by(f64::total_cmp);
-    let q = |p: f64| pooled[((pooled.len() - 1) as f64 * p).round() as usize];
+    let q = |p: f64| sorted[((sorted.len() - 1) as f64 * p).round() as usize];
     [q(0.05), q(0.95)]
         .iter()
         .map(|&qv| {

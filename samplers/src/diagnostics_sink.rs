@@ -14,7 +14,7 @@
 //! for), so it is a conservative estimate; `thin_stride` is reported
 //! alongside so a caller may apply the upper bound.
 
-use crate::diagnostics::{ess_tail, mcse_mean, rhat_and_ess_bulk};
+use crate::diagnostics::{mcse_mean, rhat_ess_bulk_tail};
 use crate::sink::SampleSink;
 
 /// Draws per chain kept for R̂/ESS by [`DiagnosticsSink::new`].
@@ -189,10 +189,10 @@ impl FrameDiagnostics {
                 })
                 .collect();
             let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
-            let (r, e) = rhat_and_ess_bulk(&refs);
+            let (r, e, t) = rhat_ess_bulk_tail(&refs);
             rh.push(r);
             ess.push(e);
-            tail.push(ess_tail(&refs));
+            tail.push(t);
             mcse.push(mcse_mean(&refs));
         }
         FrameDiagnostics {

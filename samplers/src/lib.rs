@@ -31,7 +31,9 @@ pub mod walk;
 
 pub use basis::{Basis, BasisError, FIXED_ROW_TOL};
 pub use chain::{run_chain, Chain, ChainConfig, ChainError, ChainReport};
-pub use diagnostics::{ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic};
+pub use diagnostics::{
+    ess_basic, ess_bulk, ess_tail, mcse_mean, rhat, rhat_basic, rhat_ess_bulk_tail,
+};
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
     chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, warm_start, InteriorError,

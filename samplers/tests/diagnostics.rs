@@ -219,3 +219,53 @@ fn dispersed_starts_are_feasible_distinct_and_reproducible() {
         }
     }
 }
+
+/// The combined per-actuator diagnostics (one split, one sort) give the
+/// separate functions' values bit for bit: continuous draws, draws with
+/// ties and at bounds (exact repeats, ±0), constant chains, short chains.
+#[test]
+fn combined_diagnostics_equal_the_separate_ones_bitwise() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(31);
+    for case in 0..40 {
+        let (m, n) = (1 + case % 5, 3 + (case * 37) % 400);
+        let chains: Vec<Vec<f64>> = (0..m)
+            .map(|c| {
+                (0..n)
+                    .map(|i| match case % 4 {
+                        0 => rng.sample::<f64, _>(StandardNormal),
+                        // Clamped onto bounds: many exact 0s and 1s, some -0.0.
+                        1 => {
+                            let v: f64 = rng.sample::<f64, _>(StandardNormal).clamp(0.0, 1.0);
+                            if i % 7 == 0 && v <= 0.0 {
+                                -0.0
+                            } else {
+                                v
+                            }
+                        }
+                        // Few distinct values.
+                        2 => (rng.random::<f64>() * 4.0).floor(),
+                        _ => c as f64,
+                    })
+                    .collect()
+            })
+            .collect();
+        let refs: Vec<&[f64]> = chains.iter().map(|c| c.as_slice()).collect();
+        let (r, e, t) = rhat_ess_bulk_tail(&refs);
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        assert!(
+            same(r, rhat(&refs)),
+            "case {case}: rhat {r} vs {}",
+            rhat(&refs)
+        );
+        assert!(
+            same(e, ess_bulk(&refs)),
+            "case {case}: ess {e} vs {}",
+            ess_bulk(&refs)
+        );
+        assert!(
+            same(t, ess_tail(&refs)),
+            "case {case}: tail {t} vs {}",
+            ess_tail(&refs)
+        );
+    }
+}
