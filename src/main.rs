@@ -226,7 +226,11 @@ fn main() -> ExitCode {
             return Exit::Other.into();
         }
     }
-    match run(cli) {
+    let result = run(cli);
+    // Whatever a command wrote and did not flush at a completion marker
+    // (plans, scripts, partial outputs) reaches the disk before exit.
+    musclespace::output::flush_written();
+    match result {
         Ok(code) => code.into(),
         Err(e) => {
             eprintln!("error: {e:#}");

@@ -10,8 +10,60 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically (exclusive temporary sibling, then
-/// rename; the temporary file is removed if anything fails).
+/// rename; the temporary file is removed if anything fails). The flush to
+/// disk is deferred to the next [`flush_written`], which every command runs
+/// before it marks a folder complete: flushed one by one, the 26 files of a
+/// one-frame run took 20 ms of wall time; together the file system commits
+/// them at once. A killed process never leaves a half-written file under
+/// the final name either way.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let file = write_via_temporary(path, bytes, false)?;
+    let full = {
+        let mut pending = UNFLUSHED.lock().unwrap_or_else(|e| e.into_inner());
+        pending.push(file);
+        pending.len() >= MAX_UNFLUSHED
+    };
+    if full {
+        flush_written();
+    }
+    Ok(())
+}
+
+/// [`write_atomic`], flushed to disk before the rename: for the files that
+/// say what a folder holds (`run.json`, a shard's done marker).
+pub fn write_durable(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_via_temporary(path, bytes, true).map(drop)
+}
+
+/// Files written by [`write_atomic`] and not yet flushed (open handles, so
+/// a rename of their folder does not matter).
+static UNFLUSHED: std::sync::Mutex<Vec<File>> = std::sync::Mutex::new(Vec::new());
+/// Flushed early beyond this many, so a long process holds few descriptors.
+const MAX_UNFLUSHED: usize = 256;
+/// Threads that flush at once (the file system batches concurrent flushes
+/// into one journal commit).
+const FLUSH_THREADS: usize = 16;
+
+/// Flushes every file [`write_atomic`] wrote so far to disk, concurrently.
+/// Best effort, as a flush per file was (errors surface on the writes).
+pub fn flush_written() {
+    let files = std::mem::take(&mut *UNFLUSHED.lock().unwrap_or_else(|e| e.into_inner()));
+    if files.is_empty() {
+        return;
+    }
+    let per_thread = files.len().div_ceil(FLUSH_THREADS);
+    std::thread::scope(|s| {
+        for chunk in files.chunks(per_thread) {
+            s.spawn(move || {
+                for f in chunk {
+                    f.sync_all().ok();
+                }
+            });
+        }
+    });
+}
+
+fn write_via_temporary(path: &Path, bytes: &[u8], flush: bool) -> Result<File> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -30,11 +82,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         })?;
     tmp.write_all(bytes)
         .with_context(|| format!("writing {}", tmp.path().display()))?;
-    tmp.as_file().sync_all().ok();
+    if flush {
+        tmp.as_file().sync_all().ok();
+    }
     tmp.persist(path)
         .map_err(|e| e.error)
-        .with_context(|| format!("renaming the temporary file to {}", path.display()))?;
-    Ok(())
+        .with_context(|| format!("renaming the temporary file to {}", path.display()))
 }
 
 /// Creates `path` for writing, never through an existing entry: a stale file
@@ -180,16 +233,16 @@ fn write_manifest(
     seed: Option<u64>,
     status: &str,
 ) -> Result<()> {
-    write_json(
-        &dir.join(RUN_MANIFEST),
-        &serde_json::json!({
+    let mut text = serde_json::to_string_pretty(&serde_json::json!({
             "command": command,
             "config_hash": hash,
             "seed": seed,
             "version": env!("CARGO_PKG_VERSION"),
             "status": status,
-        }),
-    )
+    }))
+    .expect("serialisable");
+    text.push('\n');
+    write_durable(&dir.join(RUN_MANIFEST), text.as_bytes())
 }
 
 /// Marks the folder's `run.json` `complete` (or `partial`, e.g. skipped frames).
@@ -201,6 +254,7 @@ pub fn finish_output(
     complete: bool,
 ) -> Result<()> {
     let status = if complete { "complete" } else { "partial" };
+    flush_written();
     write_manifest(dir, command, &config_hash(config_text), seed, status)
 }
 

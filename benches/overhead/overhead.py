@@ -2,14 +2,15 @@
 
 One frame of gait2392's right leg (t = 1.2358 s, r = 0.1, 43 muscles,
 d = 38), 300 draws over 4 chains, coordinate hit-and-run, burn-in 1 sweep,
-no stored samples, --threads 1: about 12 000 steps, a few ms of sampling.
+no stored samples, --threads 1 (or --threads N): about 12 000 steps, a few
+ms of sampling.
 Each command runs `--reps` times; the script prints the minimum and median
 wall and CPU (user + sys of the child) seconds of `solve`, of `run` with the
 plots and of `run` with `output.plots = false`, and the differences run - solve.
 
 Run from the repository root after `cargo build --release --bin musclespace`:
 
-    python3 benches/overhead/overhead.py [--reps 20] [--binary target/release/musclespace]
+    python3 benches/overhead/overhead.py [--reps 20] [--threads 1] [--binary target/release/musclespace]
 """
 
 import argparse
@@ -65,6 +66,7 @@ def timed(cmd):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--binary", type=Path, default=ROOT / "target/release/musclespace")
     ap.add_argument("--fixtures", type=Path, default=ROOT.parent / "shared/fixtures")
     args = ap.parse_args()
@@ -88,9 +90,10 @@ def main():
             for name, (cmd, conf) in runs.items():
                 out = work / "out"
                 shutil.rmtree(out, ignore_errors=True)
-                res[name].append(timed([args.binary, "--threads", "1", "--progress", "none",
+                res[name].append(timed([args.binary, "--threads", str(args.threads), "--progress", "none",
                                         cmd, conf, "--out", out]))
-        print(f"{args.reps} repeats, load {os.getloadavg()[0]:.2f}; seconds (min / median)")
+        print(f"{args.reps} repeats, --threads {args.threads}, load {os.getloadavg()[0]:.2f}; "
+              "seconds (min / median)")
         print(f"{'command':24} {'wall':>17} {'CPU':>17}")
         stat = {}
         for name, v in res.items():

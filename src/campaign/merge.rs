@@ -156,6 +156,7 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
     if !sweeps.is_empty() {
         crate::plot::tilt_sweep(&sweeps, &res.join("tilt.png"))?;
     }
+    crate::output::flush_written();
     Ok((runs, summary_csv))
 }
 

@@ -192,7 +192,8 @@ pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOu
         };
         let mut json = serde_json::to_string_pretty(&rec)?;
         json.push('\n');
-        write_atomic(&l.done_marker(k), json.as_bytes())?;
+        crate::output::flush_written();
+        crate::output::write_durable(&l.done_marker(k), json.as_bytes())?;
         Ok(rec)
     })();
     match result {

@@ -201,10 +201,10 @@ pub fn run(
     // Bad inputs are input errors (exit 3), and a plan that cannot fit a
     // config error (exit 2), before the folder is created or touched.
     let run_spec = crate::pipeline::RunSpec::new(lc)?;
-    let (inputs, spec) = crate::load::problem(lc)?;
-    let threads = run_spec.sampling.threads;
-    let plan = resource_plan(lc, &inputs, &spec, if threads_set { None } else { threads });
-    drop((inputs, spec));
+    let loaded = crate::load::problem(lc)?;
+    // The config's thread count applies unless --threads was given.
+    let threads = run_spec.sampling.threads.filter(|_| !threads_set);
+    let plan = resource_plan(lc, &loaded.0, &loaded.1, threads);
     crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
     let _lock = crate::output::OutputLock::acquire(out)?;
     let seed = Some(run_spec.sampling.seed);
@@ -216,12 +216,13 @@ pub fn run(
         }
     }
     let outcome = match threads {
-        // The config's thread count applies unless --threads was given.
-        Some(n) if !threads_set => rayon::ThreadPoolBuilder::new()
+        Some(n) => rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()?
-            .install(|| crate::commands::run::run_spec_to_dir(&run_spec, out, progress))?,
-        _ => crate::commands::run::run_spec_to_dir(&run_spec, out, progress)?,
+            .install(|| {
+                crate::commands::run::run_loaded_to_dir(&run_spec, loaded, out, progress)
+            })?,
+        _ => crate::commands::run::run_loaded_to_dir(&run_spec, loaded, out, progress)?,
     };
     for line in crate::commands::run::frame_lines(&outcome) {
         println!("{line}");

@@ -514,6 +514,7 @@ pub fn write(c: &Calibration, args: &CalibrateArgs, dir: &Path) -> Result<Vec<Pa
         &png,
     )?;
     written.push(png);
+    crate::output::flush_written();
     Ok(written)
 }
 

@@ -291,8 +291,19 @@ pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Resu
 
 /// [`run_to_dir`] for a spec already built.
 pub fn run_spec_to_dir(spec: &RunSpec, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
+    let loaded = crate::load::problem(spec.lc)?;
+    run_loaded_to_dir(spec, loaded, dir, progress)
+}
+
+/// [`run_spec_to_dir`] on the config's inputs already loaded.
+pub fn run_loaded_to_dir(
+    spec: &RunSpec,
+    loaded: (crate::inputs::Inputs, crate::problem::ProblemSpec),
+    dir: &Path,
+    progress: ProgressMode,
+) -> Result<RunOutcome> {
     let lc = spec.lc;
-    let solved = crate::pipeline::solve(&spec.solve, ProgressMode::None)?;
+    let solved = crate::pipeline::solve_loaded(&spec.solve, loaded, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // The deterministic results go to disk before sampling starts, so a
     // killed run keeps them.

@@ -8,5 +8,5 @@ pub mod sample;
 mod solve;
 pub mod spec;
 
-pub use solve::{solve, SolveOutcome};
+pub use solve::{solve, solve_loaded, SolveOutcome};
 pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunSpec, SolveSpec};

@@ -38,7 +38,17 @@ impl SolveOutcome {
 /// Solves every frame of `spec`'s config; with `spec.sampling_radius`, a
 /// frame that radius leaves unbounded is refused before any solve.
 pub fn solve(spec: &SolveSpec, progress: ProgressMode) -> Result<SolveOutcome> {
-    let (inputs, problem) = crate::load::problem(spec.lc).map_err(anyhow::Error::from)?;
+    let loaded = crate::load::problem(spec.lc).map_err(anyhow::Error::from)?;
+    solve_loaded(spec, loaded, progress)
+}
+
+/// [`solve`] on inputs already loaded from `spec`'s config (a run that
+/// checked them before touching its folder does not read them twice).
+pub fn solve_loaded(
+    spec: &SolveSpec,
+    (inputs, problem): (Inputs, ProblemSpec),
+    progress: ProgressMode,
+) -> Result<SolveOutcome> {
     refuse_unbounded(spec, &problem)?;
     let p = Progress::new(progress, "solve", problem.frames.len() as u64);
     let frames = frame_data(&problem, &inputs);
