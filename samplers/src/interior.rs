@@ -7,7 +7,8 @@
 //!   max r   s.t.   lo_i + r‖N_i‖ ≤ (a_p + N z)_i ≤ hi_i − r‖N_i‖   (free muscles i)
 //! ```
 //!
-//! an LP in `(z, r)` solved with Clarabel. `r` is left free, so `r* < 0`
+//! an LP in `(z, r)`, solved by the dense interior-point method of
+//! `centre_lp` (Clarabel when that does not converge). `r` is left free, so `r* < 0`
 //! certifies an empty polytope ([`InteriorError::Infeasible`]) and `r* ≈ 0`
 //! a flat one ([`InteriorError::NoInterior`]). Muscles fixed by the
 //! equalities (`‖N_i‖ ≈ 0`) only need `lo_i ≤ a_p,i ≤ hi_i`.
@@ -89,6 +90,30 @@ pub fn chebyshev_centre(
             });
         }
     }
+    let (z, r_lp) = match crate::centre_lp::solve(problem, basis) {
+        Some(zr) => zr,
+        None => clarabel_centre(problem, basis)?,
+    };
+    if r_lp < -NO_INTERIOR_RTOL * width {
+        return Err(InteriorError::Infeasible { radius: r_lp });
+    }
+    let mut x = vec![0.0; m];
+    basis.to_x(&z, &mut x);
+    clamp_into(problem, &mut x);
+    let radius = inscribed_radius(problem, basis, &x);
+    if radius <= NO_INTERIOR_RTOL * width {
+        return Err(InteriorError::NoInterior { radius });
+    }
+    Ok((x, radius))
+}
+
+/// The Chebyshev LP solved by Clarabel: the fallback when the dense
+/// interior-point method of `centre_lp` does not converge. Returns `(z, r)`.
+fn clarabel_centre(
+    problem: &FrameProblem,
+    basis: &Basis,
+) -> Result<(Vec<f64>, f64), InteriorError> {
+    let d = basis.dim;
     let (g, h, row) = chebyshev_rows(problem, basis);
     let p = CscMatrix::<f64>::zeros((d + 1, d + 1));
     let mut q = vec![0.0; d + 1];
@@ -120,18 +145,7 @@ pub fn chebyshev_centre(
             })
         }
     }
-    let r_lp = sol.x[d];
-    if r_lp < -NO_INTERIOR_RTOL * width {
-        return Err(InteriorError::Infeasible { radius: r_lp });
-    }
-    let mut x = vec![0.0; m];
-    basis.to_x(&sol.x[..d], &mut x);
-    clamp_into(problem, &mut x);
-    let radius = inscribed_radius(problem, basis, &x);
-    if radius <= NO_INTERIOR_RTOL * width {
-        return Err(InteriorError::NoInterior { radius });
-    }
-    Ok((x, radius))
+    Ok((sol.x[..d].to_vec(), sol.x[d]))
 }
 
 /// The Chebyshev LP's constraints G [z; r] ≤ h: two rows per free muscle
@@ -440,4 +454,31 @@ pub fn warm_start(
 enum StepKind {
     Fraction(f64),
     Absolute(f64),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The Clarabel fallback and the dense IPM agree on a polytope with a
+    /// unique centre (the simplex {x ≥ 0, Σx = 1} in 12 dimensions: x = 1/12).
+    #[test]
+    fn the_fallback_solver_finds_the_same_centre() {
+        let m = 12;
+        let p = FrameProblem {
+            n_rows: 1,
+            n_cols: m,
+            a: vec![1.0; m],
+            b: vec![1.0],
+            lo: vec![0.0; m],
+            hi: vec![1.0; m],
+        };
+        let basis = Basis::new(&p).unwrap();
+        let (z_ipm, r_ipm) = crate::centre_lp::solve(&p, &basis).unwrap();
+        let (z_ref, r_ref) = clarabel_centre(&p, &basis).unwrap();
+        assert!((r_ipm - r_ref).abs() <= 1e-7 * r_ref, "{r_ipm} vs {r_ref}");
+        for (a, b) in z_ipm.iter().zip(&z_ref) {
+            assert!((a - b).abs() <= 1e-6, "{a} vs {b}");
+        }
+    }
 }

@@ -17,6 +17,7 @@
 #![deny(dead_code)]
 
 pub mod basis;
+mod centre_lp;
 pub mod chain;
 pub mod diagnostics;
 pub mod diagnostics_sink;
