@@ -12,13 +12,17 @@
 //! 1 evenly over the rows (so `Σ λ⁺ − λ⁻` weights of `N_k` cancel and the `r`
 //! row sums to 1). Newton steps keep both feasibilities up to round-off, so
 //! the gap is `sᵀλ`. Stops at a gap below [`GAP_TOL`] times the problem's
-//! scale; `None` when it does not get there (the caller then uses Clarabel).
+//! scale, or returns the last iterate within [`LOOSE_TOL`] when round-off
+//! stops it short; `None` when neither (the caller then uses Clarabel).
 
 use crate::basis::Basis;
 use crate::problem::FrameProblem;
 
 /// Relative duality gap (and feasibility residual) at which the LP counts as solved.
 pub(crate) const GAP_TOL: f64 = 1e-10;
+/// The tolerance of an answer when round-off stops the iterations short of
+/// [`GAP_TOL`] (Clarabel's default tolerances).
+pub(crate) const LOOSE_TOL: f64 = 1e-8;
 /// Iterations before giving up (Mehrotra needs 10-30 on these LPs).
 const MAX_ITER: usize = 100;
 /// Fraction of the way to the boundary a step may go.
@@ -45,12 +49,26 @@ struct Point {
     lam: Vec<f64>,
 }
 
-/// Solves the Chebyshev LP; returns `(z, r)` or `None` if it did not converge.
-pub(crate) fn solve(problem: &FrameProblem, basis: &Basis) -> Option<(Vec<f64>, f64)> {
+/// Solves the Chebyshev LP; returns `(z, r)` and whether only [`LOOSE_TOL`]
+/// was reached, or `None` if it did not converge.
+pub(crate) fn solve(problem: &FrameProblem, basis: &Basis) -> Option<(Vec<f64>, f64, bool)> {
     let lp = Lp::new(problem, basis);
     if lp.nf == 0 {
         return None;
     }
+    let mut loose = None;
+    match iterate(&lp, &mut loose) {
+        Some((z, r)) => Some((z, r, false)),
+        None => loose.map(|(z, r)| (z, r, true)),
+    }
+}
+
+/// Mehrotra iterations until the gap and the residuals are below
+/// [`GAP_TOL`]; `loose` keeps the last iterate within [`LOOSE_TOL`]. Near
+/// the optimum the normal matrix is ill-conditioned and round-off can grow
+/// the dual residual faster than the gap shrinks (one frame of the built-in
+/// example: gap 1e-11, residual 1e-6); that iterate is then the answer.
+fn iterate(lp: &Lp, loose: &mut Option<(Vec<f64>, f64)>) -> Option<(Vec<f64>, f64)> {
     let mut p = lp.start();
     let scale = lp.scale();
     for _ in 0..MAX_ITER {
@@ -62,6 +80,9 @@ pub(crate) fn solve(problem: &FrameProblem, basis: &Basis) -> Option<(Vec<f64>, 
         }
         if gap <= GAP_TOL * scale && feas <= GAP_TOL * scale {
             return Some((p.z, p.r));
+        }
+        if gap <= LOOSE_TOL * scale && feas <= LOOSE_TOL * scale {
+            *loose = Some((p.z.clone(), p.r));
         }
         let chol = lp.normal_matrix(&p).and_then(cholesky)?;
         let mu = gap / p.s.len() as f64;

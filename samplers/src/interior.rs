@@ -91,7 +91,7 @@ pub fn chebyshev_centre(
         }
     }
     let (z, r_lp) = match crate::centre_lp::solve(problem, basis) {
-        Some(zr) => zr,
+        Some((z, r, _)) => (z, r),
         None => clarabel_centre(problem, basis)?,
     };
     if r_lp < -NO_INTERIOR_RTOL * width {
@@ -105,6 +105,29 @@ pub fn chebyshev_centre(
         return Err(InteriorError::NoInterior { radius });
     }
     Ok((x, radius))
+}
+
+/// Which solver gives a frame's Chebyshev centre (for tests and benches:
+/// the fallback should stay rare).
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CentreSolver {
+    /// The dense interior-point method to its full tolerance.
+    InteriorPoint,
+    /// The dense interior-point method, stopped by round-off within 1e-8.
+    InteriorPointLoose,
+    /// Clarabel (the interior-point method did not converge).
+    Clarabel,
+}
+
+/// The solver [`chebyshev_centre`] uses for this frame.
+#[doc(hidden)]
+pub fn centre_solver(problem: &FrameProblem, basis: &Basis) -> CentreSolver {
+    match crate::centre_lp::solve(problem, basis) {
+        Some((_, _, false)) => CentreSolver::InteriorPoint,
+        Some((_, _, true)) => CentreSolver::InteriorPointLoose,
+        None => CentreSolver::Clarabel,
+    }
 }
 
 /// The Chebyshev LP solved by Clarabel: the fallback when the dense
@@ -474,7 +497,7 @@ mod tests {
             hi: vec![1.0; m],
         };
         let basis = Basis::new(&p).unwrap();
-        let (z_ipm, r_ipm) = crate::centre_lp::solve(&p, &basis).unwrap();
+        let (z_ipm, r_ipm, _) = crate::centre_lp::solve(&p, &basis).unwrap();
         let (z_ref, r_ref) = clarabel_centre(&p, &basis).unwrap();
         assert!((r_ipm - r_ref).abs() <= 1e-7 * r_ref, "{r_ipm} vs {r_ref}");
         for (a, b) in z_ipm.iter().zip(&z_ref) {

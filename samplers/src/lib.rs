@@ -37,8 +37,8 @@ pub use diagnostics::{
 };
 pub use diagnostics_sink::{DiagnosticsSink, FrameDiagnostics};
 pub use interior::{
-    chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, warm_start, InteriorError,
-    Start, WarmStart, NO_INTERIOR_RTOL,
+    centre_solver, chebyshev_centre, dispersed_start, inscribed_radius, resolve_start, warm_start,
+    CentreSolver, InteriorError, Start, WarmStart, NO_INTERIOR_RTOL,
 };
 pub use parallel::{
     advance_tasks, advance_tasks_ordered, run_tasks, run_tasks_ordered, start_tasks, ChainEnd,

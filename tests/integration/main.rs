@@ -4,6 +4,7 @@
 mod architecture;
 mod bad_input;
 mod calibrate;
+mod centre;
 mod campaign;
 mod cli;
 mod closed_form;
