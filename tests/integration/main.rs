@@ -4,8 +4,8 @@
 mod architecture;
 mod bad_input;
 mod calibrate;
-mod centre;
 mod campaign;
+mod centre;
 mod cli;
 mod closed_form;
 mod configs;
