@@ -180,7 +180,7 @@ pub fn tilt_sweep(sweeps: &[TiltSweep], path: &Path) -> Result<()> {
 }
 
 fn sweep_panel(
-    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    area: &DrawingArea<super::Backend<'_>, plotters::coord::Shift>,
     sw: &TiltSweep,
     series: &[(String, Vec<f64>, RGBColor)],
     caption: &str,

@@ -217,7 +217,7 @@ pub fn study_convergence(panels: &[StudyPanel], path: &Path) -> Result<()> {
 }
 
 fn study_panel(
-    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    area: &DrawingArea<super::Backend<'_>, plotters::coord::Shift>,
     panel: &StudyPanel,
 ) -> Result<()> {
     let ns: Vec<f64> = panel

@@ -4,8 +4,9 @@
 //! and J_act / J_met (Fig 5.3). The x axis is frame time in s (gait events are
 //! not known here).
 //!
-//! Pure Rust: plotters' bitmap backend and `ab_glyph` text with the bundled
-//! Ubuntu Light font from `epaint_default_fonts` (no fontconfig/freetype).
+//! Pure Rust: plotters' bitmap backend and `ab_glyph` text (glyphs cached
+//! per thread, `text.rs`) with the bundled Ubuntu Light font from
+//! `epaint_default_fonts` (no fontconfig/freetype).
 //! Files are written to a temporary name and renamed.
 
 mod band;
@@ -13,6 +14,7 @@ mod calibration;
 mod convergence;
 mod heatmap;
 mod lines;
+mod text;
 
 pub use band::joint_force_band;
 pub use calibration::{calibration_curve, tilt_sweep, CalibrationCurve, TiltSweep};
@@ -40,12 +42,7 @@ pub(crate) fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 pub(crate) fn ensure_font() -> Result<()> {
     static DONE: OnceLock<bool> = OnceLock::new();
     let ok = *DONE.get_or_init(|| {
-        plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            epaint_default_fonts::UBUNTU_LIGHT,
-        )
-        .is_ok()
+        plotters::style::register_font(text::FAMILY, FontStyle::Normal, text::FONT_BYTES).is_ok()
     });
     if ok {
         Ok(())
@@ -176,13 +173,16 @@ where
     Ok(())
 }
 
+/// The backend every plot draws on: a bitmap with cached glyphs.
+pub(crate) type Backend<'a> = text::CachedText<BitMapBackend<'a>>;
+
 /// Renders with `draw` into an RGB buffer and writes it to `path` as a PNG
 /// (fast deflate with the Sub filter, or zlib when that comes out large;
 /// atomically).
 pub(crate) fn render_png(
     path: &Path,
     size: (u32, u32),
-    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+    draw: impl FnOnce(&DrawingArea<Backend<'_>, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
     use image::codecs::png::{CompressionType, FilterType};
     ensure_font()?;
@@ -190,7 +190,7 @@ pub(crate) fn render_png(
     // White from the start: the same pixels as a fill, one pass fewer.
     let mut rgb = vec![255u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        let root = text::CachedText(BitMapBackend::with_buffer(&mut rgb, size)).into_drawing_area();
         draw(&root)?;
         root.present().map_err(|e| anyhow!("{e:?}"))?;
     }
