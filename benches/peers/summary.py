@@ -6,6 +6,8 @@
 Per instance: the engine's best walk by min bulk ESS per CPU-second, its
 ratio to hopsy CHRR and hopsy billiard (same run), to the engine's
 coordinate hit-and-run (thin d), and `auto` against the best named walk.
+An instance run in more than one CSV is taken from the last CSV that has it
+(ratios always compare samplers of one run).
 """
 
 import argparse
@@ -33,11 +35,12 @@ def main():
              "its rounding. `auto` runs the same chain as the walk it resolves to (billiard at "
              "d >= 2): its difference from that walk is timing noise.", "",
              "| instance (d) | draws | best engine walk | ESS/CPU-s | / hopsy CHRR | / hopsy billiard "
-             "| / engine coordinate HR | auto / best | every walk: ESS/CPU-s (max R-hat) |",
-             "|---|---:|---|---:|---:|---:|---:|---:|---|"]
-    for path in args.csv:
-        rows = [r for r in csv.DictReader(open(path))]
-        for inst in dict.fromkeys(r["instance"] for r in rows):
+             "| / engine coordinate HR | auto / best | every walk: ESS/CPU-s (max R-hat) | from |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---|---|"]
+    tables = [(path, list(csv.DictReader(open(path)))) for path in args.csv]
+    last = {r["instance"]: path for path, rows in tables for r in rows}
+    for path, rows in tables:
+        for inst in dict.fromkeys(r["instance"] for r in rows if last[r["instance"]] == path):
             mine = {r["sampler"]: r for r in rows if r["instance"] == inst}
             val = lambda s: (float(mine[s]["min_ess_per_cpu_s"])  # noqa: E731
                              if s in mine and mine[s]["ok"] == "True" else None)
@@ -56,7 +59,7 @@ def main():
             lines.append(f"| {inst} ({d}) | {draws} | {best} | {fmt(b)} | {fmt(ratio(val('hopsy chrr')))} "
                          f"| {fmt(ratio(val('hopsy billiard')))} "
                          f"| {fmt(ratio(named.get('coordinate-hit-and-run')))} "
-                         f"| {fmt(None if auto is None else auto / b)} | {every} |")
+                         f"| {fmt(None if auto is None else auto / b)} | {every} | `{path.name}` |")
     lines += ["", "Targets (the issue, in this benchmark's terms): best engine walk >= 6.5x hopsy CHRR "
               "at m = 43 and >= 12x at m = 92, both regimes; >= 7x the engine's coordinate "
               "hit-and-run at m = 300; `auto` within 10 % of the best named walk.", ""]
