@@ -201,7 +201,8 @@ impl<DB: DrawingBackend> DrawingBackend for CachedText<DB> {
             return self.0.draw_text(text, style, pos);
         };
         let color = style.color();
-        if color.alpha == 0.0 {
+        // Invisible ink: every pixel's alpha would be <= 0, which the bitmap skips.
+        if color.alpha <= 0.0 {
             return Ok(());
         }
         let size = style.size();
