@@ -1,12 +1,17 @@
-//! How long the start's transient lasts at frames after the first: warm
+//! How long the start's transient lasts at a frame after the first: warm
 //! starts (each chain from its last draw in the frame before) against every
 //! chain from the Chebyshev centre and against dispersed starts.
 //!
-//! An ensemble of 256 chains per frame runs burn-in B and emits one draw
-//! each; per muscle, the ensemble's mean is compared with a long reference
-//! run of the frame (16 chains, dispersed starts, default burn-in):
+//! Frames are taken in pairs (warm segments of 2 frames): the first of a
+//! pair starts cold with the default burn-in, so a warm chain enters the
+//! second from a stationary point of the frame before, as it does in a run
+//! (where it has drawn its share of the frame's samples first). Only the
+//! second frames of the pairs are measured, for every start. An ensemble of
+//! 256 chains per frame runs burn-in B and emits one draw each; per muscle,
+//! the ensemble's mean is compared with a long reference run of the frame
+//! (16 chains, dispersed starts, default burn-in):
 //! `z = (mean − μ_ref) / √(σ²/256 + mcse_ref²)`. The largest |z| over the
-//! muscles and the frames after the first says whether the start is still
+//! muscles and the measured frames says whether the start is still
 //! visible; the burn-in needed is the smallest B of the grid from which on
 //! it stays below 5 (over ~400 (muscle, frame) pairs a stationary start
 //! exceeds that with probability ~2e-4 per point, under 1 % over a grid).
@@ -14,7 +19,7 @@
 //! Run: `cargo bench --bench warm_start -- [--walk coordinate-hit-and-run |
 //! billiard] [--radius 0.1] [--modes warm,chebyshev,dispersed]
 //! [--out results/warm_start/transient_<...>.csv]`
-//! (gait2392's right leg, frames 0.80-0.92 s, from ../shared). Under `cargo
+//! (gait2392's right leg, frames 0.80-1.06 s, from ../shared). Under `cargo
 //! test` it runs once at a tiny size on the built-in example.
 
 use anyhow::Result;
@@ -113,7 +118,8 @@ fn run(setup: &Setup, sampling: &str) -> (Moments, BTreeMap<usize, Vec<f64>>) {
 fn max_z(ens: &Moments, reference: &Moments, mcse: &BTreeMap<usize, Vec<f64>>) -> f64 {
     let frames: Vec<usize> = ens.sums.keys().copied().collect();
     let mut worst: f64 = 0.0;
-    for &f in &frames[1..] {
+    // The second frame of each warm pair (see the module comment).
+    for &f in frames.iter().skip(1).step_by(2) {
         let (mean, _) = ens.mean_sd(f);
         let (mu, sd) = reference.mean_sd(f);
         let n = ens.sums[&f].0 as f64;
@@ -146,7 +152,7 @@ fn main() {
     let tmp = tempfile::tempdir().unwrap();
     let (base, grid, d_unit): (String, Vec<u64>, bool) = if full {
         let base = format!(
-            "schema_version = 1\n[inputs]\nbundle = \"{}\"\n[frames]\nstart_s = 0.80\nend_s = 0.92\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[actuators]\nmuscle_bounds = [0.0, 1.0]\n",
+            "schema_version = 1\n[inputs]\nbundle = \"{}\"\n[frames]\nstart_s = 0.80\nend_s = 1.06\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[actuators]\nmuscle_bounds = [0.0, 1.0]\n",
             fixture.display()
         );
         let grid = if walk == "billiard" {
@@ -188,8 +194,10 @@ fn main() {
     };
     let unit = if d_unit { "sweeps" } else { "trajectories" };
     println!(
-        "walk {walk}, {}, d = {d}, ensemble of {ENSEMBLE} chains x 1 draw, reference {ref_draws} draws per frame ({:.1} s)",
+        "walk {walk}, {}, d = {d}, {} frames ({} measured), ensemble of {ENSEMBLE} chains x 1 draw, reference {ref_draws} draws per frame ({:.1} s)",
         if radius.is_empty() { "full box".to_string() } else { radius.trim().to_string() },
+        reference.sums.len(),
+        reference.sums.len() / 2,
         t0.elapsed().as_secs_f64()
     );
     let mut rows = Vec::new();
@@ -200,7 +208,7 @@ fn main() {
         for &b in &grid {
             let steps = if d_unit { b * d } else { b };
             let start = match mode {
-                "warm" => format!("warm_start = {{ segment_frames = 1000, burn_in = {steps} }}\n"),
+                "warm" => format!("warm_start = {{ segment_frames = 2, burn_in = {steps} }}\n"),
                 m => format!("start = \"{m}\"\nburn_in = {steps}\n"),
             };
             let t = std::time::Instant::now();
