@@ -39,6 +39,13 @@ pub fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
 /// [`rank_normalise`] and the pooled draws in ascending order (its sort,
 /// reused for the median and the tail quantiles).
 fn rank_normalise_sorted(chains: &[Vec<f64>]) -> (Vec<Vec<f64>>, Vec<f64>) {
+    let all = pooled_sorted(chains);
+    let ranked = ranks_of_sorted(chains, &all);
+    (ranked, all.into_iter().map(|t| t.0).collect())
+}
+
+/// Every draw as (value, chain, index), in ascending order of value.
+fn pooled_sorted(chains: &[Vec<f64>]) -> Vec<(f64, usize, usize)> {
     let mut all: Vec<(f64, usize, usize)> = chains
         .iter()
         .enumerate()
@@ -47,6 +54,12 @@ fn rank_normalise_sorted(chains: &[Vec<f64>]) -> (Vec<Vec<f64>>, Vec<f64>) {
     // Unstable is enough: elements equal under total_cmp are bitwise equal
     // and get one (average) rank, so the order among them cannot show.
     all.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    all
+}
+
+/// The rank-normalised draws of `chains`, given all of them in ascending
+/// order (`all`, as [`pooled_sorted`] returns them).
+fn ranks_of_sorted(chains: &[Vec<f64>], all: &[(f64, usize, usize)]) -> Vec<Vec<f64>> {
     let s = all.len() as f64;
     let normal = Normal::standard();
     // Φ⁻¹ of the integer ranks depends only on S: computed once per S and
@@ -81,7 +94,30 @@ fn rank_normalise_sorted(chains: &[Vec<f64>]) -> (Vec<Vec<f64>>, Vec<f64>) {
         }
         i = j + 1;
     }
-    (out, all.into_iter().map(|t| t.0).collect())
+    out
+}
+
+/// The folded draws `|x − med|` in ascending order, from the draws in
+/// ascending order: below `med` the folded values fall, from it on they
+/// rise (rounding is monotone), so a merge of the two runs sorts them in
+/// O(S) instead of a second sort.
+fn folded_sorted(all: &[(f64, usize, usize)], med: f64) -> Vec<(f64, usize, usize)> {
+    let split = all.partition_point(|t| t.0 < med);
+    let fold = |t: &(f64, usize, usize)| ((t.0 - med).abs(), t.1, t.2);
+    let mut below = all[..split].iter().rev().map(fold).peekable();
+    let mut above = all[split..].iter().map(fold).peekable();
+    let mut out = Vec::with_capacity(all.len());
+    while let (Some(a), Some(b)) = (below.peek(), above.peek()) {
+        let next = if a.0.total_cmp(&b.0).is_le() {
+            below.next()
+        } else {
+            above.next()
+        };
+        out.extend(next);
+    }
+    out.extend(below);
+    out.extend(above);
+    out
 }
 
 fn is_constant(chains: &[Vec<f64>]) -> bool {
@@ -207,20 +243,17 @@ pub fn rhat_ess_bulk_tail(chains: &[&[f64]]) -> (f64, f64, f64) {
 
 /// R̂, bulk ESS and the sorted pooled draws of valid split chains.
 fn rhat_and_ess_of_split(chains: &[&[f64]], split: &[Vec<f64>]) -> (f64, f64, Vec<f64>) {
-    let (ranked, sorted) = rank_normalise_sorted(split);
+    let all = pooled_sorted(split);
+    let ranked = ranks_of_sorted(split, &all);
     let ess = if is_constant(split) {
         total_draws(chains)
     } else {
         ess_of(&ranked)
     };
     let bulk = rhat_of(&ranked);
-    let med = sorted[sorted.len() / 2];
-    let folded: Vec<Vec<f64>> = split
-        .iter()
-        .map(|c| c.iter().map(|x| (x - med).abs()).collect())
-        .collect();
-    let tail = rhat_of(&rank_normalise(&folded));
-    (bulk.max(tail), ess, sorted)
+    let med = all[all.len() / 2].0;
+    let tail = rhat_of(&ranks_of_sorted(split, &folded_sorted(&all, med)));
+    (bulk.max(tail), ess, all.into_iter().map(|t| t.0).collect())
 }
 
 /// Classic split-R̂ on raw draws.
@@ -301,4 +334,53 @@ pub fn ess_basic(chains: &[&[f64]]) -> f64 {
         return total_draws(chains);
     }
     ess_of(&split)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// The folded draws' ranks by the merge equal those of sorting
+    /// `|x − med|` afresh, bit for bit: continuous draws, draws on a grid
+    /// (ties, and values symmetric about the median, whose folded values
+    /// tie across the two runs), a constant chain set.
+    #[test]
+    fn folded_ranks_by_merge_equal_a_fresh_sort() {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+        let mut cases: Vec<Vec<Vec<f64>>> = Vec::new();
+        for n in [2usize, 3, 8, 37, 150] {
+            cases.push(
+                (0..8)
+                    .map(|_| (0..n).map(|_| rng.random::<f64>()).collect())
+                    .collect(),
+            );
+            cases.push(
+                (0..8)
+                    .map(|_| {
+                        (0..n)
+                            .map(|_| f64::from(rng.random_range(0..7u8)) * 0.1)
+                            .collect()
+                    })
+                    .collect(),
+            );
+        }
+        cases.push(vec![vec![0.3; 5]; 4]);
+        for chains in &cases {
+            let all = pooled_sorted(chains);
+            let med = all[all.len() / 2].0;
+            let folded: Vec<Vec<f64>> = chains
+                .iter()
+                .map(|c| c.iter().map(|x| (x - med).abs()).collect())
+                .collect();
+            let merged = folded_sorted(&all, med);
+            assert!(merged.windows(2).all(|w| w[0].0 <= w[1].0));
+            let by_merge = ranks_of_sorted(chains, &merged);
+            let by_sort = rank_normalise(&folded);
+            let bits = |v: &Vec<Vec<f64>>| -> Vec<u64> {
+                v.iter().flatten().map(|x| x.to_bits()).collect()
+            };
+            assert_eq!(bits(&by_merge), bits(&by_sort));
+        }
+    }
 }
