@@ -19,6 +19,9 @@ target/pyvenv/bin/pip install --quiet --disable-pip-version-check -r python/requ
 target/pyvenv/bin/maturin build --release -m python/Cargo.toml -o target/wheels
 target/pyvenv/bin/pip install --quiet --disable-pip-version-check target/wheels/musclespace-*.whl
 target/pyvenv/bin/python -m pytest tests/python -q -p no:cacheprovider
+# The fixed-cost bench once (benches/overhead/overhead.py): fails if a
+# command fails, never on timings.
+python3 benches/overhead/overhead.py --reps 3
 # The peer benchmark at CI size (benches/peers/README.md): 4000 draws at
 # 5x43 and 13x92 against hopsy; fails if a run fails or a draw is infeasible,
 # never on timings (its figures go to target/peers/quick/peers.md).

@@ -6,7 +6,9 @@ no stored samples, --threads 1 (or --threads N): about 12 000 steps, a few
 ms of sampling.
 Each command runs `--reps` times; the script prints the minimum and median
 wall and CPU (user + sys of the child) seconds of `solve`, of `run` with the
-plots and of `run` with `output.plots = false`, and the differences run - solve.
+plots, of `run` with `output.plots = false` and of `shard run` of a campaign
+of that one run in one shard (what a Slurm array task does; shards never
+plot), and the differences to solve.
 
 Run from the repository root after `cargo build --release --bin musclespace`:
 
@@ -50,6 +52,37 @@ plots = {plots}
 """
 
 
+CAMPAIGN = """schema_version = 1
+name = "overhead"
+[[inputs]]
+name = "gait2392"
+bundle = "{bundle}"
+[inputs.run.problem]
+muscles = ["*_r"]
+exclude = ["ercspn_r", "intobl_r", "extobl_r"]
+[grid]
+walk = ["coordinate-hit-and-run"]
+radius = [0.1]
+seed = [2026]
+[shards]
+frames = 1
+chains = 4
+[run.frames]
+start_s = 1.2358
+end_s = 1.2358
+[run.actuators]
+muscle_bounds = [0.0, 1.0]
+[run.sampling]
+samples_per_frame = 300
+chains_per_frame = 4
+burn_in = 1
+[run.reduce]
+joints = ["hip_r", "knee_r", "ankle_r"]
+[run.output]
+store_samples = false
+"""
+
+
 def timed(cmd):
     """Wall and child CPU seconds of one command (which must succeed)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -80,18 +113,25 @@ def main():
             f = work / f"plots_{plots}.toml"
             f.write_text(CONFIG.format(bundle=bundle, plots=plots))
             cases[plots] = f
+        campaign = work / "campaign.toml"
+        campaign.write_text(CAMPAIGN.format(bundle=bundle))
+        planned = work / "campaign"
+        timed([args.binary, "--progress", "none", "campaign", "plan", campaign, "--out", planned,
+               "--no-calibrate"])
+        threads = ["--threads", str(args.threads), "--progress", "none"]
+        out = work / "out"
         runs = {
-            "solve": ("solve", cases["true"]),
-            "run (plots)": ("run", cases["true"]),
-            "run (plots = false)": ("run", cases["false"]),
+            "solve": (threads + ["solve", cases["true"], "--out", out], out),
+            "run (plots)": (threads + ["run", cases["true"], "--out", out], out),
+            "run (plots = false)": (threads + ["run", cases["false"], "--out", out], out),
+            # The shard's folder goes, so that every repeat samples.
+            "shard run": (threads + ["shard", "run", planned, "--index", "0"], planned / "shards"),
         }
         res = {k: [] for k in runs}
         for _ in range(args.reps):
-            for name, (cmd, conf) in runs.items():
-                out = work / "out"
-                shutil.rmtree(out, ignore_errors=True)
-                res[name].append(timed([args.binary, "--threads", str(args.threads), "--progress", "none",
-                                        cmd, conf, "--out", out]))
+            for name, (cmd, clean) in runs.items():
+                shutil.rmtree(clean, ignore_errors=True)
+                res[name].append(timed([args.binary] + cmd))
         print(f"{args.reps} repeats, --threads {args.threads}, load {os.getloadavg()[0]:.2f}; "
               "seconds (min / median)")
         print(f"{'command':24} {'wall':>17} {'CPU':>17}")
@@ -102,7 +142,7 @@ def main():
             print(f"{name:24} {min(w):8.4f} {statistics.median(w):8.4f} "
                   f"{min(c):8.4f} {statistics.median(c):8.4f}")
         s = stat["solve"]
-        for name in ("run (plots)", "run (plots = false)"):
+        for name in ("run (plots)", "run (plots = false)", "shard run"):
             r = stat[name]
             print(f"{name} - solve: wall {1e3 * (r[0] - s[0]):.1f} / {1e3 * (r[1] - s[1]):.1f} ms, "
                   f"CPU {1e3 * (r[2] - s[2]):.1f} / {1e3 * (r[3] - s[3]):.1f} ms")
