@@ -2,7 +2,9 @@
 //! ‖F_j‖ over the draws, coloured by draws per bin, with the measured force,
 //! J_act and J_met lines; y in body weights.
 
-use super::{colour_bar, draw_legend, err, render_png, time_edges, time_range, viridis};
+use super::{
+    colour_bar, draw_legend, err, render_png, time_edges, time_plot_width, time_range, viridis,
+};
 use crate::reducers::{FrameSummary, Tables};
 use anyhow::Result;
 use plotters::prelude::*;
@@ -47,8 +49,10 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
         vec![f64::NAN; times.len()]
     };
     let (y_top, c_max) = extent(t, joint, [&measured, &j_act, &j_met]);
-    render_png(path, (W, H), |root| {
-        let (left, right) = root.split_horizontally(W - BAR_W);
+    // Labels 56 and margins 2 × 10 beside the colour bar.
+    let (w, x_labels) = time_plot_width(times.len(), BAR_W + 76, W);
+    render_png(path, (w, H), |root| {
+        let (left, right) = root.split_horizontally(w - BAR_W);
         let (x0, x1) = time_range(&times);
         let mut c = ChartBuilder::on(&left)
             .caption(
@@ -63,6 +67,7 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
         c.configure_mesh()
             .disable_mesh()
             .x_desc("time (s)")
+            .x_labels(x_labels)
             .y_desc("force (BW)")
             .label_style(("sans-serif", 12))
             .axis_desc_style(("sans-serif", 14))

@@ -1,7 +1,7 @@
 //! Heatmaps over frames: range ratio (time × muscle) and distance histogram
 //! (time × distance bin).
 
-use super::{colour_bar, err, render_png, time_edges, time_range, viridis};
+use super::{colour_bar, err, render_png, time_edges, time_plot_width, time_range, viridis};
 use crate::reducers::write::RatioRef;
 use crate::reducers::Tables;
 use anyhow::Result;
@@ -13,6 +13,8 @@ const BAR_W: u32 = 90;
 const CAPTION_PX: u32 = 40;
 const X_AREA: u32 = 40;
 const MARGIN: u32 = 10;
+/// The distance heatmap's y label area.
+const Y_AREA: u32 = 56;
 const GREY: RGBColor = RGBColor(200, 200, 200);
 
 /// r_i per frame (x, time) and muscle (y, first muscle at the top); colour
@@ -26,8 +28,9 @@ pub fn range_ratio_heatmap(t: &Tables, r: RatioRef, path: &Path) -> Result<()> {
         RatioRef::Lp => "Range ratio vs LP range (Eq 3.4)",
         RatioRef::Box => "Range ratio vs allowed box (Eq 5.7)",
     };
-    render_png(path, (W, h), |root| {
-        let (left, right) = root.split_horizontally(W - BAR_W);
+    let (w, x_labels) = time_plot_width(times.len(), BAR_W + label_w + 2 * MARGIN, W);
+    render_png(path, (w, h), |root| {
+        let (left, right) = root.split_horizontally(w - BAR_W);
         let (x0, x1) = time_range(&times);
         let y_top = m.max(1) as f64 - 0.5;
         let mut c = ChartBuilder::on(&left)
@@ -48,6 +51,7 @@ pub fn range_ratio_heatmap(t: &Tables, r: RatioRef, path: &Path) -> Result<()> {
         c.configure_mesh()
             .disable_mesh()
             .x_desc("time (s)")
+            .x_labels(x_labels)
             .y_labels(m.max(1))
             .y_label_formatter(&fmt)
             .label_style(("sans-serif", 11))
@@ -97,8 +101,9 @@ pub fn distance_heatmap(t: &Tables, path: &Path) -> Result<()> {
         y_top = t.frames.first().map_or(1.0, |f| f.distance.max());
     }
     let y_top = y_top * 1.05;
-    render_png(path, (W, 480), |root| {
-        let (left, right) = root.split_horizontally(W - BAR_W);
+    let (w, x_labels) = time_plot_width(times.len(), BAR_W + Y_AREA + 2 * MARGIN, W);
+    render_png(path, (w, 480), |root| {
+        let (left, right) = root.split_horizontally(w - BAR_W);
         let (x0, x1) = time_range(&times);
         let mut c = ChartBuilder::on(&left)
             .caption(
@@ -107,12 +112,13 @@ pub fn distance_heatmap(t: &Tables, path: &Path) -> Result<()> {
             )
             .margin(MARGIN)
             .x_label_area_size(X_AREA)
-            .y_label_area_size(56)
+            .y_label_area_size(Y_AREA)
             .build_cartesian_2d(x0..x1, 0.0..y_top)
             .map_err(err)?;
         c.configure_mesh()
             .disable_mesh()
             .x_desc("time (s)")
+            .x_labels(x_labels)
             .y_desc("distance (activation)")
             .label_style(("sans-serif", 12))
             .axis_desc_style(("sans-serif", 14))

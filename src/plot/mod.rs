@@ -118,6 +118,28 @@ pub(crate) fn time_edges(times: &[f64]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Size of a plot over the frames (time on x): `full` wide from about 20
+/// frames on; fewer frames get 40 pixels each beside the `fixed` parts
+/// (labels, colour bar, margins), at least 480, so that a small run does
+/// not stretch a few columns over the full width (and draws and encodes
+/// half the pixels: a third of a one-frame run's fixed cost was its plots).
+/// Returns the width and the number of time labels (plotters' default 11
+/// at full width, one per 80 pixels of the time axis when narrower).
+pub(crate) fn time_plot_width(frames: usize, fixed: u32, full: u32) -> (u32, usize) {
+    const PX_PER_FRAME: u32 = 40;
+    const MIN_W: u32 = 480;
+    let frames = u32::try_from(frames).unwrap_or(u32::MAX);
+    let w = fixed
+        .saturating_add(PX_PER_FRAME.saturating_mul(frames))
+        .clamp(MIN_W.min(full), full);
+    let labels = if w == full {
+        11
+    } else {
+        (w.saturating_sub(fixed) / 80).max(2) as usize
+    };
+    (w, labels)
+}
+
 /// x range covering all cells.
 pub(crate) fn time_range(times: &[f64]) -> (f64, f64) {
     let e = time_edges(times);

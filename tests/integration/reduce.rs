@@ -542,6 +542,50 @@ fn plots_are_small_valid_pngs_that_follow_the_data() {
     }
 }
 
+/// Plots over the frames take the full 900 pixels from about 20 frames on
+/// and shrink (to 480) for fewer, so a one-frame run's columns are not
+/// stretched; the plots over N keep their width.
+#[test]
+fn plots_over_few_frames_are_narrower() {
+    // IHDR: width and height, big-endian, after the 8-byte signature and
+    // the chunk's length and type.
+    let size = |p: &std::path::Path| {
+        let b = std::fs::read(p).unwrap();
+        let be = |k: usize| u32::from_be_bytes(b[k..k + 4].try_into().unwrap());
+        (be(16), be(20))
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let over_frames = [
+        "range_ratio_lp.png",
+        "distance_hist.png",
+        "joint_force_knee_r.png",
+    ];
+    let mut last = [0u32; 3];
+    for frames in [1usize, 4, 12, 20, 40] {
+        let t = gait_tables(7, frames, 30, 800);
+        let dir = tmp.path().join(format!("f{frames}"));
+        plot::write_plots(&t, &dir).unwrap();
+        for (k, name) in over_frames.iter().enumerate() {
+            let (w, h) = size(&dir.join(name));
+            assert!(
+                (480..=900).contains(&w),
+                "{frames} frames, {name}: {w} wide"
+            );
+            assert!(w >= last[k], "{frames} frames, {name}: {w} < {}", last[k]);
+            assert!(h >= 480, "{name}: {h} high");
+            last[k] = w;
+            match frames {
+                1 => assert_eq!(w, 480, "{name}"),
+                20 | 40 => assert_eq!(w, 900, "{frames} frames, {name}"),
+                _ => {}
+            }
+        }
+        let (w, _) = size(&dir.join("range_ratio_convergence.png"));
+        assert_eq!(w, 900, "{frames} frames: the plot over N keeps its width");
+    }
+    assert!(last.iter().all(|&w| w == 900));
+}
+
 /// The settling point of r_i(N): the first checkpoint after which no step
 /// changes r_i by more than the threshold; a curve still moving at its
 /// last step has none; an incomplete step (NaN) counts as moving.
