@@ -17,11 +17,13 @@ pub fn reduce_config(
     rc: &ReduceTomlConfig,
     met_joint: Option<String>,
     n_chains: usize,
+    samples_per_frame: u64,
 ) -> ReduceConfig {
     let mut c = ReduceConfig::new(n_chains);
-    if let Some(cp) = &rc.checkpoints {
-        c.checkpoints = cp.clone();
-    }
+    c.checkpoints = match &rc.checkpoints {
+        Some(cp) => cp.clone(),
+        None => default_checkpoints(samples_per_frame, n_chains),
+    };
     c.met_tolerance = rc.met_tolerance;
     c.reference_label = rc.reference_label.clone();
     c.convergence_threshold = rc.convergence_threshold;
@@ -31,6 +33,23 @@ pub fn reduce_config(
     };
     c.met_joint = met_joint;
     c
+}
+
+/// The convergence table's sample sizes when `reduce.checkpoints` is not
+/// set: 1/8, 1/4, 1/2 and all of a frame's draws, as whole draws per chain
+/// (multiples of `n_chains`, so every prefix is complete once the frame has
+/// its `samples_per_frame` draws). Fixed sizes such as the thesis's 1e5-1e6
+/// would all lie beyond the default 20 000 draws and leave the table and
+/// its plots empty.
+pub fn default_checkpoints(samples_per_frame: u64, n_chains: usize) -> Vec<u64> {
+    let c = (n_chains as u64).max(1);
+    let per_chain = (samples_per_frame / c).max(1);
+    let mut cp: Vec<u64> = [8, 4, 2, 1]
+        .iter()
+        .map(|d| (per_chain / d).max(1) * c)
+        .collect();
+    cp.dedup();
+    cp
 }
 
 /// Joints to reduce (indices into the inputs' reaction maps, none without
@@ -455,4 +474,33 @@ fn short_frames_note(
             short.join(", ")
         )
     })
+}
+
+#[cfg(test)]
+mod tests {
+    /// Whole draws per chain, ascending, the last all of a frame's draws
+    /// (less what does not divide among the chains).
+    #[test]
+    fn default_checkpoints_are_whole_prefixes_up_to_the_draws() {
+        for (n, c) in [
+            (20_000u64, 4usize),
+            (300, 4),
+            (301, 4),
+            (1000, 3),
+            (5, 4),
+            (1, 1),
+        ] {
+            let cp = super::default_checkpoints(n, c);
+            let c = c as u64;
+            assert!(!cp.is_empty(), "{n} {c}");
+            assert!(cp.windows(2).all(|w| w[0] < w[1]), "{n} {c}: {cp:?}");
+            assert!(cp.iter().all(|&k| k > 0 && k % c == 0), "{n} {c}: {cp:?}");
+            let last = *cp.last().unwrap();
+            assert!(last <= n && n - last < c, "{n} {c}: {cp:?}");
+        }
+        // Four doublings when the draws allow.
+        let cp = super::default_checkpoints(20_000, 4);
+        assert_eq!(cp.len(), 4);
+        assert!(cp.windows(2).all(|w| w[1] == 2 * w[0]), "{cp:?}");
+    }
 }

@@ -376,6 +376,7 @@ pub fn sample_into(
         spec.reduce.reduce,
         met_joint,
         spec.sampling.chains_per_frame as usize,
+        spec.sampling.samples_per_frame,
     );
     let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
     let mut writer = samples

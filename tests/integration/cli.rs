@@ -72,6 +72,31 @@ fn example_runs_and_writes_every_table() {
         String::from_utf8_lossy(&out.stderr).contains("sample: 51/51 frames"),
         "log-line progress"
     );
+    // The default checkpoints lie within the default draws: every prefix of
+    // the convergence table is complete, the last is all of a frame's draws,
+    // and the verdict has a change to report for every muscle.
+    let conv = std::fs::read_to_string(tmp.path().join("reduced/convergence.csv")).unwrap();
+    let header: Vec<&str> = conv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (n_col, draws_col, complete_col) = (col("checkpoint_n"), col("n_draws"), col("complete"));
+    let mut sizes = std::collections::BTreeSet::new();
+    for line in conv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f[complete_col], "1", "{line}");
+        assert_eq!(
+            f[draws_col], f[n_col],
+            "a complete prefix holds N draws: {line}"
+        );
+        sizes.insert(f[n_col].parse::<u64>().unwrap());
+    }
+    assert!(sizes.len() >= 2, "{sizes:?}");
+    assert_eq!(sizes.last(), Some(&20000));
+    let verdict =
+        std::fs::read_to_string(tmp.path().join("reduced/convergence_verdict.csv")).unwrap();
+    for line in verdict.lines().skip(1) {
+        let change: f64 = line.split(',').nth(1).unwrap().parse().unwrap();
+        assert!(change.is_finite(), "{line}");
+    }
 }
 
 #[test]
