@@ -119,16 +119,17 @@ pub(crate) fn time_edges(times: &[f64]) -> Vec<(f64, f64)> {
 }
 
 /// Size of a plot over the frames (time on x): `full` wide from about 20
-/// frames on; fewer frames get 40 pixels each beside the `fixed` parts
+/// frames on; fewer frames get 40 pixels each (at least 4 frames' worth, so
+/// long muscle names still leave a time axis) beside the `fixed` parts
 /// (labels, colour bar, margins), at least 480, so that a small run does
 /// not stretch a few columns over the full width (and draws and encodes
-/// half the pixels: a third of a one-frame run's fixed cost was its plots).
+/// fewer pixels: plots were about half of a one-frame run's fixed cost).
 /// Returns the width and the number of time labels (plotters' default 11
 /// at full width, one per 80 pixels of the time axis when narrower).
 pub(crate) fn time_plot_width(frames: usize, fixed: u32, full: u32) -> (u32, usize) {
     const PX_PER_FRAME: u32 = 40;
     const MIN_W: u32 = 480;
-    let frames = u32::try_from(frames).unwrap_or(u32::MAX);
+    let frames = u32::try_from(frames).unwrap_or(u32::MAX).max(4);
     let w = fixed
         .saturating_add(PX_PER_FRAME.saturating_mul(frames))
         .clamp(MIN_W.min(full), full);
@@ -332,4 +333,26 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
         .map(|(e, render)| render(&dir.join(&e.file)))
         .collect::<Result<Vec<()>>>()?;
     Ok(plots.into_iter().map(|(e, _)| e).collect())
+}
+
+#[cfg(test)]
+mod width_tests {
+    /// However wide the labels, a narrowed plot keeps a time axis of at
+    /// least 4 frames' width (160 px) unless the full width cannot hold it,
+    /// and never exceeds the full width.
+    #[test]
+    fn narrowed_plots_keep_a_time_axis() {
+        for fixed in [0u32, 166, 207, 410, 700, 880, 2000] {
+            for frames in [0usize, 1, 3, 10, 19, 1000] {
+                let (w, labels) = super::time_plot_width(frames, fixed, 900);
+                assert!((480..=900).contains(&w), "{fixed} {frames}: {w}");
+                assert!(
+                    w >= fixed.saturating_add(160).min(900),
+                    "{fixed} {frames}: {w}"
+                );
+                assert!(labels >= 2, "{fixed} {frames}");
+            }
+        }
+        assert_eq!(super::time_plot_width(1000, 207, 900), (900, 11));
+    }
 }
