@@ -19,6 +19,13 @@ target/pyvenv/bin/pip install --quiet --disable-pip-version-check -r python/requ
 target/pyvenv/bin/maturin build --release -m python/Cargo.toml -o target/wheels
 target/pyvenv/bin/pip install --quiet --disable-pip-version-check target/wheels/musclespace-*.whl
 target/pyvenv/bin/python -m pytest tests/python -q -p no:cacheprovider
+# prepare as a user installs it: the wheel with its [opensim] extra in a
+# fresh venv, from a subject folder to a converged run (tests/prepare).
+rm -rf target/prepvenv
+python3 -m venv target/prepvenv
+wheel=$(ls target/wheels/musclespace-*.whl)
+target/prepvenv/bin/pip install --quiet --disable-pip-version-check "${wheel}[opensim]" pytest==9.2.0
+target/prepvenv/bin/python -m pytest tests/prepare -q -p no:cacheprovider
 # The fixed-cost bench once (benches/overhead/overhead.py): fails if a
 # command fails, never on timings.
 python3 benches/overhead/overhead.py --reps 3

@@ -9,6 +9,10 @@ use musclespace::static_opt::{bounds_in_force, j_act, lp_ranges, SolveOptions};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+#[allow(dead_code)]
+#[path = "../tests/common/shared_fixtures.rs"]
+mod shared_fixtures;
+
 fn main() {
     divan::main();
 }
@@ -26,11 +30,7 @@ const OPTS: SolveOptions = SolveOptions {
 };
 
 fn shared_bundle(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/fixtures")
-        .join(name)
-        .join("bundle");
-    p.is_dir().then_some(p)
+    shared_fixtures::fixture(name).map(|p| p.join("bundle"))
 }
 
 fn load(label: &str) -> Option<Case> {

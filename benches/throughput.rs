@@ -12,6 +12,10 @@ use musclespace_samplers::{run_chain, stream, ChainConfig, CollectSink, SampleSi
 use std::path::Path;
 use std::sync::OnceLock;
 
+#[allow(dead_code)]
+#[path = "../tests/common/shared_fixtures.rs"]
+mod shared_fixtures;
+
 fn main() {
     divan::main();
 }
@@ -20,11 +24,7 @@ const DRAWS: u64 = 20_000;
 const THIN: u64 = 10;
 
 fn load(label: &str) -> Option<Prepared> {
-    let bundle =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/gait2392_walk/bundle");
-    if !bundle.is_dir() {
-        return None;
-    }
+    let bundle = shared_fixtures::fixture("gait2392_walk")?.join("bundle");
     let select = match label {
         "m43" => "muscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n",
         _ => "muscles = [\"*\"]\n",

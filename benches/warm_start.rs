@@ -29,7 +29,10 @@ use musclespace::pipeline::RunSpec;
 use musclespace::progress::ProgressMode;
 use musclespace::stream::Precision;
 use std::collections::BTreeMap;
-use std::path::Path;
+
+#[allow(dead_code)]
+#[path = "../tests/common/shared_fixtures.rs"]
+mod shared_fixtures;
 
 const ENSEMBLE: u32 = 256;
 const Z_MAX: f64 = 5.0;
@@ -147,10 +150,11 @@ fn main() {
     let radius = arg("--radius")
         .map(|r| format!("radius = {r}\n"))
         .unwrap_or_default();
-    let fixture =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/gait2392_walk/bundle");
     let tmp = tempfile::tempdir().unwrap();
     let (base, grid, d_unit): (String, Vec<u64>, bool) = if full {
+        let fixture = shared_fixtures::fixture("gait2392_walk")
+            .expect("the full bench needs the gait2392_walk fixture")
+            .join("bundle");
         let base = format!(
             "schema_version = 1\n[inputs]\nbundle = \"{}\"\n[frames]\nstart_s = 0.80\nend_s = 1.06\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[actuators]\nmuscle_bounds = [0.0, 1.0]\n",
             fixture.display()

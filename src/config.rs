@@ -974,6 +974,22 @@ impl LoadedConfig {
                 }
             }
         }
+        if i.model.is_some() {
+            // OpenSim's own files carry no joint-reaction maps: refuse what
+            // needs them up front rather than after the solve.
+            let why = "needs joint-reaction maps, which the OpenSim-files input ('inputs.model') \
+                       does not have: export a bundle (python -m musclespace.opensim, or \
+                       python -m musclespace.prepare on a subject folder) and set 'inputs.bundle'";
+            if c.joint_load.is_some() {
+                return Err(key("joint_load", why.into()));
+            }
+            if c.reduce.joints.as_ref().is_some_and(|j| !j.is_empty()) {
+                return Err(key("reduce.joints", why.into()));
+            }
+            if c.reduce.measured.is_some() {
+                return Err(key("reduce.measured", why.into()));
+            }
+        }
         if i.kinematics.is_some() && i.model.is_none() {
             return Err(key(
                 "inputs.kinematics",

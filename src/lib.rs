@@ -6,6 +6,7 @@
 #![deny(dead_code)]
 
 pub mod campaign;
+pub mod checks;
 pub mod cli;
 pub mod commands;
 pub mod config;

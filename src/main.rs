@@ -85,6 +85,16 @@ enum Command {
         #[arg(long, default_value = "out/example")]
         out: PathBuf,
     },
+    /// From an AddBiomechanics subject folder (or OpenSim model, IK and
+    /// loads files) to checked bundles and ready configs, one per gait
+    /// cycle: runs `python3 -m musclespace.prepare ARGS` (the Python
+    /// package, `pip install 'musclespace[opensim]'`).
+    #[command(disable_help_flag = true)]
+    Prepare {
+        /// Everything `python -m musclespace.prepare` takes (`--help` for its own).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Config helpers.
     Config {
         #[command(subcommand)]
@@ -284,6 +294,7 @@ fn run(cli: Cli) -> Result<Exit> {
         Command::Shard {
             action: ShardAction::Run { dir, index },
         } => cli::campaign::shard_run(&dir, index, cli.progress),
+        Command::Prepare { args } => cli::prepare(&args),
         Command::Example { out } => cli::run(
             &cli::example_config()?,
             &out,

@@ -17,6 +17,7 @@ Run from the repository root after `cargo build --release --bin musclespace`:
 
 import argparse
 import os
+import sys
 import resource
 import shutil
 import statistics
@@ -26,6 +27,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests"))
+import shared_fixtures  # noqa: E402  (the one fixture lookup)
 CONFIG = """schema_version = 1
 [inputs]
 bundle = "{bundle}"
@@ -101,11 +104,15 @@ def main():
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--binary", type=Path, default=ROOT / "target/release/musclespace")
-    ap.add_argument("--fixtures", type=Path, default=ROOT.parent / "shared/fixtures")
+    ap.add_argument("--fixtures", type=Path, default=shared_fixtures.shared_dir() / "fixtures")
     args = ap.parse_args()
     bundle = args.fixtures / "gait2392_walk/bundle"
     if not bundle.is_dir():
-        raise SystemExit(f"{bundle} is missing (the shared fixtures)")
+        # A fresh clone without the fixtures skips; CI must have them.
+        if os.environ.get("CI") == "true":
+            raise SystemExit(f"CI=true but {bundle} is missing (the shared fixtures)")
+        print(f"SKIP overhead bench: {bundle} is missing (the shared fixtures)")
+        return
     work = Path(tempfile.mkdtemp(prefix="ms-overhead-"))
     try:
         cases = {}

@@ -6,6 +6,7 @@ ns per step and max split-R-hat. See benches/peers/README.md.
     python benches/peers/peers.py [--quick] [--draws N] [--sizes 5x43,13x92] [--out FILE.md]
 """
 import os
+import sys
 
 # One core for everything in this process (numpy/BLAS, PolyRound, hopsy),
 # set before numpy is imported; the engine gets --threads 1.
@@ -37,6 +38,8 @@ from scipy.special import ndtri  # noqa: E402
 from scipy.stats import rankdata  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tests"))
+import shared_fixtures  # noqa: E402  (the one fixture lookup)
 SIZES = {"5x43": (5, 43), "13x92": (13, 92), "30x300": (30, 300)}
 WALKS = ["coordinate-hit-and-run", "hit-and-run", "random-walk", "billiard", "auto"]
 HOPSY = ["chrr", "billiard"]
@@ -721,8 +724,7 @@ def parse_args():
     p.add_argument("--work", type=Path, default=REPO / "target" / "peers")
     p.add_argument("--binary", type=Path, default=REPO / "target" / "release" / "musclespace")
     p.add_argument("--seed", type=int, default=2026)
-    p.add_argument("--fixtures", type=Path, default=Path(os.environ.get(
-        "MUSCLESPACE_SHARED", REPO.parent / "shared")) / "fixtures")
+    p.add_argument("--fixtures", type=Path, default=shared_fixtures.shared_dir() / "fixtures")
     p.add_argument("--musclespace-python", type=Path,
                    default=REPO / "target" / "pyvenv" / "bin" / "python",
                    help="an interpreter with the musclespace package (real frames' A, b)")

@@ -28,6 +28,7 @@ Run from the repository root after `cargo build --release --bin musclespace`:
 import argparse
 import csv
 import os
+import sys
 import re
 import subprocess
 import tempfile
@@ -35,7 +36,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-BUNDLE = ROOT.parent / "shared" / "fixtures" / "gait2392_walk" / "bundle"
+sys.path.insert(0, str(ROOT / "tests"))
+import shared_fixtures  # noqa: E402  (the one fixture lookup)
+BUNDLE = shared_fixtures.shared_dir() / "fixtures" / "gait2392_walk" / "bundle"
 # Burn-in grids in sweeps of d steps (coordinate) or trajectories per
 # dimension... in units the walk counts: steps = unit * d (coordinate),
 # trajectories = unit (billiard).

@@ -82,5 +82,5 @@ mod _core {
     use super::problem::{load, Problem};
 
     #[pymodule_export]
-    use super::solve::solve;
+    use super::solve::{input_checks, solve};
 }

@@ -132,5 +132,32 @@ pub fn solve<'py>(
         d.set_item("body_weight_n", jo.body_weight_n)?;
     }
     d.set_item("notes", out.inputs.notes.clone())?;
+    d.set_item("input_checks", checks_json(&out.checks))?;
     Ok(d)
+}
+
+fn checks_json(checks: &[musclespace::checks::Check]) -> String {
+    serde_json::to_string(checks).expect("checks serialise")
+}
+
+/// The input checks of a config (`musclespace solve`'s `input_checks`):
+/// solves every frame and returns the checks as a JSON list of
+/// `{name, status, value, limit, unit, message, frames, source}`.
+#[pyfunction]
+#[pyo3(signature = (config, threads=None))]
+pub fn input_checks(
+    py: Python<'_>,
+    config: std::path::PathBuf,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    let pool = crate::pool(threads)?;
+    let out = py
+        .detach(|| {
+            pool.install(|| {
+                let lc = musclespace::config::LoadedConfig::load(&config)?;
+                pipeline::solve(&pipeline::SolveSpec::new(&lc), ProgressMode::None)
+            })
+        })
+        .map_err(py_err)?;
+    Ok(checks_json(&out.checks))
 }

@@ -119,6 +119,43 @@ pub fn simulate_reference(
     Ok(Exit::Success)
 }
 
+/// `musclespace prepare ARGS`: `$MUSCLESPACE_PYTHON` (default `python3`)
+/// `-m musclespace.prepare ARGS`, its exit code passed on; without the
+/// package, says how to install it (exit 1).
+pub fn prepare(args: &[std::ffi::OsString]) -> Result<Exit> {
+    let python = std::env::var_os("MUSCLESPACE_PYTHON").unwrap_or_else(|| "python3".into());
+    let probe = std::process::Command::new(&python)
+        .args(["-c", "import musclespace.prepare"])
+        .output();
+    let missing = match &probe {
+        Err(e) => Some(format!("cannot start {}: {e}", python.to_string_lossy())),
+        Ok(o) if !o.status.success() => Some(String::from_utf8_lossy(&o.stderr).trim().to_string()),
+        Ok(_) => None,
+    };
+    if let Some(why) = missing {
+        anyhow::bail!(
+            "prepare is the Python package's (musclespace.prepare), and {} cannot import it: {}\n\
+             install it with: pip install 'musclespace[opensim]' (from this repository: \
+             pip install maturin && maturin build --release -m python/Cargo.toml -o target/wheels \
+             && pip install 'target/wheels/musclespace-<version>.whl[opensim]'); \
+             MUSCLESPACE_PYTHON names another interpreter",
+            python.to_string_lossy(),
+            why.lines().last().unwrap_or("")
+        );
+    }
+    let status = std::process::Command::new(&python)
+        .args(["-m", "musclespace.prepare"])
+        .args(args)
+        .status()?;
+    Ok(match status.code() {
+        Some(0) => Exit::Success,
+        Some(2) => Exit::Config,
+        Some(3) => Exit::Input,
+        Some(4) => Exit::Partial,
+        _ => Exit::Other,
+    })
+}
+
 pub fn default_out(config: &Path) -> PathBuf {
     let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
     Path::new("out").join(stem)
@@ -169,13 +206,9 @@ pub fn solve(lc: &LoadedConfig, out: &Path, progress: ProgressMode, force: bool)
     let outcome = solve::solve(lc, progress)?;
     crate::output::claim_output(out, "solve", &lc.text, None, force)?;
     solve::write(&outcome, lc, out)?;
-    for n in &outcome.inputs.notes {
-        eprintln!("note: {n}");
-    }
-    for line in solve::report_problems(&outcome) {
-        eprintln!("warning: {line}");
-    }
+    print_notes_and_warnings(&outcome);
     let bad = outcome.n_not_optimal();
+    let failed = outcome.failed_checks();
     crate::output::finish_output(out, "solve", &lc.text, None, bad == 0)?;
     println!(
         "solved {} frames ({} muscles, {} coordinates) in {:.2} s: {} optimal, {} not; results in {}",
@@ -187,7 +220,8 @@ pub fn solve(lc: &LoadedConfig, out: &Path, progress: ProgressMode, force: bool)
         bad,
         out.display()
     );
-    Ok(Exit::partial_unless(bad == 0))
+    say_failed_checks(&failed);
+    Ok(Exit::partial_unless(bad == 0 && failed.is_empty()))
 }
 
 pub fn run(
@@ -227,12 +261,8 @@ pub fn run(
     for line in crate::commands::run::frame_lines(&outcome) {
         println!("{line}");
     }
-    for n in &outcome.solved.inputs.notes {
-        eprintln!("note: {n}");
-    }
-    for line in solve::report_problems(&outcome.solved) {
-        eprintln!("warning: {line}");
-    }
+    print_notes_and_warnings(&outcome.solved);
+    let failed = outcome.solved.failed_checks();
     let skipped = outcome
         .frames
         .iter()
@@ -263,8 +293,35 @@ pub fn run(
         );
     }
     println!("{}", crate::commands::run::convergence_line(&outcome));
+    say_failed_checks(&failed);
     crate::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
-    Ok(Exit::partial_unless(skipped == 0 && !drifted))
+    Ok(Exit::partial_unless(
+        skipped == 0 && !drifted && failed.is_empty(),
+    ))
+}
+
+/// The inputs' notes, the frames that are not optimal and the input checks
+/// that are not ok, on stderr.
+fn print_notes_and_warnings(outcome: &crate::pipeline::SolveOutcome) {
+    for n in &outcome.inputs.notes {
+        eprintln!("note: {n}");
+    }
+    for line in solve::report_problems(outcome) {
+        eprintln!("warning: {line}");
+    }
+    for line in solve::report_checks(outcome) {
+        eprintln!("warning: {line}");
+    }
+}
+
+/// The last word on failed input checks (they make the exit code 4).
+fn say_failed_checks(failed: &[&str]) {
+    if !failed.is_empty() {
+        println!(
+            "input checks failed: {} (solve_summary.json 'input_checks'); these results rest on inputs that do not make physical sense",
+            failed.join(", ")
+        );
+    }
 }
 
 /// The plan of a run of `lc` with `threads` (None: the global pool's).

@@ -187,7 +187,7 @@ pub fn write_tables_with(
     }
     let files = crate::reducers::write::output_files(&over_run, supplied);
     let plots = if plots {
-        crate::plot::write_plots(t, dir)?
+        crate::plot::write_plots(&over_run, dir)?
     } else {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         Vec::new()

@@ -269,14 +269,23 @@ pub fn convergence_line(out: &RunOutcome) -> String {
     let figures = format!(
         "max split-R-hat {worst_rhat:.4} (target <= {RHAT_MAX}), min ESS bulk {min_bulk:.0} / tail {min_tail:.0} (target >= {ESS_MIN:.0})"
     );
+    let skipped = out.frames.len() - verdicts.len();
+    let skipped_note = if skipped == 0 {
+        String::new()
+    } else {
+        format!(
+            "; {skipped} of {} frames NOT sampled (infeasible or no interior: see solve_summary.json)",
+            out.frames.len()
+        )
+    };
     if bad == 0 {
         format!(
-            "converged on all {} sampled frames: {figures}",
+            "converged on all {} sampled frames: {figures}{skipped_note}",
             verdicts.len()
         )
     } else {
         format!(
-            "NOT converged on {bad} of {} sampled frames: {figures}; raise sampling.samples_per_frame or sampling.thin",
+            "NOT converged on {bad} of {} sampled frames: {figures}; raise sampling.samples_per_frame or sampling.thin{skipped_note}",
             verdicts.len()
         )
     }

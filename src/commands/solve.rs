@@ -109,6 +109,10 @@ fn frame_entries(out: &SolveOutcome) -> Vec<serde_json::Value> {
                 json!(finite(s.range_equilibrium_error)),
             );
             o.insert("qp_iterations".into(), json!(s.qp_iterations));
+            let warnings = crate::checks::frame_warnings(&out.checks, s.frame_idx);
+            if !warnings.is_empty() {
+                o.insert("check_warnings".into(), json!(warnings));
+            }
             f
         })
         .collect()
@@ -143,6 +147,7 @@ fn summary_json(out: &SolveOutcome, lc: &LoadedConfig) -> serde_json::Value {
         "reserves": spec.reserves.iter().map(|r| json!({"name": r.name, "coordinate": spec.coord_names[r.row], "optimal_force": r.optimal_force})).collect::<Vec<_>>(),
         "activation_radius": crate::pipeline::SolveSpec::new(lc).options.radius,
         "counts": {"frames": out.solutions.len(), "optimal": count("optimal"), "infeasible": count("infeasible"), "numerical_trouble": count("numerical_trouble")},
+        "input_checks": out.checks,
         "frames": frames,
     })
 }
@@ -157,6 +162,7 @@ pub fn status_name(s: &FrameStatus) -> &'static str {
 
 /// One line per frame that is not optimal, for the terminal.
 pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
+    let failed = out.failed_checks();
     out.solutions
         .iter()
         .filter_map(|s| match &s.status {
@@ -175,7 +181,13 @@ pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
                         .collect::<Vec<_>>()
                         .join(", ")
                 );
-                if !reserves_at_bound.is_empty() {
+                if !failed.is_empty() {
+                    line.push_str(&format!(
+                        "; the input check {} failed (solve_summary.json 'input_checks'): fix the inputs, \
+                         widening reserves would only hide it",
+                        failed.join(", ")
+                    ));
+                } else if !reserves_at_bound.is_empty() {
                     line.push_str(&format!(
                         "; reserves at their control bound: {} (config key 'actuators.reserve_control_bounds'; \
                          OpenSim's StaticOptimization leaves reserves unbounded: [-inf, inf])",
@@ -193,5 +205,14 @@ pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
                 s.frame_idx, s.time_s
             )),
         })
+        .collect()
+}
+
+/// One line per input check that is not ok, for the terminal.
+pub fn report_checks(out: &SolveOutcome) -> Vec<String> {
+    out.checks
+        .iter()
+        .filter(|c| c.status != crate::checks::CheckStatus::Ok)
+        .map(|c| format!("input check {}", c.line()))
         .collect()
 }

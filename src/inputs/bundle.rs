@@ -158,6 +158,9 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
     )?;
     let joints = joint_maps(src, &meta, t, m)?;
     let reference_activation = src.optional_array("so_activation.npy", &[t, m])?;
+    let coord_translational = motion_types(&meta, &meta_path, n)?;
+    let com_height_m = com_height(&meta, &meta_path)?;
+    let recorded_checks = super::check::read_recorded(&meta, &meta_path)?;
     Ok(Inputs {
         source: src.path("").display().to_string(),
         times_s: times,
@@ -170,10 +173,58 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
         moment_arms_m,
         tau,
         body_mass_kg,
+        coord_translational,
+        com_height_m,
+        recorded_checks,
         joints,
         reference_activation,
         notes,
     })
+}
+
+/// `coord_motion_type`: absent (None), or one of rotational, translational
+/// or coupled per coordinate.
+fn motion_types(meta: &Value, meta_path: &Path, n: usize) -> Result<Option<Vec<bool>>, InputError> {
+    if meta.get("coord_motion_type").is_none() {
+        return Ok(None);
+    }
+    let types = strings(meta, "coord_motion_type", meta_path)?;
+    if types.len() != n {
+        return Err(InputError::format(
+            meta_path,
+            format!(
+                "key 'coord_motion_type': {} entries for {n} coordinates",
+                types.len()
+            ),
+        ));
+    }
+    types
+        .iter()
+        .enumerate()
+        .map(|(i, t)| match t.as_str() {
+            "translational" => Ok(true),
+            "rotational" | "coupled" => Ok(false),
+            other => Err(InputError::format(
+                meta_path,
+                format!("key 'coord_motion_type[{i}]': '{other}', expected rotational, translational or coupled"),
+            )),
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(Some)
+}
+
+/// `com_height_m`: absent or null, or a positive finite height.
+fn com_height(meta: &Value, meta_path: &Path) -> Result<Option<f64>, InputError> {
+    match meta.get("com_height_m") {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => match v.as_f64() {
+            Some(h) if h.is_finite() && h > 0.0 => Ok(Some(h)),
+            _ => Err(InputError::format(
+                meta_path,
+                format!("key 'com_height_m': {v}, expected a positive height in m"),
+            )),
+        },
+    }
 }
 
 /// A name twice in `muscle_names` or `coord_names` is an error naming both entries.

@@ -3,6 +3,7 @@
 //! generalized forces on one time grid, the muscles and the reserves.
 
 pub mod bundle;
+pub mod check;
 pub mod functions;
 mod joint_maps;
 pub mod kinematics;
@@ -52,6 +53,14 @@ pub struct Inputs {
     /// T × n generalized forces to balance, N·m or N.
     pub tau: Vec<f64>,
     pub body_mass_kg: Option<f64>,
+    /// Per coordinate: a translation (N) rather than a rotation (N·m); None
+    /// when the input does not say (an old bundle).
+    pub coord_translational: Option<Vec<bool>>,
+    /// Mean height of the whole-body centre of mass over the frames, m (the
+    /// exporter's `com_height_m`), for the residual-moment check.
+    pub com_height_m: Option<f64>,
+    /// Input checks the exporter recorded (`meta.json` `input_checks`).
+    pub recorded_checks: Vec<check::Check>,
     pub joints: Option<JointMaps>,
     /// OpenSim's own StaticOptimization activations (T × m) when the source has them.
     pub reference_activation: Option<Vec<f64>>,

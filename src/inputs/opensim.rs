@@ -101,6 +101,9 @@ pub fn read(p: &OpenSimPaths) -> Result<Inputs, InputError> {
         moment_arms_m,
         tau,
         body_mass_kg: p.body_mass_kg,
+        coord_translational: Some(coords.iter().map(|c| !c.rotational).collect()),
+        com_height_m: None,
+        recorded_checks: Vec::new(),
         joints: None,
         reference_activation: None,
         notes: {

@@ -149,7 +149,9 @@ pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutco
     spec.frames = positions.iter().map(|&p| spec.frames[p]).collect();
     let frames = crate::static_opt::frame_data(&spec, &inputs);
     let solutions = crate::static_opt::solve_all(&spec, &frames, &solve.options, &|| {});
+    let checks = crate::checks::input_checks(&inputs, &spec, &solutions);
     Ok(SolveOutcome {
+        checks,
         positions: positions.to_vec(),
         frames,
         inputs,

@@ -18,6 +18,8 @@ pub struct SolveOutcome {
     /// Each frame's A, b and root rows, built once (solving, sampling and
     /// joint loads all read them).
     pub frames: Vec<FrameData>,
+    /// The input checks (`crate::checks`) over these frames.
+    pub checks: Vec<crate::checks::Check>,
     /// J_Fj / J_Fmatch when the config has a [joint_load] table.
     pub joint_load: Option<JointLoadOutcome>,
     /// Each frame's position in the config's frame list (0..n for a whole
@@ -32,6 +34,10 @@ impl SolveOutcome {
             .iter()
             .filter(|s| s.status != FrameStatus::Optimal)
             .count()
+    }
+    /// The names of the failed input checks.
+    pub fn failed_checks(&self) -> Vec<&str> {
+        crate::checks::failed(&self.checks)
     }
 }
 
@@ -55,7 +61,9 @@ pub fn solve_loaded(
     let solutions = solve_all(&problem, &frames, &spec.options, &|| p.tick());
     p.finish();
     let positions = (0..frames.len()).collect();
+    let checks = crate::checks::input_checks(&inputs, &problem, &solutions);
     let mut out = SolveOutcome {
+        checks,
         positions,
         inputs,
         spec: problem,

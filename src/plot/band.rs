@@ -3,7 +3,8 @@
 //! J_act and J_met lines; y in body weights.
 
 use super::{
-    colour_bar, draw_legend, err, render_png, time_edges, time_plot_width, time_range, viridis,
+    caption_with_unsampled, colour_bar, draw_unsampled, err, legend_row, render_png, time_edges,
+    time_plot_width, time_range, unsampled, viridis, UNSAMPLED_FILL,
 };
 use crate::reducers::{FrameSummary, Tables};
 use anyhow::Result;
@@ -13,6 +14,8 @@ use std::path::Path;
 const W: u32 = 900;
 const H: u32 = 480;
 const BAR_W: u32 = 90;
+/// The legend's strip above the chart (legends stay off the data).
+const LEGEND_H: u32 = 24;
 /// Draws above the histogram's last edge: one grey cell up to the maximum.
 const OVERFLOW: RGBColor = RGBColor(160, 160, 160);
 
@@ -49,14 +52,25 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
         vec![f64::NAN; times.len()]
     };
     let (y_top, c_max) = extent(t, joint, [&measured, &j_act, &j_met]);
+    let flags = unsampled(t);
+    let overflow_bw = t.frames.iter().find_map(|f| {
+        f.joints
+            .iter()
+            .find(|j| j.name == joint && j.hist.overflow() > 0)
+            .map(|j| j.hist.max() / f.body_weight_n)
+    });
     // Labels 56 and margins 2 × 10 beside the colour bar.
     let (w, x_labels) = time_plot_width(times.len(), BAR_W + 76, W);
     render_png(path, (w, H), |root| {
         let (left, right) = root.split_horizontally(w - BAR_W);
+        let (legend, left) = left.split_vertically(LEGEND_H);
         let (x0, x1) = time_range(&times);
         let mut c = ChartBuilder::on(&left)
             .caption(
-                format!("Joint contact force |F_{joint}| of the draws"),
+                caption_with_unsampled(
+                    &format!("Joint contact force |F_{joint}| of the draws"),
+                    &flags,
+                ),
                 ("sans-serif", 18),
             )
             .margin(10)
@@ -74,35 +88,44 @@ pub fn joint_force_band(t: &Tables, joint: &str, path: &Path) -> Result<()> {
             .draw()
             .map_err(err)?;
         let edges = time_edges(&times);
+        draw_unsampled(&mut c, &edges, &flags, (0.0, y_top))?;
         let scale = c_max.max(1) as f64;
-        c.draw_series(
-            t.frames
-                .iter()
-                .zip(&edges)
-                .flat_map(|(f, &edge)| hist_cells(f, joint, edge, scale)),
-        )
-        .map_err(err)?;
+        let cells = t.frames.iter().zip(&edges);
+        c.draw_series(cells.flat_map(|(f, &edge)| hist_cells(f, joint, edge, scale)))
+            .map_err(err)?;
         let lines: [(&str, &[f64], RGBColor); 3] = [
             (t.reference_label.as_str(), &measured, BLACK),
             ("J_act", &j_act, RGBColor(220, 30, 30)),
             ("J_met", &j_met, RGBColor(240, 140, 0)),
         ];
+        let mut entries = Vec::new();
         for (name, v, col) in lines {
             let rs = runs(&times, v);
-            for (k, r) in rs.into_iter().enumerate() {
-                let s = c
-                    .draw_series(LineSeries::new(r, col.stroke_width(2)))
+            if !rs.is_empty() {
+                entries.push((name.to_string(), col, true));
+            }
+            for r in rs {
+                c.draw_series(LineSeries::new(r, col.stroke_width(2)))
                     .map_err(err)?;
-                if k == 0 {
-                    s.label(name).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
-                    });
-                }
             }
         }
-        draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
-        colour_bar(&right, c_max as f64, "draws per bin", 40, 50)
+        entries.extend(box_entries(overflow_bw, flags.contains(&true)));
+        legend_row(&legend, 66, &entries)?;
+        colour_bar(&right, c_max as f64, "draws per bin", 40 + LEGEND_H, 50)
     })
+}
+
+/// Legend entries of the grey cells: the overflow above `force_max_bw`
+/// (its edge in BW) and the unsampled frames.
+fn box_entries(overflow_bw: Option<f64>, unsampled: bool) -> Vec<(String, RGBColor, bool)> {
+    let mut e = Vec::new();
+    if let Some(top) = overflow_bw {
+        e.push((format!("> force_max_bw ({top} BW)"), OVERFLOW, false));
+    }
+    if unsampled {
+        e.push(("not sampled (x)".into(), UNSAMPLED_FILL, false));
+    }
+    e
 }
 
 /// The y range (BW, 10 % above the highest band or line) and the largest

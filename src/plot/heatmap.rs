@@ -1,7 +1,10 @@
 //! Heatmaps over frames: range ratio (time × muscle) and distance histogram
 //! (time × distance bin).
 
-use super::{colour_bar, err, render_png, time_edges, time_plot_width, time_range, viridis};
+use super::{
+    caption_with_unsampled, colour_bar, draw_unsampled, err, render_png, time_edges,
+    time_plot_width, time_range, unsampled, viridis,
+};
 use crate::reducers::write::RatioRef;
 use crate::reducers::Tables;
 use anyhow::Result;
@@ -34,7 +37,10 @@ pub fn range_ratio_heatmap(t: &Tables, r: RatioRef, path: &Path) -> Result<()> {
         let (x0, x1) = time_range(&times);
         let y_top = m.max(1) as f64 - 0.5;
         let mut c = ChartBuilder::on(&left)
-            .caption(title, ("sans-serif", 18))
+            .caption(
+                caption_with_unsampled(title, &unsampled(t)),
+                ("sans-serif", 18),
+            )
             .margin(MARGIN)
             .x_label_area_size(X_AREA)
             .y_label_area_size(label_w)
@@ -71,6 +77,7 @@ pub fn range_ratio_heatmap(t: &Tables, r: RatioRef, path: &Path) -> Result<()> {
             })
         }))
         .map_err(err)?;
+        draw_unsampled(&mut c, &edges, &unsampled(t), (-0.5, y_top))?;
         colour_bar(
             &right,
             1.0,
@@ -107,7 +114,7 @@ pub fn distance_heatmap(t: &Tables, path: &Path) -> Result<()> {
         let (x0, x1) = time_range(&times);
         let mut c = ChartBuilder::on(&left)
             .caption(
-                "Distance to J_act, ||a - a_act|| (Eq 3.5)",
+                caption_with_unsampled("Distance to J_act, ||a - a_act|| (Eq 3.5)", &unsampled(t)),
                 ("sans-serif", 18),
             )
             .margin(MARGIN)
@@ -140,6 +147,7 @@ pub fn distance_heatmap(t: &Tables, path: &Path) -> Result<()> {
                 })
         }))
         .map_err(err)?;
+        draw_unsampled(&mut c, &edges, &unsampled(t), (0.0, y_top))?;
         colour_bar(
             &right,
             c_max as f64,

@@ -1,7 +1,7 @@
 //! Contact-force trajectories of several solutions (J_act, J_F<joint>,
 //! J_Fmatch) over the gait cycle, one panel per joint, y in body weights.
 
-use super::{draw_legend, err, render_png};
+use super::{err, legend_row, render_png};
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -38,7 +38,9 @@ pub fn force_trajectories(
                 .fold(0.0f64, f64::max)
                 .max(0.1)
                 * 1.1;
-            let mut c = ChartBuilder::on(area)
+            // The legend in its own strip above the panel, off the curves.
+            let (legend, area) = area.split_vertically(22);
+            let mut c = ChartBuilder::on(&area)
                 .caption(format!("|F_{joint}| by solution"), ("sans-serif", 16))
                 .margin(8)
                 .x_label_area_size(34)
@@ -52,8 +54,10 @@ pub fn force_trajectories(
                 .label_style(("sans-serif", 12))
                 .draw()
                 .map_err(err)?;
+            let mut entries = Vec::new();
             for (k, (label, v)) in series.iter().enumerate() {
                 let col = COLOURS[k % COLOURS.len()];
+                entries.push((label.clone(), col, true));
                 let pts: Vec<(f64, f64)> = times
                     .iter()
                     .zip(v)
@@ -61,13 +65,9 @@ pub fn force_trajectories(
                     .map(|(&t, &y)| (t, y))
                     .collect();
                 c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                    .map_err(err)?
-                    .label(label.clone())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
-                    });
+                    .map_err(err)?;
             }
-            draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
+            legend_row(&legend, 58, &entries)?;
         }
         Ok(())
     })

@@ -265,6 +265,9 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
     type Render<'a> = Box<dyn Fn(&Path) -> Result<()> + Send + Sync + 'a>;
     std::fs::create_dir_all(dir).map_err(|e| anyhow!("creating {}: {e}", dir.display()))?;
     ensure_font()?;
+    // The plots over time show every run frame, unsampled ones as marked gaps.
+    let full = with_unsampled_frames(t);
+    let tt = full.as_ref().unwrap_or(t);
     fn plot<'a>(
         file: String,
         description: String,
@@ -283,19 +286,19 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
             "range_ratio_lp.png".into(),
             "heatmap of r_i vs the LP range (Eq 3.4): time x muscle".into(),
             "time s; colour = ratio 0..1",
-            Box::new(|p| range_ratio_heatmap(t, RatioRef::Lp, p)),
+            Box::new(|p| range_ratio_heatmap(tt, RatioRef::Lp, p)),
         ),
         plot(
             "range_ratio_box.png".into(),
             "heatmap of r_i vs the allowed box (Eq 5.7): time x muscle".into(),
             "time s; colour = ratio 0..1",
-            Box::new(|p| range_ratio_heatmap(t, RatioRef::Box, p)),
+            Box::new(|p| range_ratio_heatmap(tt, RatioRef::Box, p)),
         ),
         plot(
             "distance_hist.png".into(),
             "histogram of ||a_k - a_act||_2 (Eq 3.5) per frame: time x distance".into(),
             "time s; distance in activation units; colour = draws per bin",
-            Box::new(|p| distance_heatmap(t, p)),
+            Box::new(|p| distance_heatmap(tt, p)),
         ),
     ];
     if t.checkpoints.len() >= 2 {
@@ -325,7 +328,7 @@ pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
             file,
             description,
             "time s; force in body weights",
-            Box::new(move |p| joint_force_band(t, &j, p)),
+            Box::new(move |p| joint_force_band(tt, &j, p)),
         ));
     }
     plots
@@ -355,4 +358,136 @@ mod width_tests {
         }
         assert_eq!(super::time_plot_width(1000, 207, 900), (900, 11));
     }
+}
+
+/// `t` with a draw-less summary for every run frame that has none (so the
+/// time plots mark it); None when every run frame has a summary.
+fn with_unsampled_frames(t: &Tables) -> Option<Tables> {
+    let first = t.frames.first()?;
+    if !t.fills_missing() || t.run_frames.len() == t.frames.len() {
+        return None;
+    }
+    let m = t.muscle_names.len();
+    let frames = t
+        .rows()
+        .into_iter()
+        .map(|r| match r.summary {
+            Some(f) => f.clone(),
+            None => crate::reducers::FrameSummary {
+                frame_idx: r.frame_idx,
+                time_s: r.time_s,
+                body_weight_n: first.body_weight_n,
+                n_draws: 0,
+                sampled_min: vec![f64::NAN; m],
+                sampled_max: vec![f64::NAN; m],
+                ratio_lp: vec![f64::NAN; m],
+                ratio_box: vec![f64::NAN; m],
+                distance: crate::reducers::Histogram::new(
+                    first.distance.max(),
+                    first.distance.counts().len(),
+                ),
+                mean_distance: f64::NAN,
+                joints: Vec::new(),
+                met: None,
+                convergence: Vec::new(),
+            },
+        })
+        .collect();
+    Some(Tables {
+        frames,
+        ..t.clone()
+    })
+}
+
+/// Unsampled frames (no draws) on a time axis: a pale strip over the
+/// frame's span and a red cross at the bottom, so they show as a gap with a
+/// mark, never as missing time.
+pub(crate) const UNSAMPLED_FILL: RGBColor = RGBColor(238, 238, 238);
+pub(crate) const UNSAMPLED_MARK: RGBColor = RGBColor(200, 30, 30);
+
+/// Per frame of `t`: true when it has no draws.
+pub(crate) fn unsampled(t: &crate::reducers::Tables) -> Vec<bool> {
+    t.frames.iter().map(|f| f.n_draws == 0).collect()
+}
+
+/// `caption`, with the count of unsampled frames when there are any.
+pub(crate) fn caption_with_unsampled(caption: &str, flags: &[bool]) -> String {
+    let k = flags.iter().filter(|&&u| u).count();
+    if k == 0 {
+        caption.to_string()
+    } else {
+        format!("{caption} [{k} of {} frames not sampled: x]", flags.len())
+    }
+}
+
+/// Draws the strips and crosses of the unsampled frames between `y0` and `y1`.
+pub(crate) fn draw_unsampled<'a, DB>(
+    c: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    edges: &[(f64, f64)],
+    flags: &[bool],
+    (y0, y1): (f64, f64),
+) -> Result<()>
+where
+    DB: DrawingBackend + 'a,
+{
+    let spans: Vec<(f64, f64)> = edges
+        .iter()
+        .zip(flags)
+        .filter(|(_, &u)| u)
+        .map(|(&e, _)| e)
+        .collect();
+    if spans.is_empty() {
+        return Ok(());
+    }
+    c.draw_series(
+        spans
+            .iter()
+            .map(|&(a, b)| Rectangle::new([(a, y0), (b, y1)], UNSAMPLED_FILL.filled())),
+    )
+    .map_err(err)?;
+    let y_mark = y0 + 0.03 * (y1 - y0);
+    c.draw_series(
+        spans
+            .iter()
+            .map(|&(a, b)| Cross::new(((a + b) / 2.0, y_mark), 5, UNSAMPLED_MARK.stroke_width(2))),
+    )
+    .map_err(err)?;
+    Ok(())
+}
+
+/// A legend in its own strip `area` (outside the data): entries in a row,
+/// each a swatch (`line` true: a line, else a filled square) and its label.
+pub(crate) fn legend_row<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    x0: i32,
+    entries: &[(String, RGBColor, bool)],
+) -> Result<()> {
+    let font: TextStyle = ("sans-serif", 12).into_font().color(&BLACK);
+    let (_, h) = area.dim_in_pixel();
+    let y = h as i32 / 2;
+    let mut x = x0;
+    for (label, col, line) in entries {
+        if *line {
+            area.draw(&PathElement::new(
+                vec![(x, y), (x + 18, y)],
+                col.stroke_width(2),
+            ))
+            .map_err(err)?;
+        } else {
+            area.draw(&Rectangle::new(
+                [(x + 3, y - 6), (x + 15, y + 6)],
+                col.filled(),
+            ))
+            .map_err(err)?;
+        }
+        let tw = area.estimate_text_size(label, &font).map_err(err)?.0 as i32;
+        area.draw(&Text::new(label.clone(), (x + 24, y - 7), font.clone()))
+            .map_err(err)?;
+        x += 24 + tw + 18;
+    }
+    Ok(())
 }

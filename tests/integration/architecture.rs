@@ -219,6 +219,7 @@ fn no_import_cycles_between_modules() {
         &["example", "problem", "load"],
         &["static_opt"],
         &["joint_force"],
+        &["checks"],
         &["pipeline"],
         &["plot", "resources", "exit", "commands"],
         &["campaign"],
@@ -284,8 +285,8 @@ fn output_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 #[test]
 fn committed_joint_load_results_regenerate_byte_identical() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    if !root.join("../shared/fixtures").exists() {
-        panic!("../shared/fixtures is missing");
+    if !crate::fixtures::fixtures_at_default_location() {
+        return;
     }
     let tmp = tempfile::tempdir().unwrap();
     for side in ["right", "left"] {
@@ -479,4 +480,82 @@ fn every_function_is_under_80_lines() {
     // The measure sees length: a planted 90-line function is found.
     let planted = format!("fn planted() {{\n{}}}\n", "    let _x = 1;\n".repeat(88));
     assert_eq!(function_lengths(&planted)[0].0, 90);
+}
+
+/// Every test and bench reaches `../shared` through the one helper
+/// (`tests/common/shared_fixtures.rs` with `tests/integration/fixtures.rs`,
+/// `tests/shared_fixtures.py`), so a
+/// clone without it skips instead of failing. Comments and docstrings may
+/// name the folder; code may not build a path to it.
+#[test]
+fn tests_reach_the_fixtures_only_through_the_helper() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let helpers = [
+        "tests/common/shared_fixtures.rs",
+        "tests/integration/fixtures.rs",
+        "tests/shared_fixtures.py",
+    ];
+    let needles = [
+        "\"../shared",
+        "\"../../shared",
+        "/ \"shared\"",
+        "join(\"shared\")",
+        "\"MUSCLESPACE_SHARED\"",
+        "shared/fixtures/",
+    ];
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if matches!(p.extension().and_then(|x| x.to_str()), Some("rs" | "py")) {
+                out.push(p);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    for d in ["tests", "benches", "samplers/tests", "samplers/benches"] {
+        if root.join(d).is_dir() {
+            walk(&root.join(d), &mut files);
+        }
+    }
+    assert!(files.len() > 20, "found {} files", files.len());
+    let mut bad = Vec::new();
+    for f in &files {
+        let rel = f.strip_prefix(root).unwrap().to_string_lossy().to_string();
+        if helpers.contains(&rel.as_str()) || rel.ends_with("architecture.rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(f).unwrap();
+        let py = rel.ends_with(".py");
+        let mut in_doc = false;
+        for (i, line) in text.lines().enumerate() {
+            let t = line.trim_start();
+            if py {
+                let quotes = t.matches("\"\"\"").count();
+                let doc_line = in_doc || quotes > 0;
+                if quotes % 2 == 1 {
+                    in_doc = !in_doc;
+                }
+                if doc_line || t.starts_with('#') {
+                    continue;
+                }
+            } else if t.starts_with("//") {
+                continue;
+            }
+            let code = if py {
+                t.split(" #").next().unwrap()
+            } else {
+                t.split("//").next().unwrap()
+            };
+            if needles.iter().any(|n| code.contains(n)) {
+                bad.push(format!("{rel}:{}: {}", i + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "paths to ../shared outside the helper:\n{}",
+        bad.join("\n")
+    );
 }

@@ -428,17 +428,11 @@ fn coordinates_list_naming_a_dependent_coordinate_is_refused() {
 /// knee: every frame sampled.
 #[test]
 fn right_leg_run_and_walker_knee_joint_load() {
-    let Some(dir) = fixture(RAJ) else { return };
+    let Some((cfg, _)) = crate::fixtures::shipped_config("rajagopal2016_right_leg.toml") else {
+        return;
+    };
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rajagopal2016_right_leg.toml"),
-    )
-    .unwrap()
-    .replace(
-        "../../shared/fixtures/rajagopal2016_gait2392motion",
-        &dir.display().to_string(),
-    )
-    .replace("[sampling]\n", "[sampling]\nsamples_per_frame = 10000\n");
+    let cfg = cfg.replace("[sampling]\n", "[sampling]\nsamples_per_frame = 10000\n");
     let p = tmp.path().join("c.toml");
     std::fs::write(&p, cfg).unwrap();
     let out = bin()

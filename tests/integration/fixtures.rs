@@ -3,25 +3,50 @@
 use musclespace::config::LoadedConfig;
 use std::path::{Path, PathBuf};
 
-/// `../shared/fixtures/<name>` beside the repo (or `$MUSCLESPACE_SHARED/fixtures`).
-pub fn fixture(name: &str) -> Option<PathBuf> {
-    let shared = std::env::var_os("MUSCLESPACE_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    let p = shared.join("fixtures").join(name);
-    if p.is_dir() {
-        Some(p)
-    } else if std::env::var("CI").as_deref() == Ok("true") {
-        panic!(
-            "CI=true but fixture {} is missing: ../shared must sit beside the repo",
-            p.display()
-        );
-    } else {
-        eprintln!(
-            "SKIP: fixture {} not found (expected ../shared beside the repo, or MUSCLESPACE_SHARED)",
-            p.display()
-        );
-        None
+#[path = "../common/shared_fixtures.rs"]
+mod shared_fixtures;
+pub use shared_fixtures::{default_shared_dir, fixture, skip};
+
+/// A shipped config (`configs/<name>`) with its fixtures present: its text,
+/// with its `../../shared/` paths made absolute paths to the shared folder in
+/// use, and `configs/` (where its other relative paths resolve). `None`
+/// after a skip.
+pub fn shipped_config(name: &str) -> Option<(String, PathBuf)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let text = std::fs::read_to_string(dir.join(name)).expect("shipped config");
+    for (i, _) in text.match_indices("shared/fixtures/") {
+        let rest = &text[i + "shared/fixtures/".len()..];
+        let fx: String = rest
+            .chars()
+            .take_while(|c| *c != '/' && *c != '"')
+            .collect();
+        fixture(&fx)?;
+    }
+    let shared = shared_fixtures::shared_dir();
+    Some((
+        text.replace("../../shared/", &format!("{}/", shared.display())),
+        dir,
+    ))
+}
+
+/// True when the fixtures in use are the ones beside the repo, where the
+/// committed results' configs name them (byte-identical regeneration);
+/// otherwise skips with a message.
+pub fn fixtures_at_default_location() -> bool {
+    fixture("gait2392_walk").is_some()
+        && {
+            let ok = same_dir(&shared_fixtures::shared_dir(), &default_shared_dir());
+            if !ok {
+                skip("the committed results name ../shared beside the repo; MUSCLESPACE_SHARED points elsewhere");
+            }
+            ok
+        }
+}
+
+fn same_dir(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
     }
 }
 

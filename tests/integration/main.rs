@@ -13,6 +13,7 @@ mod constrained;
 mod disk;
 mod exporter;
 mod fixtures;
+mod input_checks;
 mod joint_load;
 mod memory;
 mod reduce;

@@ -18,19 +18,18 @@ import musclespace as ms
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(os.environ.get("MUSCLESPACE_BIN", ROOT / "target/release/musclespace"))
-SHARED = Path(os.environ.get("MUSCLESPACE_SHARED", ROOT.parent / "shared"))
-G2392 = SHARED / "fixtures/gait2392_walk/bundle"
-G10 = SHARED / "fixtures/gait10dof18musc_walk"
 sys.path.insert(0, str(ROOT / "docs"))
+sys.path.insert(0, str(ROOT / "tests"))
 from read_samples import read_samples as mcap_read  # noqa: E402  (the documented reader)
+import shared_fixtures  # noqa: E402  (the one fixture lookup)
+
+SHARED = shared_fixtures.shared_dir()
+G2392 = "gait2392_walk/bundle"
+G10 = "gait10dof18musc_walk"
 
 
-def fixture(path):
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"fixture {path} missing under CI=true")
-        pytest.skip(f"fixture {path} missing")
-    return path
+def fixture(rel):
+    return shared_fixtures.fixture(rel, pytest.skip)
 
 
 def cli(*args, ok=(0,)):
@@ -74,7 +73,7 @@ def test_load_every_source(tmp_path):
     from_file = ms.load(write_config(tmp_path, ""))
     assert from_file.muscle_names == bundle.muscle_names
     np.testing.assert_array_equal(from_file.times_s, bundle.times_s)
-    osim = fixture(G10 / "opensim")
+    osim = fixture(f"{G10}/opensim")
     o = ms.load(model=osim / "so_model.osim", inverse_dynamics=osim / "id_tool.sto",
                 moment_arms=osim / "muscle_analysis", kinematics=osim / "subject01_walk_IK.mot")
     assert len(o.muscle_names) == 18 and len(o) > 10
@@ -243,8 +242,8 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     assert len(code.strip().splitlines()) <= 14
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    monkeypatch.setenv("MUSCLESPACE_SHARED", str(SHARED))
+    shared_fixtures.set_shared_env(monkeypatch)
     fixture(G2392)
-    code = code.replace("../shared", str(SHARED))
+    code = shared_fixtures.point_at_shared(code)
     exec(compile(code, "README.md", "exec"), {})
     assert (tmp_path / "knee_band.png").stat().st_size > 1000

@@ -2,7 +2,8 @@
 
 Run with ``python3 -m pytest tests/tools -q`` or ``python3 tests/tools/test_export.py``.
 
-The fixture is read from ``$MUSCLESPACE_SHARED/fixtures`` or ``<repo>/../shared/fixtures``.
+The fixture is found by ``tests/shared_fixtures.py`` (``$MUSCLESPACE_SHARED/fixtures`` or
+``<repo>/../shared/fixtures``).
 Without it, or without the ``opensim`` package, the tests skip, except under ``CI=true``,
 where a missing fixture or a missing opensim is a failure.
 
@@ -25,6 +26,9 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tests"))
+import shared_fixtures  # noqa: E402  (the one fixture lookup)
+
 FIXTURE = "gait10dof18musc_walk"
 JOINTS = ["knee_r", "hip_r", "ankle_r", "knee_l", "hip_l", "ankle_l"]
 # Frame subset: every 7th fixture frame plus the last one.
@@ -50,20 +54,12 @@ def skip(msg: str):
 
 
 def under_ci() -> bool:
-    return os.environ.get("CI", "").lower() == "true"
+    return shared_fixtures.under_ci()
 
 
 def fixture_dir(name: str = FIXTURE) -> Path:
     """The fixture folder; skips without it, except under CI=true, where it fails."""
-    env = os.environ.get("MUSCLESPACE_SHARED")
-    base = Path(env) if env else REPO.parent / "shared"
-    for cand in (base / "fixtures" / name, base / name):
-        if (cand / "bundle" / "meta.json").is_file():
-            return cand
-    msg = f"fixture {name} not found under {base} (set MUSCLESPACE_SHARED to the shared/ folder)"
-    if under_ci():
-        raise AssertionError("CI=true: " + msg)
-    skip(msg)
+    return shared_fixtures.fixture(name, skip)
 
 
 def require_opensim():
@@ -79,8 +75,13 @@ def require_opensim():
         skip(msg)
 
 
+EXPORTER = REPO / "python" / "pysrc" / "musclespace" / "opensim" / "export.py"
+
+
 def load_exporter():
-    path = REPO / "tools" / "opensim_export" / "export.py"
+    """The exporter (musclespace.opensim.export), loaded by path as a private module: it
+    needs neither the built extension nor an installed wheel."""
+    path = EXPORTER
     spec = importlib.util.spec_from_file_location("opensim_export_under_test", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -190,6 +191,7 @@ def test_meta_matches_fixture():
     assert mine["times"] == [ref["times"][i] for i in FRAMES]
     assert mine["static_optimization"]["reserves"] == ref["static_optimization"]["reserves"]
     assert mine["validation"]["udot_error_max"] < 1e-9
+    assert "input_checks" not in mine and "com_height_m" not in mine  # only with extra_meta
     assert mine["validation"]["B_vs_unit_force_ID_max_abs"] < 1e-9
     for name in ref["arrays"]:
         if not name.startswith("so_"):

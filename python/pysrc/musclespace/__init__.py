@@ -4,6 +4,7 @@ on numpy arrays (float64). See the README section "Python"."""
 from ._core import (
     ConfigError,
     InputError,
+    input_checks,
     MusclespaceError,
     Problem,
     SampleFileError,
@@ -20,6 +21,7 @@ from ._core import (
 __all__ = [
     "ConfigError",
     "InputError",
+    "input_checks",
     "MusclespaceError",
     "Problem",
     "SampleFileError",
