@@ -162,7 +162,12 @@ pub fn status_name(s: &FrameStatus) -> &'static str {
 
 /// One line per frame that is not optimal, for the terminal.
 pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
-    let failed = out.failed_checks();
+    // muscle_capacity restates infeasibility; the other checks explain it.
+    let failed: Vec<&str> = out
+        .failed_checks()
+        .into_iter()
+        .filter(|c| *c != "muscle_capacity")
+        .collect();
     out.solutions
         .iter()
         .filter_map(|s| match &s.status {
@@ -190,7 +195,8 @@ pub fn report_problems(out: &SolveOutcome) -> Vec<String> {
                 } else if !reserves_at_bound.is_empty() {
                     line.push_str(&format!(
                         "; reserves at their control bound: {} (config key 'actuators.reserve_control_bounds'; \
-                         OpenSim's StaticOptimization leaves reserves unbounded: [-inf, inf])",
+                         OpenSim's StaticOptimization leaves reserves unbounded: [-inf, inf]; a reserve \
+                         that then carries more than 5 % of the moment is warned by the input check reserve_share)",
                         reserves_at_bound
                             .iter()
                             .map(|r| format!("{} = {}", r.reserve, r.control))

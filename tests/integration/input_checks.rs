@@ -174,13 +174,28 @@ fn impossible_ankle_moment_fails_capacity_and_unbounded_reserves_warn() {
         "{c}"
     );
     assert!(
-        text.contains("the input check muscle_capacity failed"),
+        text.contains("input checks failed: muscle_capacity"),
         "{text}"
     );
+    // No other check explains it: the advice is the reserve bounds, and says
+    // what widening them leads to.
     assert!(
-        !text.contains("OpenSim's StaticOptimization leaves reserves unbounded"),
+        text.contains("actuators.reserve_control_bounds") && text.contains("reserve_share"),
         "{text}"
     );
+    // A failed check that explains the frames is named instead.
+    let mut m2 = meta(&b);
+    m2["input_checks"] = serde_json::json!([{"name": "external_loads.cop_distance", "status": "fail",
+        "value": 0.55, "limit": 0.2, "unit": "m", "message": "plate under the other foot"}]);
+    std::fs::write(b.join("meta.json"), serde_json::to_vec(&m2).unwrap()).unwrap();
+    let (code, _, text) = solve(&b, "");
+    assert_eq!(code, 4, "{text}");
+    assert!(
+        text.contains("the input check external_loads.cop_distance failed"),
+        "{text}"
+    );
+    assert!(!text.contains("leaves reserves unbounded"), "{text}");
+    std::fs::write(b.join("meta.json"), serde_json::to_vec(&m).unwrap()).unwrap();
 
     let (code, s, text) = solve(&b, "[actuators]\nreserve_control_bounds = [-inf, inf]\n");
     assert_eq!(s["counts"]["optimal"], 21, "{text}");
