@@ -413,13 +413,95 @@ pub struct SamplingConfig {
     /// Sample each frame in rounds until these targets are met
     /// (`samples_per_frame` is then the cap); absent: a fixed draw count.
     pub stop: Option<StopRule>,
-    /// β of the tilted target `∝ exp(−β J)` (J the static-optimization
-    /// objective); absent or 0: uniform.
-    pub tilt: Option<f64>,
+    /// The tilted target: `tilt = β` is `∝ exp(−β J)` (J the
+    /// static-optimization objective); `tilt = { effort = β, joint_load =
+    /// { knee_r = γ } }` adds `γ (‖F_knee_r‖/BW)²` to the exponent's −β J
+    /// ([`TiltConfig`]). Absent or all weights 0: uniform.
+    pub tilt: Option<TiltConfig>,
     /// Start each chain in a frame from its last draw in the frame before,
     /// within segments of frames ([`WarmStartConfig`]); absent: every frame
     /// starts cold.
     pub warm_start: Option<WarmStartConfig>,
+}
+
+/// `sampling.tilt`: the weights of the target `∝ exp(−β J(a) − Σ_j γ_j
+/// (‖F_j(a)‖/BW)²)`, F_j the reaction force of joint j (all three
+/// components, from the inputs' reaction maps) and BW the body weight.
+/// Both terms are quadratic in a, so exact HMC and coordinate hit-and-run
+/// sample it exactly.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TiltConfig {
+    /// `tilt = β`: the effort term alone.
+    Effort(f64),
+    /// `tilt = { effort = β, joint_load = { joint = γ, ... } }`.
+    Terms(TiltTerms),
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TiltTerms {
+    /// β of the effort term; default 0.
+    #[serde(default)]
+    pub effort: f64,
+    /// γ per joint (names of the inputs' reaction maps).
+    #[serde(default)]
+    pub joint_load: std::collections::BTreeMap<String, f64>,
+}
+
+impl TiltConfig {
+    /// β of the effort term.
+    pub fn effort(&self) -> f64 {
+        match self {
+            TiltConfig::Effort(b) => *b,
+            TiltConfig::Terms(t) => t.effort,
+        }
+    }
+    /// (joint, γ) of the joint-load terms, in name order.
+    pub fn joint_load(&self) -> Vec<(&str, f64)> {
+        match self {
+            TiltConfig::Effort(_) => Vec::new(),
+            TiltConfig::Terms(t) => t.joint_load.iter().map(|(k, v)| (k.as_str(), *v)).collect(),
+        }
+    }
+    /// The same terms with β replaced.
+    pub fn with_effort(&self, beta: f64) -> TiltConfig {
+        match self {
+            TiltConfig::Effort(_) => TiltConfig::Effort(beta),
+            TiltConfig::Terms(t) => TiltConfig::Terms(TiltTerms {
+                effort: beta,
+                ..t.clone()
+            }),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for TiltConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = TiltConfig;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number (the effort weight β) or a table { effort = β, joint_load = { joint = γ } }")
+            }
+            fn visit_f64<E>(self, v: f64) -> Result<TiltConfig, E> {
+                Ok(TiltConfig::Effort(v))
+            }
+            fn visit_i64<E>(self, v: i64) -> Result<TiltConfig, E> {
+                Ok(TiltConfig::Effort(v as f64))
+            }
+            fn visit_u64<E>(self, v: u64) -> Result<TiltConfig, E> {
+                Ok(TiltConfig::Effort(v as f64))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<TiltConfig, A::Error> {
+                TiltTerms::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(TiltConfig::Terms)
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 /// `[sampling] warm_start`: the run's frames (positions in the config's
@@ -529,17 +611,35 @@ pub const BILLIARD_BURN_IN_PER_DIM: u64 = 20;
 pub const TILTED_AUTO: WalkKind = WalkKind::ExactHmc;
 
 impl SamplingConfig {
-    /// β > 0 of `tilt`, if the target is tilted.
+    /// β > 0 of the tilt's effort term, if it has one.
     pub fn beta(&self) -> Option<f64> {
-        self.tilt.filter(|&b| b > 0.0)
+        self.tilt
+            .as_ref()
+            .map(TiltConfig::effort)
+            .filter(|&b| b > 0.0)
+    }
+
+    /// The tilt's joint-load terms (joint, γ), every listed one.
+    pub fn load_weights(&self) -> Vec<(&str, f64)> {
+        self.tilt
+            .as_ref()
+            .map_or(Vec::new(), TiltConfig::joint_load)
+    }
+
+    /// Some weight of the tilt is positive: the target is not uniform.
+    pub fn tilted(&self) -> bool {
+        self.beta().is_some() || self.load_weights().iter().any(|(_, g)| *g > 0.0)
     }
 
     /// The walk of a frame of null-space dimension `d`: `auto` resolved
-    /// (exact HMC for a tilted target: see [`TILTED_AUTO`]).
+    /// (exact HMC for a target tilted by effort, see [`TILTED_AUTO`];
+    /// coordinate hit-and-run for a joint-load term alone, whose P is
+    /// only semidefinite, which exact HMC cannot take).
     pub fn walk_at(&self, d: usize) -> WalkKind {
-        match (self.walk, self.beta()) {
-            (WalkKind::Auto, Some(_)) => TILTED_AUTO,
-            (w, _) => w.resolve(d),
+        match (self.walk, self.beta(), self.tilted()) {
+            (WalkKind::Auto, Some(_), _) => TILTED_AUTO,
+            (WalkKind::Auto, None, true) => WalkKind::CoordinateHitAndRun,
+            (w, _, _) => w.resolve(d),
         }
     }
 
@@ -814,25 +914,10 @@ impl LoadedConfig {
             if let Some(w) = &s.warm_start {
                 self.validate_warm(s, w)?;
             }
-            if let Some(b) = s.tilt {
-                if !(b.is_finite() && b >= 0.0) {
-                    return Err(bad("sampling.tilt", b.to_string(), "a finite number >= 0"));
-                }
-                let exact = matches!(
-                    s.walk,
-                    WalkKind::Auto | WalkKind::CoordinateHitAndRun | WalkKind::ExactHmc
-                );
-                if b > 0.0 && !exact {
-                    return Err(self.key_error(
-                        "sampling.tilt",
-                        format!(
-                            "is sampled by exact HMC or coordinate hit-and-run only (the walks with an exact tilted kernel), not walk = \"{}\"; set walk = \"auto\", \"exact-hmc\" or \"coordinate-hit-and-run\"",
-                            s.walk.name()
-                        ),
-                    ));
-                }
+            if let Some(t) = &s.tilt {
+                self.validate_tilt(s, t)?;
             }
-            if s.walk == WalkKind::ExactHmc && s.beta().is_none() {
+            if s.walk == WalkKind::ExactHmc && !s.tilted() {
                 return Err(self.key_error(
                     "sampling.walk",
                     "\"exact-hmc\" samples a tilted target only: set sampling.tilt > 0, or another walk".into(),
@@ -854,6 +939,45 @@ impl LoadedConfig {
                     ));
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// Every weight finite and ≥ 0, a walk with an exact tilted kernel,
+    /// exact HMC only with an effort term (its P must be definite).
+    fn validate_tilt(&self, s: &SamplingConfig, t: &TiltConfig) -> Result<(), ConfigError> {
+        let bad = |k: &str, v: f64| self.out_of_range(k, v.to_string(), "a finite number >= 0");
+        let effort_key = match t {
+            TiltConfig::Effort(_) => "sampling.tilt",
+            TiltConfig::Terms(_) => "sampling.tilt.effort",
+        };
+        let b = t.effort();
+        if !(b.is_finite() && b >= 0.0) {
+            return Err(bad(effort_key, b));
+        }
+        for (j, g) in t.joint_load() {
+            if !(g.is_finite() && g >= 0.0) {
+                return Err(bad(&format!("sampling.tilt.joint_load.{j}"), g));
+            }
+        }
+        let exact = matches!(
+            s.walk,
+            WalkKind::Auto | WalkKind::CoordinateHitAndRun | WalkKind::ExactHmc
+        );
+        if s.tilted() && !exact {
+            return Err(self.key_error(
+                "sampling.tilt",
+                format!(
+                    "is sampled by exact HMC or coordinate hit-and-run only (the walks with an exact tilted kernel), not walk = \"{}\"; set walk = \"auto\", \"exact-hmc\" or \"coordinate-hit-and-run\"",
+                    s.walk.name()
+                ),
+            ));
+        }
+        if s.walk == WalkKind::ExactHmc && s.beta().is_none() && s.tilted() {
+            return Err(self.key_error(
+                effort_key,
+                "\"exact-hmc\" needs an effort weight > 0: a joint-load term alone is only semidefinite in the activations (set walk = \"coordinate-hit-and-run\" or \"auto\")".into(),
+            ));
         }
         Ok(())
     }
@@ -988,6 +1112,11 @@ impl LoadedConfig {
             }
             if c.reduce.measured.is_some() {
                 return Err(key("reduce.measured", why.into()));
+            }
+            if let Some(s) = &c.sampling {
+                if !s.load_weights().is_empty() {
+                    return Err(key("sampling.tilt.joint_load", why.into()));
+                }
             }
         }
         if i.kinematics.is_some() && i.model.is_none() {

@@ -133,6 +133,17 @@ struct CalibrateCli {
     /// The beta grid, ascending (default 0,1,3,10,30,100,300,1000).
     #[arg(long, value_delimiter = ',')]
     betas: Option<Vec<f64>>,
+    /// The grid of gamma, the weight of the joint-load term
+    /// (|F_joint|/BW)^2 of --joint, ascending (default 0: effort only).
+    #[arg(long, value_delimiter = ',')]
+    gammas: Option<Vec<f64>>,
+    /// Fit the weights on the frames in this time window T0:T1 (s); the
+    /// other frames are scored only (or those in --test-window).
+    #[arg(long, value_parser = parse_window)]
+    fit_window: Option<musclespace::commands::calibrate::Window>,
+    /// Score (never fit on) the frames in this time window T0:T1 (s).
+    #[arg(long, value_parser = parse_window)]
+    test_window: Option<musclespace::commands::calibrate::Window>,
     /// Bisection steps around the grid's best beta.
     #[arg(long, default_value_t = musclespace::commands::calibrate::DEFAULT_REFINE)]
     refine: usize,
@@ -151,6 +162,9 @@ struct CalibrateCli {
     /// so it is not drawn from the chains calibrate scores it with).
     #[arg(long, requires = "simulate")]
     simulate_seed: Option<u64>,
+    /// Joint-load weight gamma of the simulated reference (default 0).
+    #[arg(long, requires = "simulate")]
+    simulate_gamma: Option<f64>,
     /// Only redraw `calibration.png` in --out from its `calibration.csv`
     /// and `calibration.json` (no sampling).
     #[arg(long, requires = "out", conflicts_with_all = ["configs", "measured", "joint", "hold_out", "simulate"])]
@@ -323,6 +337,10 @@ fn run(cli: Cli) -> Result<Exit> {
     }
 }
 
+fn parse_window(s: &str) -> Result<musclespace::commands::calibrate::Window, String> {
+    musclespace::commands::calibrate::Window::parse(s)
+}
+
 fn calibrate(c: CalibrateCli) -> Result<Exit> {
     let CalibrateCli {
         configs,
@@ -331,11 +349,15 @@ fn calibrate(c: CalibrateCli) -> Result<Exit> {
         measured_unit,
         hold_out,
         betas,
+        gammas,
+        fit_window,
+        test_window,
         refine,
         samples_per_frame,
         out,
         simulate,
         simulate_seed,
+        simulate_gamma,
         replot,
     } = c;
     if replot {
@@ -345,7 +367,7 @@ fn calibrate(c: CalibrateCli) -> Result<Exit> {
         return Ok(Exit::Success);
     }
     let joint = joint.expect("clap: --joint is required without --replot");
-    use musclespace::commands::calibrate::{CalibrateArgs, Trial, DEFAULT_BETAS};
+    use musclespace::commands::calibrate::{CalibrateArgs, Trial, DEFAULT_BETAS, DEFAULT_GAMMAS};
     let out = out.unwrap_or_else(|| {
         let stem = configs[0]
             .file_stem()
@@ -373,11 +395,20 @@ fn calibrate(c: CalibrateCli) -> Result<Exit> {
             musclespace::inputs::measured::ForceUnit::Newton
         },
         betas: betas.unwrap_or_else(|| DEFAULT_BETAS.to_vec()),
+        gammas: gammas.unwrap_or_else(|| DEFAULT_GAMMAS.to_vec()),
         refine,
         samples_per_frame,
+        fit_window,
+        test_window,
     };
     match simulate {
-        Some(beta) => cli::simulate_reference(&configs, &args, beta, simulate_seed, &out),
+        Some(beta) => cli::simulate_reference(
+            &configs,
+            &args,
+            (beta, simulate_gamma.unwrap_or(0.0)),
+            simulate_seed,
+            &out,
+        ),
         None => cli::calibrate(&args, &out),
     }
 }

@@ -47,7 +47,7 @@ pub use parallel::{
 pub use problem::{FrameProblem, ProblemError};
 pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
-pub use tilt::Tilt;
+pub use tilt::{NormTerm, Tilt};
 pub use truncnorm::{truncated_exponential, truncated_normal};
 pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM, TAU_PER_CHORD};
 

@@ -273,3 +273,176 @@ fn tilted_triangle_has_the_closed_form_marginals() {
         }
     }
 }
+
+/// The two-term target exp(−β J − γ ‖f0 + M x‖²) (effort and a joint's
+/// load, `Tilt::with_norm_terms`).
+fn two_term(effort: Tilt, gamma: f64, m: Vec<f64>, f0: Vec<f64>) -> Tilt {
+    Tilt::with_norm_terms(
+        effort,
+        &[NormTerm {
+            weight: gamma,
+            m,
+            f0,
+        }],
+    )
+}
+
+/// On the box slice {x1 + x2 = 0.8} with J = ½‖x − (0.1, 0.5, 0.7)‖², β = 10,
+/// and the load ‖(x1 − x2, x3 − 0.3, 0)‖² at γ = 5: along the slice
+/// x1 − x2 = 2x1 − 0.8, so x1 has precision 2β + 8γ = 60 and mean
+/// (2β·0.2 + 8γ·0.4)/60 = 1/3 on [0, 0.8], and x3 precision β + 2γ = 20
+/// and mean (0.7β + 0.6γ)/20 = 0.5 on [0, 1], independent.
+#[test]
+fn two_term_box_slice_has_the_closed_form_marginals() {
+    let p = box_slice(0.8);
+    let rows = vec![1.0, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+    let tilt = two_term(
+        around(&[0.1, 0.5, 0.7], 10.0),
+        5.0,
+        rows,
+        vec![0.0, -0.3, 0.0],
+    );
+    for (name, walk, thin, burn) in tilted_walks() {
+        let cfg = ChainConfig {
+            tilt: Some(tilt.clone()),
+            ..ChainConfig::new(walk, 1000, thin, burn)
+        };
+        let (draws, _) = sample(&p, &cfg, 4, 5);
+        let n = draws.len() / 3;
+        assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
+        let mut x1: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
+        let mut x3: Vec<f64> = draws.chunks_exact(3).map(|x| x[2]).collect();
+        let d1 = ks_stat(&mut x1, tn_cdf(1.0 / 3.0, (1.0f64 / 60.0).sqrt(), 0.0, 0.8));
+        let d3 = ks_stat(&mut x3, tn_cdf(0.5, (1.0f64 / 20.0).sqrt(), 0.0, 1.0));
+        assert!(d1 < ks_crit(n), "x1 ({name}): KS {d1:.4}");
+        assert!(d3 < ks_crit(n), "x3 ({name}): KS {d3:.4}");
+        // Not the effort-only marginal (the test can tell them apart).
+        let effort_only = tn_cdf(0.2, (1.0f64 / 20.0).sqrt(), 0.0, 0.8);
+        assert!(ks_stat(&mut x1, effort_only) > 5.0 * ks_crit(n), "{name}");
+    }
+}
+
+/// The triangle {x ≥ 0, Σx = 1}, J = ½‖x‖² at β = 6 and the load γ x0² at
+/// γ = 4: x0's density is the effort one times e^{−γ a²}.
+#[test]
+fn two_term_triangle_has_the_closed_form_marginal() {
+    let p = simplex(2);
+    let (beta, gamma) = (6.0, 4.0);
+    let tilt = two_term(
+        around(&[0.0; 3], beta),
+        gamma,
+        vec![1.0, 0.0, 0.0],
+        vec![0.0],
+    );
+    let cdf = cdf_on_unit(|a| triangle_density(a, beta) * (-gamma * a * a).exp());
+    let effort_cdf = cdf_on_unit(|a| triangle_density(a, beta));
+    for (name, walk, thin, burn) in tilted_walks() {
+        let cfg = ChainConfig {
+            tilt: Some(tilt.clone()),
+            ..ChainConfig::new(walk, 1000, thin, burn)
+        };
+        let (draws, _) = sample(&p, &cfg, 4, 23);
+        assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
+        let mut x0: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
+        let n = x0.len();
+        let d = ks_stat(&mut x0, &cdf);
+        assert!(d < ks_crit(n), "{name}: KS {d:.4}");
+        assert!(ks_stat(&mut x0, &effort_cdf) > 2.0 * ks_crit(n), "{name}");
+    }
+}
+
+/// Large weights: around c = 0.5 in [0, 1]⁵ (x6 fixed at 0.5) the energy's
+/// Hessian is H = βI + 2γ MᵀM with the load ‖(x1 + x2 − 1, x3 − 0.5, 0)‖²
+/// (minimised at c too), so (x − c)ᵀH(x − c) ~ χ²₅: mean 5, 6 standard
+/// errors of tolerance.
+#[test]
+fn two_term_large_weights_concentrate_at_the_laplace_rate() {
+    let m = 6;
+    let p = FrameProblem {
+        n_rows: 1,
+        n_cols: m,
+        a: vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        b: vec![0.5],
+        lo: vec![0.0; m],
+        hi: vec![1.0; m],
+    };
+    let (beta, gamma) = (1e4, 2e4);
+    let mut rows = vec![0.0; 3 * m];
+    rows[0] = 1.0;
+    rows[1] = 1.0;
+    rows[m + 2] = 1.0;
+    let tilt = two_term(
+        around(&[0.5; 6], beta),
+        gamma,
+        rows.clone(),
+        vec![-1.0, -0.5, 0.0],
+    );
+    // H = βI + 2γ MᵀM on the first five coordinates.
+    let mut h = vec![0.0; 25];
+    for i in 0..5 {
+        h[i * 5 + i] = beta;
+        for j in 0..5 {
+            h[i * 5 + j] += 2.0
+                * gamma
+                * (0..3)
+                    .map(|r| rows[r * m + i] * rows[r * m + j])
+                    .sum::<f64>();
+        }
+    }
+    for (walk, thin) in [
+        (Walk::CoordinateHitAndRun { rounding: false }, 25),
+        (Walk::ExactHmc, 1),
+    ] {
+        let cfg = ChainConfig {
+            tilt: Some(tilt.clone()),
+            ..ChainConfig::new(walk, 2000, thin, 500)
+        };
+        let (draws, _) = sample(&p, &cfg, 4, 9);
+        let quad: Vec<f64> = draws
+            .chunks_exact(m)
+            .map(|x| {
+                let e: Vec<f64> = x[..5].iter().map(|v| v - 0.5).collect();
+                (0..5)
+                    .map(|i| e[i] * (0..5).map(|j| h[i * 5 + j] * e[j]).sum::<f64>())
+                    .sum::<f64>()
+            })
+            .collect();
+        let n = quad.len() as f64;
+        let mean = quad.iter().sum::<f64>() / n;
+        let se = (2.0 * 5.0 / n).sqrt();
+        assert!(
+            (mean - 5.0).abs() < 6.0 * se,
+            "{walk:?}: E (x − c)ᵀH(x − c) = {mean:.3}, Laplace 5 ± {se:.3}"
+        );
+    }
+}
+
+/// A zero load weight leaves the effort tilt as it is: the same draws, bit
+/// for bit, for both tilted walks.
+#[test]
+fn zero_load_weight_is_the_effort_tilt_draw_for_draw() {
+    let (p, _) = random_problem(7, 3, 12);
+    let effort = around(&[0.3; 12], 20.0);
+    let with_zero = two_term(effort.clone(), 0.0, vec![1.0; 36], vec![0.5; 3]);
+    assert_eq!(with_zero, effort);
+    for walk in [Walk::CoordinateHitAndRun { rounding: true }, Walk::ExactHmc] {
+        let a_cfg = ChainConfig {
+            tilt: Some(effort.clone()),
+            ..ChainConfig::new(walk, 300, 3, 100)
+        };
+        let b_cfg = ChainConfig {
+            tilt: Some(with_zero.clone()),
+            ..a_cfg.clone()
+        };
+        let (a, _) = sample(&p, &a_cfg, 2, 4);
+        let (b, _) = sample(&p, &b_cfg, 2, 4);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        // A positive weight does move them.
+        let c_cfg = ChainConfig {
+            tilt: Some(two_term(effort.clone(), 1.0, vec![1.0; 36], vec![0.5; 3])),
+            ..a_cfg.clone()
+        };
+        let (c, _) = sample(&p, &c_cfg, 2, 4);
+        assert!(a.iter().zip(&c).any(|(x, y)| x.to_bits() != y.to_bits()));
+    }
+}

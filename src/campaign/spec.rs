@@ -255,6 +255,14 @@ impl CampaignFile {
             .and_then(|v| v.as_table())
             .cloned()
             .unwrap_or_default();
+        if base_sampling.get("tilt").is_some_and(|t| t.is_table()) {
+            // The grid's tilt axis, its labels and tables are β alone.
+            return Err(ConfigError::Key {
+                path: path.to_path_buf(),
+                key: "run.sampling.tilt".into(),
+                msg: "a campaign sweeps the effort-only tilt (a number β, or grid.tilt); a tilt table with joint_load terms is not supported in campaigns: run its configs one by one, or calibrate its weights with `musclespace calibrate --gammas`".into(),
+            });
+        }
         let one_str = |k: &str| {
             base_sampling
                 .get(k)

@@ -44,40 +44,51 @@ pub fn calibrate_trials(
         .collect())
 }
 
-/// `calibrate`: runs it, prints each evaluation and the chosen β, writes
-/// the score curve into `out`.
+/// `calibrate`: runs it, prints each evaluation and the chosen weights,
+/// writes its files.
 pub fn calibrate(args: &crate::commands::calibrate::CalibrateArgs, out: &Path) -> Result<Exit> {
     use crate::commands::calibrate as cal;
     let c = cal::calibrate(args, &mut |line| eprintln!("{line}"))?;
     let files = cal::write(&c, args, out)?;
     let e = &c.evaluations[c.best];
+    let with_gamma = args.gammas.iter().any(|&g| g > 0.0);
+    let gamma = if with_gamma {
+        format!(
+            ", gamma = {} (in [{}, {}])",
+            e.gamma, c.bracket_gamma.0, c.bracket_gamma.1
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "chosen beta = {} (CRPS {:.4} BW over the fitted trials; the minimum lies in [{}, {}]){}",
+        "chosen beta = {}{gamma} (CRPS {:.4} BW over {} fit frames, measured force inside q05-q95 on {:.2} of them; the beta minimum lies in [{}, {}]){}",
         e.beta,
-        e.crps_fit_bw,
+        e.fit.crps_bw,
+        e.fit.frames,
+        e.fit.inside_q05_q95,
         c.bracket.0,
         c.bracket.1,
         if c.at_edge {
-            "; at the edge of the grid: widen --betas"
+            "; at the edge of the grid: widen --betas / --gammas"
         } else {
             ""
         }
     );
-    if !e.crps_held_out_bw.is_nan() {
+    if e.held_out.frames > 0 {
         println!(
-            "held-out trials at that beta: CRPS {:.4} BW",
-            e.crps_held_out_bw
+            "held-out frames ({}) at those weights: CRPS {:.4} BW, measured force inside q05-q95 on {:.2}, inside min-max on {:.2}",
+            e.held_out.frames, e.held_out.crps_bw, e.held_out.inside_q05_q95, e.held_out.inside_min_max
         );
     }
     let bad: Vec<String> = c
         .evaluations
         .iter()
         .filter(|e| !e.converged())
-        .map(|e| e.beta.to_string())
+        .map(|e| cal::weights_label(e.beta, e.gamma, with_gamma))
         .collect();
     if !bad.is_empty() {
         println!(
-            "not converged at beta = {} (some frames miss the R-hat / ESS targets: see calibration.csv; more draws per frame or a stop rule help)",
+            "not converged at {} (some frames miss the R-hat / ESS targets: see calibration.csv; more draws per frame or a stop rule help)",
             bad.join(", ")
         );
     }
@@ -87,23 +98,34 @@ pub fn calibrate(args: &crate::commands::calibrate::CalibrateArgs, out: &Path) -
     Ok(Exit::Success)
 }
 
-/// `calibrate --simulate BETA`: one simulated reference per config, in `out`.
+/// `calibrate --simulate BETA [--simulate-gamma G]`: one simulated
+/// reference per config, in `out`.
 pub fn simulate_reference(
     configs: &[PathBuf],
     args: &crate::commands::calibrate::CalibrateArgs,
-    beta: f64,
+    (beta, gamma): (f64, f64),
     seed: Option<u64>,
     out: &Path,
 ) -> Result<Exit> {
     use crate::commands::calibrate as cal;
+    for (flag, v) in [("--simulate", beta), ("--simulate-gamma", gamma)] {
+        if !(v.is_finite() && v >= 0.0) {
+            anyhow::bail!("{flag} must be a finite weight >= 0, got {v}");
+        }
+    }
     std::fs::create_dir_all(out)?;
     for c in configs {
         let lc = LoadedConfig::load(c)?;
         let seed = seed.unwrap_or_else(|| lc.config.sampling.as_ref().map_or(0, |s| s.seed) + 1);
-        let rows = cal::simulate_reference(c, args, beta, seed)?;
+        let rows = cal::simulate_reference(c, args, (beta, gamma), seed)?;
         let stem = c.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+        let g = if gamma > 0.0 {
+            format!("_gamma{gamma}")
+        } else {
+            String::new()
+        };
         let path = out.join(format!(
-            "simulated_{}_{stem}_beta{beta}_seed{seed}.csv",
+            "simulated_{}_{stem}_beta{beta}{g}_seed{seed}.csv",
             args.joint
         ));
         let mut csv = String::from("time,force\n");
@@ -112,8 +134,13 @@ pub fn simulate_reference(
         }
         crate::output::write_atomic(&path, csv.as_bytes())?;
         println!(
-            "wrote {} (simulated at beta = {beta}, seed {seed}: not measured data)",
-            path.display()
+            "wrote {} (simulated at beta = {beta}{}, seed {seed}: not measured data)",
+            path.display(),
+            if gamma > 0.0 {
+                format!(", gamma = {gamma}")
+            } else {
+                String::new()
+            }
         );
     }
     Ok(Exit::Success)
@@ -174,6 +201,7 @@ pub fn example_config() -> Result<LoadedConfig> {
 pub fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>) -> Result<Exit> {
     let lc = LoadedConfig::load(config)?;
     let (inputs, spec) = crate::load::problem(&lc)?;
+    crate::pipeline::tilt::check_inputs(&lc, &inputs)?;
     let out = out.unwrap_or_else(|| default_out(config));
     let plan = resource_plan(&lc, &inputs, &spec, threads);
     println!(

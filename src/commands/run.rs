@@ -92,8 +92,14 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
     let mut s = String::from(
         "frame,time,muscle,mean,mcse_mean,min,max,ess_bulk,ess_tail,rhat,acceptance,diag_stride,\
          frame_max_residual,frame_max_bound_violation,status,walk,stop,frame_draws,stop_rounds,\
-         stop_criteria,stop_last_muscles,frame_mean_j,frame_mean_distance_j_act\n",
+         stop_criteria,stop_last_muscles,frame_mean_j,frame_mean_distance_j_act",
     );
+    // The tilt's joint-load terms, only when it has some (other tables unchanged).
+    for j in &out.load_joints {
+        s.push_str(&format!(",frame_mean_load_sq_bw2_{j}"));
+    }
+    s.push('\n');
+    let nan_loads = ",NaN".repeat(out.load_joints.len());
     let names = out.solved.spec.actuator_names();
     for (k, fr) in out.frames.iter().enumerate() {
         let f = out.solved.spec.frames[k];
@@ -106,14 +112,16 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
                 stop,
                 mean_j,
                 mean_distance,
+                mean_loads,
                 ..
             } => {
+                let loads: String = mean_loads.iter().map(|(_, v)| format!(",{v:?}")).collect();
                 let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>()
                     / reports.len().max(1) as f64;
                 let v = FrameVerdict::of(d, reports);
                 let last: Vec<&str> = stop.actuators.iter().map(|&i| names[i].as_str()).collect();
                 let stop_cols = format!(
-                    "{},{},{},{},{},{mean_j:?},{mean_distance:?}",
+                    "{},{},{},{},{},{mean_j:?},{mean_distance:?}{loads}",
                     stop.kind.name(),
                     d.n_draws,
                     stop.rounds,
@@ -143,7 +151,7 @@ pub fn diagnostics_csv(out: &RunOutcome) -> String {
             FrameRun::Skipped(why) => {
                 for n in &names {
                     s.push_str(&format!(
-                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",,,0,0,,,NaN,NaN\n",
+                        "{f},{t:?},{n},NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN,\"{}\",,,0,0,,,NaN,NaN{nan_loads}\n",
                         why.to_string().replace('"', "'")
                     ));
                 }
@@ -216,14 +224,21 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
             let f = out.solved.spec.frames[k];
             let t = out.solved.solutions[k].time_s;
             match fr {
-                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop, mean_distance, starts, .. } => {
+                FrameRun::Sampled { diagnostics: d, reports, walk, dim, rank, condition, stop, mean_distance, starts, mean_j, mean_loads, .. } => {
                     let v = FrameVerdict::of(d, reports);
                     let stopped = match stop.kind {
                         StopKind::Fixed => String::new(),
                         k => format!("  stop={} after {} rounds", k.name(), stop.rounds),
                     };
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
-                    let stopped = stopped + &start_note(starts);
+                    let mut stopped = stopped + &start_note(starts);
+                    if !mean_loads.is_empty() {
+                        // The tilt's terms where the draws sit: J and each (|F_j|/BW)².
+                        stopped += &format!("  mean J={mean_j:.3}");
+                        for (j, v) in mean_loads {
+                            stopped += &format!(" mean (|F_{j}|/BW)^2={v:.3}");
+                        }
+                    }
                     format!(
                         "frame {f:4} t={t:.4} s  {} d={dim:3} rank={rank:2} cond={condition:.1e}  draws={}  min ESS bulk={:.0} tail={:.0}  max R-hat={:.3}  acceptance={acc:.3}  max |Ax-b|={:.1e}  mean distance to J_act={mean_distance:.3}  {}{stopped}",
                         walk.name(), d.n_draws, v.min_ess_bulk, v.min_ess_tail, v.max_rhat, v.max_residual, v.status()

@@ -7,6 +7,7 @@ pub mod rounds;
 pub mod sample;
 mod solve;
 pub mod spec;
+pub mod tilt;
 
 pub use solve::{solve, solve_loaded, SolveOutcome};
 pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunSpec, SolveSpec};

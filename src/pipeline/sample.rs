@@ -17,7 +17,7 @@ use anyhow::{bail, Result};
 use musclespace_samplers::{
     chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
     Basis, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem,
-    SampleSink, Start, StepSize, Task, Tilt, Walk, STREAM_WIDTH,
+    SampleSink, Start, StepSize, Task, Walk, STREAM_WIDTH,
 };
 
 /// What happened to one frame's sampling.
@@ -36,6 +36,9 @@ pub enum FrameRun {
         /// of the muscles' distance to J_act: where the draws sit.
         mean_j: f64,
         mean_distance: f64,
+        /// Mean over the draws of each joint-load term's (‖F_j‖/BW)², per
+        /// joint of `sampling.tilt.joint_load` (empty without one).
+        mean_loads: Vec<(String, f64)>,
         dim: usize,
         rank: usize,
         condition: f64,
@@ -79,6 +82,9 @@ impl std::fmt::Display for SkipReason {
 pub struct RunOutcome {
     pub solved: SolveOutcome,
     pub frames: Vec<FrameRun>,
+    /// The joints of the tilt's joint-load terms (`sampling.tilt.joint_load`),
+    /// whose mean (‖F_j‖/BW)² each sampled frame reports.
+    pub load_joints: Vec<String>,
 }
 
 /// One frame ready to sample.
@@ -244,34 +250,55 @@ pub struct RunSink {
 /// objective) and of the muscles' distance to J_act (Eq 3.5).
 #[derive(Debug, Clone, Default)]
 pub struct WhereSums {
-    pub objective: Option<std::sync::Arc<crate::static_opt::ObjectiveValue>>,
+    pub objective: Option<std::sync::Arc<FrameTerms>>,
     pub n: u64,
     pub sum_j: f64,
     pub sum_distance: f64,
+    /// Σ (‖F_j‖/BW)² per joint-load term of the tilt.
+    pub sum_loads: Vec<f64>,
+}
+
+/// What a frame's draws are measured by: J, the distance to J_act, and the
+/// tilt's joint-load terms.
+#[derive(Debug)]
+pub struct FrameTerms {
+    pub objective: crate::static_opt::ObjectiveValue,
+    pub loads: Vec<super::tilt::LoadTerm>,
 }
 
 impl WhereSums {
     fn add(&mut self, samples: &[f64], m: usize) {
         let Some(o) = &self.objective else { return };
+        self.sum_loads.resize(o.loads.len(), 0.0);
         for x in samples.chunks_exact(m) {
-            self.sum_j += o.value(x);
-            self.sum_distance += o.distance(x);
+            self.sum_j += o.objective.value(x);
+            self.sum_distance += o.objective.distance(x);
+            for (s, l) in self.sum_loads.iter_mut().zip(&o.loads) {
+                *s += l.value(x);
+            }
             self.n += 1;
         }
     }
 
-    /// (mean J, mean distance) over the chains' draws, in chain order.
-    pub fn means<'a>(chains: impl Iterator<Item = &'a WhereSums>) -> (f64, f64) {
+    /// (mean J, mean distance, mean of each load term) over the chains'
+    /// draws, in chain order.
+    pub fn means<'a>(chains: impl Iterator<Item = &'a WhereSums>) -> (f64, f64, Vec<f64>) {
         let (mut n, mut j, mut d) = (0u64, 0.0, 0.0);
+        let mut loads: Vec<f64> = Vec::new();
         for c in chains {
             n += c.n;
             j += c.sum_j;
             d += c.sum_distance;
+            loads.resize(loads.len().max(c.sum_loads.len()), 0.0);
+            for (a, b) in loads.iter_mut().zip(&c.sum_loads) {
+                *a += b;
+            }
         }
         if n == 0 {
-            (f64::NAN, f64::NAN)
+            (f64::NAN, f64::NAN, vec![f64::NAN; loads.len()])
         } else {
-            (j / n as f64, d / n as f64)
+            let n = n as f64;
+            (j / n, d / n, loads.iter().map(|v| v / n).collect())
         }
     }
 }
@@ -417,7 +444,16 @@ pub fn sample_chains(
         .into_iter()
         .map(|f| f.expect("every frame is in one wave"))
         .collect();
-    Ok(RunOutcome { solved, frames })
+    let load_joints = s
+        .load_weights()
+        .iter()
+        .map(|(j, _)| j.to_string())
+        .collect();
+    Ok(RunOutcome {
+        solved,
+        frames,
+        load_joints,
+    })
 }
 
 /// Frame indices `k` in the order they run: segments of `l` positions
@@ -496,7 +532,7 @@ fn sample_wave(
     }
     let tasks = group_tasks(&solved.spec.frames, &ok, chains.clone(), &cfgs);
     let rounds = round_frames(solved, &ok);
-    let objectives = objectives_of(solved, &ok);
+    let objectives = objectives_of(s, solved, &ok);
     let m = solved.spec.n_actuators();
     let (outputs, stops) = run_group(s, m, &tasks, &rounds, &objectives, targets)?;
     if s.segment_frames() > 1 {
@@ -698,16 +734,23 @@ fn round_frames<'a>(solved: &'a SolveOutcome, ok: &[&Prepared]) -> Vec<RoundFram
         .collect()
 }
 
-/// Each sampled frame's J and J_act, for the draws' [`WhereSums`].
+/// Each sampled frame's J, J_act and the tilt's load terms, for the
+/// draws' [`WhereSums`].
 fn objectives_of(
+    s: &SamplingConfig,
     solved: &SolveOutcome,
     ok: &[&Prepared],
-) -> Vec<(usize, std::sync::Arc<crate::static_opt::ObjectiveValue>)> {
+) -> Vec<(usize, std::sync::Arc<FrameTerms>)> {
     ok.iter()
         .map(|p| {
             let (fd, sol) = (&solved.frames[p.k], &solved.solutions[p.k]);
             let o = crate::static_opt::ObjectiveValue::new(&solved.spec, fd, &sol.activation);
-            (solved.spec.frames[p.k], std::sync::Arc::new(o))
+            let loads = super::tilt::load_terms(s, solved, p.k);
+            let terms = FrameTerms {
+                objective: o,
+                loads,
+            };
+            (solved.spec.frames[p.k], std::sync::Arc::new(terms))
         })
         .collect()
 }
@@ -724,7 +767,7 @@ fn chain_configs(
         .flat_map(|p| {
             let d = p.basis.dim;
             let walk = walk_of(s, d);
-            let tilt = tilt_of(s, solved, p.k);
+            let tilt = super::tilt::tilt_of(s, solved, p.k);
             chains.clone().map(move |c| {
                 let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
                 ChainConfig {
@@ -734,14 +777,6 @@ fn chain_configs(
             })
         })
         .collect()
-}
-
-/// Frame `k`'s tilted target under `sampling.tilt`: `exp(−β J)` with J the
-/// static-optimization objective (`static_opt::objective`).
-pub fn tilt_of(s: &SamplingConfig, solved: &SolveOutcome, k: usize) -> Option<Tilt> {
-    let beta = s.beta()?;
-    let (p, q) = crate::static_opt::objective(&solved.spec, &solved.frames[k]);
-    Some(Tilt { beta, p, q })
 }
 
 /// The group's tasks in (frame, chain) order, with `cfgs` in the same order.
@@ -775,7 +810,7 @@ fn run_group(
     m: usize,
     tasks: &[Task],
     rounds: &[RoundFrame],
-    objectives: &[(usize, std::sync::Arc<crate::static_opt::ObjectiveValue>)],
+    objectives: &[(usize, std::sync::Arc<FrameTerms>)],
     targets: &mut RunTargets,
 ) -> Result<(
     Vec<musclespace_samplers::TaskOutput<RunSink>>,
@@ -876,10 +911,17 @@ fn frame_run(
         }
     }
     let sinks: Vec<&DiagnosticsSink> = mine.iter().map(|o| &o.sink.diag).collect();
-    let (mean_j, mean_distance) = WhereSums::means(mine.iter().map(|o| &o.sink.where_));
+    let (mean_j, mean_distance, loads) = WhereSums::means(mine.iter().map(|o| &o.sink.where_));
+    let mean_loads = s
+        .load_weights()
+        .iter()
+        .zip(loads.iter().chain(std::iter::repeat(&f64::NAN)))
+        .map(|((j, _), v)| (j.to_string(), *v))
+        .collect();
     Ok(FrameRun::Sampled {
         mean_j,
         mean_distance,
+        mean_loads,
         diagnostics: FrameDiagnostics::from_chains(&sinks),
         reports,
         walk: s.walk_at(pr.basis.dim),

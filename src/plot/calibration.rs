@@ -10,32 +10,53 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
 
-/// The score curve, ascending β (held-out NaN without held-out trials).
+/// The score surface: one point per evaluated (β, γ), ascending γ then β
+/// (held-out NaN without held-out frames).
 pub struct CalibrationCurve {
     pub beta: Vec<f64>,
+    pub gamma: Vec<f64>,
     pub fit: Vec<f64>,
     pub held_out: Vec<f64>,
 }
 
-/// Draws `curve` with a vertical line at `chosen`.
+const GAMMA_COLOURS: [RGBColor; 6] = [
+    RGBColor(30, 90, 200),
+    RGBColor(0, 150, 110),
+    RGBColor(230, 140, 0),
+    RGBColor(150, 60, 180),
+    RGBColor(120, 120, 120),
+    RGBColor(180, 110, 60),
+];
+
+/// Draws the score against β, one curve per γ (fitted frames solid,
+/// held-out frames lighter; a single γ = 0: the effort-only curve in blue
+/// and red), with a vertical line at the chosen β.
 pub fn calibration_curve(
     curve: &CalibrationCurve,
-    chosen: f64,
+    chosen: (f64, f64),
     joint: &str,
     path: &Path,
 ) -> Result<()> {
     // The score on a log axis: the minimum is a few percent below its
     // neighbours, while β = 0 scores tens of times higher.
-    let lg = |v: &Vec<f64>| -> Vec<f64> {
+    let lg = |v: &[f64]| -> Vec<f64> {
         v.iter()
             .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
             .collect()
     };
-    let (fit, held_out) = (lg(&curve.fit), lg(&curve.held_out));
-    let ys = fit.iter().chain(&held_out).copied();
+    let mut gammas: Vec<f64> = curve.gamma.clone();
+    gammas.sort_by(f64::total_cmp);
+    gammas.dedup();
+    let surface = gammas.len() > 1 || gammas.iter().any(|&g| g > 0.0);
+    let ys = lg(&curve.fit).into_iter().chain(lg(&curve.held_out));
     render_png(path, (900, 480), |root| {
-        let caption =
-            format!("calibration of the tilt beta: {joint} force, CRPS against the reference");
+        let caption = if surface {
+            format!(
+                "calibration of the tilt (beta, gamma): {joint} force, CRPS against the reference"
+            )
+        } else {
+            format!("calibration of the tilt beta: {joint} force, CRPS against the reference")
+        };
         let (mut c, xs, (bottom, top)) = beta_chart(
             root,
             &caption,
@@ -46,25 +67,51 @@ pub fn calibration_curve(
             true,
         )?;
         let (min_pos, zero_at) = beta_axis(&curve.beta);
-        let cx = if chosen > 0.0 || !min_pos.is_finite() {
-            chosen.log10()
+        let cx = if chosen.0 > 0.0 || !min_pos.is_finite() {
+            chosen.0.log10()
         } else {
             zero_at.floor()
+        };
+        let label = if surface {
+            format!(
+                "chosen beta = {}, gamma = {}",
+                sig3(chosen.0),
+                sig3(chosen.1)
+            )
+        } else {
+            format!("chosen beta = {}", sig3(chosen.0))
         };
         c.draw_series(LineSeries::new(
             vec![(cx, bottom), (cx, top)],
             BLACK.mix(0.4).stroke_width(1),
         ))
         .map_err(err)?
-        .label(format!("chosen beta = {}", sig3(chosen)))
+        .label(label)
         .legend(|(a, b)| {
             PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1))
         });
-        for (vals, col, name) in [
-            (&fit, RGBColor(30, 90, 200), "fitted trials"),
-            (&held_out, RGBColor(220, 30, 30), "held-out trials"),
-        ] {
-            draw_curve(&mut c, &xs, vals, col, name)?;
+        for (k, &g) in gammas.iter().enumerate() {
+            let at: Vec<usize> = (0..curve.gamma.len())
+                .filter(|&i| curve.gamma[i] == g)
+                .collect();
+            let pick = |v: &[f64]| -> Vec<f64> { at.iter().map(|&i| v[i]).collect() };
+            let x: Vec<f64> = at.iter().map(|&i| xs[i]).collect();
+            let (fit, held) = (lg(&pick(&curve.fit)), lg(&pick(&curve.held_out)));
+            if surface {
+                let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
+                draw_curve(&mut c, &x, &fit, col, &format!("fit, gamma = {}", sig3(g)))?;
+                let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
+                draw_curve(
+                    &mut c,
+                    &x,
+                    &held,
+                    light,
+                    &format!("held out, gamma = {}", sig3(g)),
+                )?;
+            } else {
+                draw_curve(&mut c, &x, &fit, RGBColor(30, 90, 200), "fitted frames")?;
+                draw_curve(&mut c, &x, &held, RGBColor(220, 30, 30), "held-out frames")?;
+            }
         }
         draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         Ok(())

@@ -205,6 +205,11 @@ fn calibrate_refuses_bad_arguments_naming_them() {
         "hr.toml",
         &ok.replace("seed = 1", "seed = 1\nwalk = \"hit-and-run\""),
     );
+    let exact = write(
+        tmp.path(),
+        "exact.toml",
+        &ok.replace("seed = 1", "seed = 1\nwalk = \"exact-hmc\"\ntilt = 1"),
+    );
     let meas = write(tmp.path(), "m.csv", "time,force\n0.5,1000\n2.0,1000\n");
     let late = write(tmp.path(), "late.csv", "time,force\n5.0,1000\n6.0,1000\n");
     let run = |args: &[&str], cfgs: &[&Path]| {
@@ -312,6 +317,112 @@ fn calibrate_refuses_bad_arguments_naming_them() {
             vec![&cfg],
             "time range",
         ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--gammas=-1,1",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "--gammas must be finite values >= 0",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--gammas",
+                "3,1",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "--gammas must be strictly ascending",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--fit-window",
+                "1.2",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "not a window T0:T1",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--fit-window",
+                "1.2:0.7",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "must end after it starts",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--fit-window",
+                "0.6:1.2",
+            ]
+            .into_iter()
+            .chain(["--test-window", "1.1:1.9", "--out", o])
+            .collect(),
+            vec![&cfg],
+            "overlap",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--fit-window",
+                "3:4",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "left to fit on in --fit-window 3:4",
+        ),
+        (
+            vec![
+                "--joint",
+                "knee_r",
+                "--measured",
+                m,
+                "--test-window",
+                "3:4",
+                "--out",
+                o,
+            ],
+            vec![&cfg],
+            "no frame with a measured force to test on",
+        ),
+        (
+            vec!["--joint", "knee_r", "--measured", m, "--betas", "0,10"]
+                .into_iter()
+                .chain(["--gammas", "1,2", "--out", o])
+                .collect(),
+            vec![&exact],
+            "beta = 0, gamma = 1",
+        ),
     ];
     for (args, cfgs, want) in cases {
         let err = run(&args, &cfgs);
@@ -321,4 +432,89 @@ fn calibrate_refuses_bad_arguments_naming_them() {
         !out.exists(),
         "nothing is written when the arguments are refused"
     );
+}
+
+/// The two-term tilt from one window: a reference simulated at (β*, γ*) =
+/// (30, 3) on the built-in example is calibrated on the first half of the
+/// cycle only; the second half, which did not choose the weights, is
+/// covered near the nominal 90 % by q05-q95. Measured over simulated
+/// references with seeds 11-13 (3000 draws per frame, this grid): γ̂ = 3
+/// every time, β̂ 10-54.8 (β is the weaker-identified weight on this
+/// 18-muscle model: 25 frames of one draw each), held-out coverage
+/// 0.84-0.96 (25 frames: a binomial sd of 0.06 around 0.9). Hence γ within
+/// a factor 2, β within a factor 3.
+#[test]
+fn calibrate_recovers_both_weights_from_one_window_and_covers_the_other() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(
+        tmp.path(),
+        "ex.toml",
+        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = 1\nsamples_per_frame = 3000\n",
+    );
+    let refs = tmp.path().join("refs");
+    let out = ok(bin()
+        .args(["calibrate", "--joint", "knee_r", "--simulate", "30"])
+        .args(["--simulate-gamma", "3", "--simulate-seed", "11"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&refs));
+    assert!(
+        out.contains("gamma = 3") && out.contains("not measured data"),
+        "{out}"
+    );
+    let reference = refs.join("simulated_knee_r_ex_beta30_gamma3_seed11.csv");
+    let dir = tmp.path().join("cal");
+    let stdout = ok(bin()
+        .args(["calibrate", "--joint", "knee_r", "--betas", "10,30,100"])
+        .args(["--gammas", "1,3,10", "--refine", "1"])
+        .args(["--fit-window", "0.6:1.235", "--test-window", "1.24:1.9"])
+        .arg("--measured")
+        .arg(&reference)
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&dir));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("calibration.json")).unwrap())
+            .unwrap();
+    let (b, g) = (
+        json["chosen_beta"].as_f64().unwrap(),
+        json["chosen_gamma"].as_f64().unwrap(),
+    );
+    assert!((10.0..=90.0).contains(&b), "beta {b}\n{stdout}");
+    assert!((1.5..=6.0).contains(&g), "gamma {g}\n{stdout}");
+    let held = &json["held_out"];
+    let cover = held["inside_q05_q95"].as_f64().unwrap();
+    assert!((0.72..=1.0).contains(&cover), "held-out coverage {cover}");
+    assert!(held["frames"].as_u64().unwrap() >= 20);
+    assert_eq!(json["fit_window_s"], serde_json::json!([0.6, 1.235]));
+    // Every frame is in exactly one window: fitted before 1.235 s, held out after.
+    let frames = csv_rows(&dir.join("calibration_frames.csv"));
+    for f in &frames {
+        let t: f64 = f["time_s"].parse().unwrap();
+        assert_eq!(
+            f["role"] == "fit",
+            t <= 1.235,
+            "frame at {t} s: {}",
+            f["role"]
+        );
+    }
+    // The grid is every (beta, gamma) pair, then one refinement in each.
+    let rows = csv_rows(&dir.join("calibration.csv"));
+    let grid = rows.iter().filter(|r| r["stage"] == "grid").count();
+    assert_eq!(grid, 9);
+    assert!(rows.iter().any(|r| r["stage"] == "refine"));
+    // The load term's mean falls with gamma at a fixed beta.
+    let load = |gamma: &str| -> f64 {
+        rows.iter()
+            .find(|r| r["beta"] == "30" && r["gamma"] == gamma)
+            .unwrap()["mean_load_sq_bw2"]
+            .parse()
+            .unwrap()
+    };
+    assert!(load("10") < load("3") && load("3") < load("1"));
+    // --replot redraws the surface from the tables.
+    let png = std::fs::read(dir.join("calibration.png")).unwrap();
+    std::fs::remove_file(dir.join("calibration.png")).unwrap();
+    ok(bin().args(["calibrate", "--replot", "--out"]).arg(&dir));
+    assert_eq!(std::fs::read(dir.join("calibration.png")).unwrap(), png);
 }

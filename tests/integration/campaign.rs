@@ -784,3 +784,32 @@ fn warm_start_campaign_equals_the_direct_run_bit_for_bit() {
     assert_eq!(rows, want);
     assert!(want.iter().any(|r| r.contains(",warm,")));
 }
+
+/// A run config whose tilt has joint-load terms is refused by a campaign
+/// (its grid, labels and tables sweep β alone), naming the key.
+#[test]
+fn a_two_term_tilt_is_refused_by_a_campaign() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let file = t.join("two.toml");
+    std::fs::write(
+        &file,
+        "schema_version = 1\n[[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [shards]\nframes = 2\nchains = 1\n\
+         [run.sampling]\nseed = 5\nsamples_per_frame = 100\n\
+         tilt = { effort = 10, joint_load = { knee_r = 1 } }\n",
+    )
+    .unwrap();
+    let Err(e) = plan(&file, &t.join("c"), true) else {
+        panic!("a two-term tilt was planned");
+    };
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains("run.sampling.tilt") && msg.contains("joint_load"),
+        "{msg}"
+    );
+    assert_eq!(
+        musclespace::exit::Exit::of_error(&e),
+        musclespace::exit::Exit::Config
+    );
+}

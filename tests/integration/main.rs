@@ -23,4 +23,5 @@ mod sampling;
 mod solve_fixtures;
 mod stop_rule;
 mod stream;
+mod two_term_tilt;
 mod warm_start;
