@@ -76,9 +76,12 @@ enum Command {
         #[arg(long = "trajectory", value_name = "NAME=FILE")]
         trajectories: Vec<String>,
     },
-    /// Fits the tilt beta (`sampling.tilt`) to a measured joint force: the
-    /// CRPS of the sampled force distribution per frame, averaged, over a
-    /// beta grid refined by bisection; writes the score curve (CSV, PNG).
+    /// Fits the tilt's weights (`sampling.tilt`: effort beta, and with
+    /// --gammas the joint-load gamma) to a measured joint force: the CRPS
+    /// of the sampled force distribution per frame, averaged, over a
+    /// (beta, gamma) grid refined by bisection; fit and held-out frames
+    /// (--hold-out, --fit-window) scored apart; writes the score surface
+    /// (CSV, PNG).
     Calibrate(CalibrateCli),
     /// `run` on the built-in example (gait10dof18musc walking).
     Example {

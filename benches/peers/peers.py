@@ -83,15 +83,32 @@ def instance(n, m, radius, seed):
     return {"B": B, "fmax": fmax, "A": A, "b": b, "lo": lo, "hi": hi}
 
 
-def write_bundle(folder, inst):
+LOAD_JOINT = "j0"
+BODY_MASS_KG = 75.0
+
+
+def write_bundle(folder, inst, load_map=False):
     """A one-frame bundle (src/inputs/bundle.rs): meta.json with the names and
     root flags, times (1,), B (1, n, m), tau (1, n) = b, Fmax (m,). No
-    reserves (no static_optimization key), no root coordinates."""
+    reserves (no static_optimization key), no root coordinates. With
+    `load_map`, one joint-reaction map (joint LOAD_JOINT, for the two-term
+    tilt's load term) and a body mass."""
     folder.mkdir(parents=True, exist_ok=True)
     n, m = inst["B"].shape
     meta = {"coord_names": [f"q{i}" for i in range(n)],
             "muscle_names": [f"mus{i}" for i in range(m)],
             "coord_is_root": [False] * n}
+    if load_map:
+        # Half the muscles load the joint, up to 1 N of force per N of
+        # tension in each direction: at a* about 1-4 BW, as a knee in gait.
+        rng = np.random.default_rng(7 + m)
+        g = rng.random((6, m)) * (rng.random(m) < 0.5)
+        g[3:] = 0.0
+        meta["joints"] = [{"joint": LOAD_JOINT, "child_body": "b1", "parent_body": "b0",
+                           "point_in_child_body": [0.0, 0.0, 0.0]}]
+        meta["body_mass_kg"] = BODY_MASS_KG
+        np.save(folder / "reaction_f0.npy", np.zeros((1, 1, 6)))
+        np.save(folder / "reaction_G.npy", g[None, None])
     (folder / "meta.json").write_text(json.dumps(meta, indent=1))
     np.save(folder / "times.npy", np.array([0.0]))
     np.save(folder / "B.npy", inst["B"][None])
@@ -112,6 +129,8 @@ def toml_dumps(cfg):
             return json.dumps(v)
         if isinstance(v, list):
             return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
         raise TypeError(f"cannot write {v!r} as TOML")
     top = [f"{k} = {value(v)}" for k, v in cfg.items() if not isinstance(v, dict)]
     tables = [f"\n[{t}]\n" + "".join(f"{k} = {value(v)}\n" for k, v in kv.items())
@@ -498,17 +517,25 @@ def check_radius_box(r, cfg):
 
 def engine_rows(args, label, cfg, folder, A, b):
     """Every engine walk on one instance, then the tilted walks at each
-    --tilts beta (sampling.tilt); returns (rows, first good result)."""
+    --tilts beta (sampling.tilt), and at each --load-gammas gamma the
+    two-term target (the joint-load term on LOAD_JOINT); returns (rows,
+    first good result)."""
     rows, first = [], None
-    runs = [(walk, None) for walk in args.walks]
-    runs += [(walk, beta) for beta in args.tilts for walk in TILTED_WALKS]
-    for walk, beta in runs:
+    runs = [(walk, None, None) for walk in args.walks]
+    runs += [(walk, beta, None) for beta in args.tilts for walk in TILTED_WALKS]
+    if A is not None:  # synthetic instances carry the load map
+        runs += [(walk, beta, g) for beta in args.tilts for g in args.load_gammas
+                 for walk in TILTED_WALKS]
+    for walk, beta, gamma in runs:
         load0 = os.getloadavg()[0]
         conf = engine_config(cfg, walk, args.draws, args.seed)
         name, sub = walk, walk
         if beta is not None:
             conf["sampling"]["tilt"] = beta
             name, sub = f"{walk} tilt {beta:g}", f"{walk}-tilt{beta:g}"
+        if gamma is not None:
+            conf["sampling"]["tilt"] = {"effort": beta, "joint_load": {LOAD_JOINT: gamma}}
+            name, sub = f"{name} load {gamma:g}", f"{sub}-load{gamma:g}"
         r = engine_run(args, conf, folder / sub)
         r["load"] = f"{load0:.2f}-{os.getloadavg()[0]:.2f}"
         if r["ok"]:
@@ -559,7 +586,7 @@ def instances(args):
         for regime in ("full", "radius"):
             folder = args.work / "synthetic" / f"{size}-{regime}"
             inst = instance(n, m, regime == "radius", 42 + m)  # ess.rs's seeds
-            write_bundle(folder / "bundle", inst)
+            write_bundle(folder / "bundle", inst, load_map=bool(args.load_gammas))
             cfg = synthetic_config(folder / "bundle", regime == "radius")
             yield f"{n}×{m} {regime}", cfg, folder, inst["A"], inst["b"]
     if not args.real:
@@ -690,11 +717,12 @@ def write_report(args, rows, loads, started):
 # --------------------------------------------------------------------- main
 
 FULL = {"draws": 100_000, "sizes": "5x43,13x92,30x300", "walks": ",".join(WALKS),
-        "tilts": "10,100",
+        "tilts": "10,100", "load_gammas": "none",
         "hopsy": ",".join(HOPSY), "real": True, "hopsy_round_max_d": 100,
         "out": REPO / "results" / "bench" / "peers.md"}
 QUICK = {"draws": 4000, "sizes": "5x43,13x92",
-         "walks": "coordinate-hit-and-run,billiard,auto", "tilts": "30", "hopsy": "chrr",
+         "walks": "coordinate-hit-and-run,billiard,auto", "tilts": "30", "load_gammas": "1",
+         "hopsy": "chrr",
          "real": False,
          "hopsy_round_max_d": 0, "out": REPO / "target" / "peers" / "quick" / "peers.md"}
 
@@ -711,6 +739,9 @@ def parse_args():
     p.add_argument("--tilts", help="comma list of beta > 0: each runs the tilted walks ("
                    + ", ".join(TILTED_WALKS) + ") on the target exp(-beta J), or 'none' "
                    "(10,100; --quick: 30)")
+    p.add_argument("--load-gammas", help="comma list of gamma > 0: at each --tilts beta, the "
+                   "tilted walks also run the two-term target exp(-beta J - gamma "
+                   "(|F|/BW)^2) of a synthetic joint map, or 'none' (none; --quick: 1)")
     p.add_argument("--hopsy-draws", type=int,
                    help="hopsy's draws per instance, if not --draws (hopsy's 30x300 "
                         "takes hours at 1e5)")
@@ -742,6 +773,14 @@ def parse_args():
         args.tilts = [float(b) for b in args.tilts.split(",") if b and b != "none"]
     except ValueError:
         p.error(f"--tilts: not a list of numbers: {args.tilts}")
+    try:
+        args.load_gammas = [float(g) for g in args.load_gammas.split(",") if g and g != "none"]
+    except ValueError:
+        p.error(f"--load-gammas: not a list of numbers: {args.load_gammas}")
+    if any(not (g > 0) for g in args.load_gammas):
+        p.error("--load-gammas: every gamma must be > 0 (0 is the effort tilt of --tilts)")
+    if args.load_gammas and not args.tilts:
+        p.error("--load-gammas needs --tilts (the effort weight of the two-term target)")
     if any(not (b > 0) for b in args.tilts):
         p.error("--tilts: every beta must be > 0 (beta = 0 is the uniform target of --walks)")
     for name, got, known in (("size", args.sizes, SIZES), ("walk", args.walks, WALKS),

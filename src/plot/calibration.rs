@@ -90,32 +90,49 @@ pub fn calibration_curve(
         .legend(|(a, b)| {
             PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1))
         });
-        for (k, &g) in gammas.iter().enumerate() {
-            let at: Vec<usize> = (0..curve.gamma.len())
-                .filter(|&i| curve.gamma[i] == g)
-                .collect();
-            let pick = |v: &[f64]| -> Vec<f64> { at.iter().map(|&i| v[i]).collect() };
-            let x: Vec<f64> = at.iter().map(|&i| xs[i]).collect();
-            let (fit, held) = (lg(&pick(&curve.fit)), lg(&pick(&curve.held_out)));
-            if surface {
-                let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
-                draw_curve(&mut c, &x, &fit, col, &format!("fit, gamma = {}", sig3(g)))?;
-                let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
-                draw_curve(
-                    &mut c,
-                    &x,
-                    &held,
-                    light,
-                    &format!("held out, gamma = {}", sig3(g)),
-                )?;
-            } else {
-                draw_curve(&mut c, &x, &fit, RGBColor(30, 90, 200), "fitted frames")?;
-                draw_curve(&mut c, &x, &held, RGBColor(220, 30, 30), "held-out frames")?;
-            }
-        }
+        draw_gamma_curves(&mut c, curve, &xs, &gammas, surface)?;
         draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
+}
+
+/// The fit and held-out curves of each γ in `gammas` (distinct, ascending).
+fn draw_gamma_curves<'a, DB: DrawingBackend + 'a>(
+    c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    curve: &CalibrationCurve,
+    xs: &[f64],
+    gammas: &[f64],
+    surface: bool,
+) -> Result<()> {
+    let lg = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
+            .collect()
+    };
+    for (k, &g) in gammas.iter().enumerate() {
+        let at: Vec<usize> = (0..curve.gamma.len())
+            .filter(|&i| curve.gamma[i] == g)
+            .collect();
+        let pick = |v: &[f64]| -> Vec<f64> { at.iter().map(|&i| v[i]).collect() };
+        let x: Vec<f64> = at.iter().map(|&i| xs[i]).collect();
+        let (fit, held) = (lg(&pick(&curve.fit)), lg(&pick(&curve.held_out)));
+        if surface {
+            let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
+            draw_curve(c, &x, &fit, col, &format!("fit, gamma = {}", sig3(g)))?;
+            let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
+            draw_curve(
+                c,
+                &x,
+                &held,
+                light,
+                &format!("held out, gamma = {}", sig3(g)),
+            )?;
+        } else {
+            draw_curve(c, &x, &fit, RGBColor(30, 90, 200), "fitted frames")?;
+            draw_curve(c, &x, &held, RGBColor(220, 30, 30), "held-out frames")?;
+        }
+    }
+    Ok(())
 }
 
 /// One curve at `xs`: a line with a dot per finite value (nothing if none).

@@ -472,18 +472,7 @@ fn prepare_with(
     if let Some(n) = args.samples_per_frame {
         s.samples_per_frame = n;
     }
-    // Every corner of the grid must be a valid tilt for this config (its walk).
-    for &g in [args.gammas.first(), args.gammas.last()].iter().flatten() {
-        for &b in [args.betas.first(), args.betas.last()].iter().flatten() {
-            set_tilt(&mut lc, tilt_at(&args.joint, *b, *g));
-            lc.validate().with_context(|| {
-                format!(
-                    "{}: cannot sample the tilted target at beta = {b}, gamma = {g} (calibrate sets sampling.tilt)",
-                    config.display()
-                )
-            })?;
-        }
-    }
+    validate_grid(&mut lc, args, config)?;
     let measured = measured
         .map(|m| std::path::absolute(m).with_context(|| format!("resolving {}", m.display())))
         .transpose()?;
@@ -536,6 +525,22 @@ fn prepare_with(
         solved: Some(solved),
         contexts,
     })
+}
+
+/// Every corner of the grid must be a valid tilt for this config (its walk).
+fn validate_grid(lc: &mut LoadedConfig, args: &CalibrateArgs, config: &Path) -> Result<()> {
+    for &g in [args.gammas.first(), args.gammas.last()].iter().flatten() {
+        for &b in [args.betas.first(), args.betas.last()].iter().flatten() {
+            set_tilt(lc, tilt_at(&args.joint, *b, *g));
+            lc.validate().with_context(|| {
+                format!(
+                    "{}: cannot sample the tilted target at beta = {b}, gamma = {g} (calibrate sets sampling.tilt)",
+                    config.display()
+                )
+            })?;
+        }
+    }
+    Ok(())
 }
 
 fn set_tilt(lc: &mut LoadedConfig, tilt: TiltConfig) {
