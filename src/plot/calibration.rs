@@ -28,110 +28,130 @@ const GAMMA_COLOURS: [RGBColor; 6] = [
     RGBColor(180, 110, 60),
 ];
 
-/// Draws the score against β, one curve per γ (fitted frames solid,
-/// held-out frames lighter; a single γ = 0: the effort-only curve in blue
-/// and red), with a vertical line at the chosen β.
+fn log10_pos(v: &[f64]) -> Vec<f64> {
+    // The score on a log axis: the minimum is a few percent below its
+    // neighbours, while β = 0 scores tens of times higher.
+    v.iter()
+        .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
+        .collect()
+}
+
+/// Draws the score against β (the effort-only calibration: one panel, fit
+/// and held-out curves), or with a load weight the score surface in two
+/// panels: against β, one curve per γ, and against γ, one curve per β
+/// (each for the values evaluated at two points or more; fit solid,
+/// held-out lighter at the chosen weights), the chosen weights marked.
 pub fn calibration_curve(
     curve: &CalibrationCurve,
     chosen: (f64, f64),
     joint: &str,
     path: &Path,
 ) -> Result<()> {
-    // The score on a log axis: the minimum is a few percent below its
-    // neighbours, while β = 0 scores tens of times higher.
-    let lg = |v: &[f64]| -> Vec<f64> {
-        v.iter()
-            .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
-            .collect()
-    };
-    let mut gammas: Vec<f64> = curve.gamma.clone();
-    gammas.sort_by(f64::total_cmp);
-    gammas.dedup();
-    let surface = gammas.len() > 1 || gammas.iter().any(|&g| g > 0.0);
-    let ys = lg(&curve.fit).into_iter().chain(lg(&curve.held_out));
-    render_png(path, (900, 480), |root| {
-        let caption = if surface {
-            format!(
-                "calibration of the tilt (beta, gamma): {joint} force, CRPS against the reference"
-            )
-        } else {
-            format!("calibration of the tilt beta: {joint} force, CRPS against the reference")
-        };
-        let (mut c, xs, (bottom, top)) = beta_chart(
-            root,
-            &caption,
-            16,
-            &curve.beta,
-            ys,
-            "mean CRPS per frame, BW (log scale)",
-            true,
-        )?;
-        let (min_pos, zero_at) = beta_axis(&curve.beta);
-        let cx = if chosen.0 > 0.0 || !min_pos.is_finite() {
-            chosen.0.log10()
-        } else {
-            zero_at.floor()
-        };
-        let label = if surface {
-            format!(
-                "chosen beta = {}, gamma = {}",
-                sig3(chosen.0),
-                sig3(chosen.1)
-            )
-        } else {
-            format!("chosen beta = {}", sig3(chosen.0))
-        };
-        c.draw_series(LineSeries::new(
-            vec![(cx, bottom), (cx, top)],
-            BLACK.mix(0.4).stroke_width(1),
-        ))
-        .map_err(err)?
-        .label(label)
-        .legend(|(a, b)| {
-            PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1))
-        });
-        draw_gamma_curves(&mut c, curve, &xs, &gammas, surface)?;
-        draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
-        Ok(())
+    let surface = curve.gamma.iter().any(|&g| g > 0.0);
+    let size = if surface { (1400, 520) } else { (900, 480) };
+    render_png(path, size, |root| {
+        if !surface {
+            let caption =
+                format!("calibration of the tilt beta: {joint} force, CRPS against the reference");
+            return surface_panel(root, curve, chosen, &caption, true, false);
+        }
+        let (left, right) = root.split_horizontally(size.0 / 2);
+        let caption = format!("{joint} force, CRPS against the reference, by effort weight beta");
+        surface_panel(&left, curve, chosen, &caption, true, true)?;
+        let caption = format!("the same by joint-load weight gamma of {joint}");
+        surface_panel(&right, curve, chosen, &caption, false, true)
     })
 }
 
-/// The fit and held-out curves of each γ in `gammas` (distinct, ascending).
-fn draw_gamma_curves<'a, DB: DrawingBackend + 'a>(
-    c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+/// One panel of [`calibration_curve`]: the score against β (`by_beta`) or
+/// γ, a curve per value of the other weight.
+fn surface_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
     curve: &CalibrationCurve,
-    xs: &[f64],
-    gammas: &[f64],
+    chosen: (f64, f64),
+    caption: &str,
+    by_beta: bool,
     surface: bool,
 ) -> Result<()> {
-    let lg = |v: &[f64]| -> Vec<f64> {
-        v.iter()
-            .map(|&x| if x > 0.0 { x.log10() } else { f64::NAN })
-            .collect()
+    let (x, other, at, other_at) = if by_beta {
+        (&curve.beta, &curve.gamma, chosen.0, chosen.1)
+    } else {
+        (&curve.gamma, &curve.beta, chosen.1, chosen.0)
     };
-    for (k, &g) in gammas.iter().enumerate() {
-        let at: Vec<usize> = (0..curve.gamma.len())
-            .filter(|&i| curve.gamma[i] == g)
-            .collect();
-        let pick = |v: &[f64]| -> Vec<f64> { at.iter().map(|&i| v[i]).collect() };
-        let x: Vec<f64> = at.iter().map(|&i| xs[i]).collect();
-        let (fit, held) = (lg(&pick(&curve.fit)), lg(&pick(&curve.held_out)));
-        if surface {
-            let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
-            draw_curve(c, &x, &fit, col, &format!("fit, gamma = {}", sig3(g)))?;
+    let ys = log10_pos(&curve.fit)
+        .into_iter()
+        .chain(log10_pos(&curve.held_out));
+    let x_desc = if by_beta {
+        "beta (log scale; 0 = uniform)"
+    } else {
+        "gamma (log scale; 0 = effort only)"
+    };
+    let y_desc = "mean CRPS per frame, BW (log scale)";
+    let (mut c, xs, (bottom, top)) = beta_chart(area, caption, 16, x, ys, y_desc, true, x_desc)?;
+    let (min_pos, zero_at) = beta_axis(x);
+    let cx = if at > 0.0 || !min_pos.is_finite() {
+        at.log10()
+    } else {
+        zero_at.floor()
+    };
+    let label = if surface {
+        format!(
+            "chosen beta = {}, gamma = {}",
+            sig3(chosen.0),
+            sig3(chosen.1)
+        )
+    } else {
+        format!("chosen beta = {}", sig3(chosen.0))
+    };
+    c.draw_series(LineSeries::new(
+        vec![(cx, bottom), (cx, top)],
+        BLACK.mix(0.4).stroke_width(1),
+    ))
+    .map_err(err)?
+    .label(label)
+    .legend(|(a, b)| PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1)));
+    let mut values: Vec<f64> = other.clone();
+    values.sort_by(f64::total_cmp);
+    values.dedup();
+    let name = if by_beta { "gamma" } else { "beta" };
+    let mut k = 0;
+    for v in values {
+        let idx: Vec<usize> = (0..x.len()).filter(|&i| other[i] == v).collect();
+        if surface && idx.len() < 2 {
+            continue;
+        }
+        let mut idx = idx;
+        idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+        let pick =
+            |w: &[f64]| -> Vec<f64> { log10_pos(&idx.iter().map(|&i| w[i]).collect::<Vec<_>>()) };
+        let px: Vec<f64> = idx.iter().map(|&i| xs[i]).collect();
+        let (fit, held) = (pick(&curve.fit), pick(&curve.held_out));
+        if !surface {
+            draw_curve(&mut c, &px, &fit, RGBColor(30, 90, 200), "fitted frames")?;
+            draw_curve(&mut c, &px, &held, RGBColor(220, 30, 30), "held-out frames")?;
+            continue;
+        }
+        let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
+        k += 1;
+        draw_curve(
+            &mut c,
+            &px,
+            &fit,
+            col,
+            &format!("fit, {name} = {}", sig3(v)),
+        )?;
+        if v == other_at {
             let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
             draw_curve(
-                c,
-                &x,
+                &mut c,
+                &px,
                 &held,
                 light,
-                &format!("held out, gamma = {}", sig3(g)),
+                &format!("held out, {name} = {}", sig3(v)),
             )?;
-        } else {
-            draw_curve(c, &x, &fit, RGBColor(30, 90, 200), "fitted frames")?;
-            draw_curve(c, &x, &held, RGBColor(220, 30, 30), "held-out frames")?;
         }
     }
+    draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
@@ -251,7 +271,8 @@ fn sweep_panel(
     y_desc: &str,
 ) -> Result<()> {
     let ys = series.iter().flat_map(|s| s.1.iter()).copied();
-    let (mut c, xs, _) = beta_chart(area, caption, 14, &sw.beta, ys, y_desc, false)?;
+    let x_desc = "beta (log scale; 0 = uniform)";
+    let (mut c, xs, _) = beta_chart(area, caption, 14, &sw.beta, ys, y_desc, false, x_desc)?;
     for (name, vals, col) in series {
         draw_curve(&mut c, &xs, vals, *col, name)?;
     }
@@ -272,6 +293,7 @@ fn beta_chart<'a, DB: DrawingBackend + 'a>(
     ys: impl Iterator<Item = f64>,
     y_desc: &str,
     log_y: bool,
+    x_desc: &str,
 ) -> Result<(
     ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     Vec<f64>,
@@ -328,7 +350,7 @@ fn beta_chart<'a, DB: DrawingBackend + 'a>(
         .map_err(err)?;
     c.configure_mesh()
         .disable_mesh()
-        .x_desc("beta (log scale; 0 = uniform)")
+        .x_desc(x_desc)
         .y_desc(y_desc)
         .x_label_formatter(&label)
         .y_label_formatter(&y_label)
