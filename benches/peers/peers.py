@@ -100,7 +100,7 @@ def write_bundle(folder, inst, load_map=False):
             "coord_is_root": [False] * n}
     if load_map:
         # Half the muscles load the joint, up to 1 N of force per N of
-        # tension in each direction: at a* about 1-4 BW, as a knee in gait.
+        # tension in each direction.
         rng = np.random.default_rng(7 + m)
         g = rng.random((6, m)) * (rng.random(m) < 0.5)
         g[3:] = 0.0

@@ -512,6 +512,19 @@ fn calibrate_recovers_both_weights_from_one_window_and_covers_the_other() {
             .unwrap()
     };
     assert!(load("10") < load("3") && load("3") < load("1"));
+    // Where the band sits, per weight pair: ordered, and lower with gamma.
+    let band = |gamma: &str, k: &str| -> f64 {
+        rows.iter()
+            .find(|r| r["beta"] == "30" && r["gamma"] == gamma)
+            .unwrap()[k]
+            .parse()
+            .unwrap()
+    };
+    for r in &rows {
+        let q = |k: &str| -> f64 { r[k].parse().unwrap() };
+        assert!(q("mean_q05_bw") <= q("mean_median_bw") && q("mean_median_bw") <= q("mean_q95_bw"));
+    }
+    assert!(band("10", "mean_median_bw") < band("1", "mean_median_bw"));
     // --replot redraws the surface from the tables.
     let png = std::fs::read(dir.join("calibration.png")).unwrap();
     std::fs::remove_file(dir.join("calibration.png")).unwrap();

@@ -163,6 +163,7 @@ pub struct FrameScore {
     pub median_n: f64,
     pub q95_n: f64,
     pub max_n: f64,
+    pub body_weight_n: f64,
 }
 
 /// The pooled scores of one role's frames over the trials.
@@ -619,6 +620,7 @@ fn score_trial(t: &mut Prepared, args: &CalibrateArgs, w: (f64, f64)) -> Result<
             median_n: q(0.5),
             q95_n: q(0.95),
             max_n: x[x.len() - 1],
+            body_weight_n: c.body_weight_n,
         };
         sum_bw += fs.crps_n / c.body_weight_n;
         score.frames.push(fs);

@@ -45,7 +45,8 @@ fn curve_csv(c: &Calibration) -> String {
     let mut s = String::from(
         "beta,gamma,stage,crps_fit_bw,crps_held_out_bw,inside_q05_q95_fit,inside_q05_q95_held_out,\
          inside_min_max_fit,inside_min_max_held_out,frames_fit,frames_held_out,mean_j,\
-         mean_load_sq_bw2,mean_distance_j_act,max_rhat,min_ess_bulk,frames_converged,frames_sampled,chosen\n",
+         mean_load_sq_bw2,mean_distance_j_act,mean_q05_bw,mean_median_bw,mean_q95_bw,max_rhat,\
+         min_ess_bulk,frames_converged,frames_sampled,chosen\n",
     );
     for (i, e) in c.evaluations.iter().enumerate() {
         let n = e.trials.len() as f64;
@@ -60,8 +61,9 @@ fn curve_csv(c: &Calibration) -> String {
             (a + t.frames_converged, b + t.frames_sampled)
         });
         let (f, h) = (&e.fit, &e.held_out);
+        let [q05, med, q95] = band_means(e);
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{nc},{ns},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{q05},{med},{q95},{},{},{nc},{ns},{}\n",
             e.beta,
             e.gamma,
             e.stage,
@@ -82,6 +84,22 @@ fn curve_csv(c: &Calibration) -> String {
         ));
     }
     s
+}
+
+/// The scored frames' mean q05, median and q95 of the sampled force, BW:
+/// where the band sits at these weights.
+fn band_means(e: &Evaluation) -> [f64; 3] {
+    let (mut sum, mut n) = ([0.0; 3], 0usize);
+    for t in &e.trials {
+        for f in &t.frames {
+            let bw = f.body_weight_n;
+            for (s, v) in sum.iter_mut().zip([f.q05_n, f.median_n, f.q95_n]) {
+                *s += v / bw;
+            }
+            n += 1;
+        }
+    }
+    sum.map(|s| if n == 0 { f64::NAN } else { s / n as f64 })
 }
 
 fn trials_csv(c: &Calibration, args: &CalibrateArgs) -> String {
