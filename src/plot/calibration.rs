@@ -110,7 +110,22 @@ fn surface_panel<DB: DrawingBackend>(
     .map_err(err)?
     .label(label)
     .legend(|(a, b)| PathElement::new(vec![(a, b), (a + 18, b)], BLACK.mix(0.4).stroke_width(1)));
-    let mut values: Vec<f64> = other.clone();
+    draw_panel_curves(&mut c, curve, &xs, (x, other, other_at), by_beta, surface)?;
+    draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
+    Ok(())
+}
+
+/// The curves of one panel: per value of the other weight evaluated at two
+/// points or more, the fit score (and at the chosen value the held-out one).
+fn draw_panel_curves<'a, DB: DrawingBackend + 'a>(
+    c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    curve: &CalibrationCurve,
+    xs: &[f64],
+    (x, other, other_at): (&[f64], &[f64], f64),
+    by_beta: bool,
+    surface: bool,
+) -> Result<()> {
+    let mut values: Vec<f64> = other.to_vec();
     values.sort_by(f64::total_cmp);
     values.dedup();
     let name = if by_beta { "gamma" } else { "beta" };
@@ -127,14 +142,14 @@ fn surface_panel<DB: DrawingBackend>(
         let px: Vec<f64> = idx.iter().map(|&i| xs[i]).collect();
         let (fit, held) = (pick(&curve.fit), pick(&curve.held_out));
         if !surface {
-            draw_curve(&mut c, &px, &fit, RGBColor(30, 90, 200), "fitted frames")?;
-            draw_curve(&mut c, &px, &held, RGBColor(220, 30, 30), "held-out frames")?;
+            draw_curve(c, &px, &fit, RGBColor(30, 90, 200), "fitted frames")?;
+            draw_curve(c, &px, &held, RGBColor(220, 30, 30), "held-out frames")?;
             continue;
         }
         let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
         k += 1;
         draw_curve(
-            &mut c,
+            c,
             &px,
             &fit,
             col,
@@ -143,7 +158,7 @@ fn surface_panel<DB: DrawingBackend>(
         if v == other_at {
             let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
             draw_curve(
-                &mut c,
+                c,
                 &px,
                 &held,
                 light,
@@ -151,7 +166,6 @@ fn surface_panel<DB: DrawingBackend>(
             )?;
         }
     }
-    draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
