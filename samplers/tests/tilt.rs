@@ -105,14 +105,7 @@ fn zero_tilt_is_the_uniform_walk_draw_for_draw() {
 #[test]
 fn large_tilt_concentrates_at_the_laplace_rate() {
     let m = 6;
-    let p = FrameProblem {
-        n_rows: 1,
-        n_cols: m,
-        a: vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-        b: vec![0.5],
-        lo: vec![0.0; m],
-        hi: vec![1.0; m],
-    };
+    let p = pinned_six();
     let beta = 1e4;
     for (walk, thin) in [
         (Walk::CoordinateHitAndRun { rounding: false }, 25),
@@ -127,13 +120,32 @@ fn large_tilt_concentrates_at_the_laplace_rate() {
             .chunks_exact(m)
             .map(|x| x.iter().map(|v| (v - 0.5) * (v - 0.5)).sum::<f64>() * beta)
             .collect();
-        let n = sq.len() as f64;
-        let mean = sq.iter().sum::<f64>() / n;
-        let se = (2.0 * 5.0 / n).sqrt();
-        assert!(
-            (mean - 5.0).abs() < 6.0 * se,
-            "{walk:?}: β E‖x − c‖² = {mean:.3}, Laplace 5 ± {se:.3}"
-        );
+        assert_chi2_mean(&sq, 5.0, &format!("{walk:?}: β E‖x − c‖²"));
+    }
+}
+
+/// The mean of draws of a χ²_k statistic is k within 6 standard errors of
+/// its mean over the (nearly independent) draws: sd √(2k/n).
+fn assert_chi2_mean(v: &[f64], k: f64, what: &str) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let se = (2.0 * k / n).sqrt();
+    assert!(
+        (mean - k).abs() < 6.0 * se,
+        "{what} = {mean:.3}, Laplace {k} ± {se:.3}"
+    );
+}
+
+/// [0, 1]⁶ with x6 = 0.5: five free coordinates around c = 0.5.
+fn pinned_six() -> FrameProblem {
+    let m = 6;
+    FrameProblem {
+        n_rows: 1,
+        n_cols: m,
+        a: vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        b: vec![0.5],
+        lo: vec![0.0; m],
+        hi: vec![1.0; m],
     }
 }
 
@@ -358,14 +370,7 @@ fn two_term_triangle_has_the_closed_form_marginal() {
 #[test]
 fn two_term_large_weights_concentrate_at_the_laplace_rate() {
     let m = 6;
-    let p = FrameProblem {
-        n_rows: 1,
-        n_cols: m,
-        a: vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-        b: vec![0.5],
-        lo: vec![0.0; m],
-        hi: vec![1.0; m],
-    };
+    let p = pinned_six();
     let (beta, gamma) = (1e4, 2e4);
     let mut rows = vec![0.0; 3 * m];
     rows[0] = 1.0;
@@ -407,13 +412,7 @@ fn two_term_large_weights_concentrate_at_the_laplace_rate() {
                     .sum::<f64>()
             })
             .collect();
-        let n = quad.len() as f64;
-        let mean = quad.iter().sum::<f64>() / n;
-        let se = (2.0 * 5.0 / n).sqrt();
-        assert!(
-            (mean - 5.0).abs() < 6.0 * se,
-            "{walk:?}: E (x − c)ᵀH(x − c) = {mean:.3}, Laplace 5 ± {se:.3}"
-        );
+        assert_chi2_mean(&quad, 5.0, &format!("{walk:?}: E (x − c)ᵀH(x − c)"));
     }
 }
 

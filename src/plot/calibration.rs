@@ -148,13 +148,7 @@ fn draw_panel_curves<'a, DB: DrawingBackend + 'a>(
         }
         let col = GAMMA_COLOURS[k % GAMMA_COLOURS.len()];
         k += 1;
-        draw_curve(
-            c,
-            &px,
-            &fit,
-            col,
-            &format!("fit, {name} = {}", sig3(v)),
-        )?;
+        draw_curve(c, &px, &fit, col, &format!("fit, {name} = {}", sig3(v)))?;
         if v == other_at {
             let light = RGBColor(col.0 / 2 + 128, col.1 / 2 + 128, col.2 / 2 + 128);
             draw_curve(

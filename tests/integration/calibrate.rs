@@ -75,7 +75,8 @@ fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
     p
 }
 
-fn csv_rows(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
+/// A CSV file's rows as maps from column name to cell (no quoting).
+pub(crate) fn csv_rows(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
     let text = std::fs::read_to_string(p).unwrap();
     let mut lines = text.lines();
     let head: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();

@@ -59,17 +59,7 @@ fn draws(out: &Path) -> Vec<Vec<u64>> {
 
 /// `diagnostics.csv` rows as maps (one row per frame and actuator).
 fn diagnostics(out: &Path) -> Vec<std::collections::HashMap<String, String>> {
-    let text = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
-    let mut lines = text.lines();
-    let head: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
-    lines
-        .map(|l| {
-            head.iter()
-                .cloned()
-                .zip(l.split(',').map(String::from))
-                .collect()
-        })
-        .collect()
+    crate::calibrate::csv_rows(&out.join("diagnostics.csv"))
 }
 
 /// One value per frame of a per-frame column.
