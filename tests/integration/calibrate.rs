@@ -75,6 +75,17 @@ fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
     p
 }
 
+/// `ex.toml`: the built-in example, seed 1, `samples` draws per frame.
+fn example_config(dir: &Path, samples: u64) -> std::path::PathBuf {
+    write(
+        dir,
+        "ex.toml",
+        &format!(
+            "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = 1\nsamples_per_frame = {samples}\n"
+        ),
+    )
+}
+
 /// A CSV file's rows as maps from column name to cell (no quoting).
 pub(crate) fn csv_rows(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
     let text = std::fs::read_to_string(p).unwrap();
@@ -100,11 +111,7 @@ pub(crate) fn csv_rows(p: &Path) -> Vec<std::collections::HashMap<String, String
 #[test]
 fn calibrate_recovers_the_beta_of_a_simulated_reference() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = write(
-        tmp.path(),
-        "ex.toml",
-        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = 1\nsamples_per_frame = 2000\n",
-    );
+    let cfg = example_config(tmp.path(), 2000);
     let refs = tmp.path().join("refs");
     for seed in ["11", "12"] {
         let out = ok(bin()
@@ -447,11 +454,7 @@ fn calibrate_refuses_bad_arguments_naming_them() {
 #[test]
 fn calibrate_recovers_both_weights_from_one_window_and_covers_the_other() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = write(
-        tmp.path(),
-        "ex.toml",
-        "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nseed = 1\nsamples_per_frame = 3000\n",
-    );
+    let cfg = example_config(tmp.path(), 3000);
     let refs = tmp.path().join("refs");
     let out = ok(bin()
         .args(["calibrate", "--joint", "knee_r", "--simulate", "30"])
