@@ -522,10 +522,10 @@ def engine_rows(args, label, cfg, folder, A, b):
     first good result)."""
     rows, first = [], None
     runs = [(walk, None, None) for walk in args.walks]
-    runs += [(walk, beta, None) for beta in args.tilts for walk in TILTED_WALKS]
+    runs += [(walk, beta, None) for beta in args.tilts for walk in args.tilted_walks]
     if A is not None:  # synthetic instances carry the load map
         runs += [(walk, beta, g) for beta in args.tilts for g in args.load_gammas
-                 for walk in TILTED_WALKS]
+                 for walk in args.tilted_walks]
     for walk, beta, gamma in runs:
         load0 = os.getloadavg()[0]
         conf = engine_config(cfg, walk, args.draws, args.seed)
@@ -742,6 +742,9 @@ def parse_args():
     p.add_argument("--load-gammas", help="comma list of gamma > 0: at each --tilts beta, the "
                    "tilted walks also run the two-term target exp(-beta J - gamma "
                    "(|F|/BW)^2) of a synthetic joint map, or 'none' (none; --quick: 1)")
+    p.add_argument("--tilted-walks", default=",".join(TILTED_WALKS),
+                   help="comma list of the tilted walks that --tilts and --load-gammas run "
+                        "(" + ",".join(TILTED_WALKS) + ")")
     p.add_argument("--hopsy-draws", type=int,
                    help="hopsy's draws per instance, if not --draws (hopsy's 30x300 "
                         "takes hours at 1e5)")
@@ -769,6 +772,7 @@ def parse_args():
     args.sizes = [s for s in args.sizes.split(",") if s]
     args.walks = [w for w in args.walks.split(",") if w]
     args.hopsy = [h for h in args.hopsy.split(",") if h and h != "none"]
+    args.tilted_walks = [w for w in args.tilted_walks.split(",") if w and w != "none"]
     try:
         args.tilts = [float(b) for b in args.tilts.split(",") if b and b != "none"]
     except ValueError:
@@ -784,7 +788,8 @@ def parse_args():
     if any(not (b > 0) for b in args.tilts):
         p.error("--tilts: every beta must be > 0 (beta = 0 is the uniform target of --walks)")
     for name, got, known in (("size", args.sizes, SIZES), ("walk", args.walks, WALKS),
-                             ("hopsy sampler", args.hopsy, HOPSY)):
+                             ("hopsy sampler", args.hopsy, HOPSY),
+                             ("tilted walk", args.tilted_walks, TILTED_WALKS)):
         if set(got) - set(known):
             p.error(f"unknown {name}: {', '.join(sorted(set(got) - set(known)))}")
     return args
