@@ -1184,6 +1184,18 @@ impl LoadedConfig {
                     "must be at least 1".into(),
                 ));
             }
+            if s.samples_per_frame < u64::from(s.chains_per_frame) {
+                return Err(key(
+                    "sampling.samples_per_frame",
+                    format!(
+                        "{} draws cannot be split over sampling.chains_per_frame = {} chains \
+                         (at least one draw per chain; R-hat and ESS need at least {} per chain)",
+                        s.samples_per_frame,
+                        s.chains_per_frame,
+                        crate::commands::run::MIN_CHAIN_DRAWS
+                    ),
+                ));
+            }
             if s.thin == Some(0) {
                 return Err(key("sampling.thin", "must be at least 1".into()));
             }

@@ -130,28 +130,38 @@ impl OutputLock {
         }
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(Self::FILE);
-        if std::fs::symlink_metadata(&path).is_ok_and(|m| m.file_type().is_symlink()) {
-            std::fs::remove_file(&path)
-                .with_context(|| format!("removing the symlink {}", path.display()))?;
-        }
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening the lock file {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => Ok(OutputLock { _file: file, path }),
-            Err(std::fs::TryLockError::WouldBlock) => anyhow::bail!(
+        match try_lock_file(&path)? {
+            Some(file) => Ok(OutputLock { _file: file, path }),
+            None => anyhow::bail!(
                 "{} is in use: another musclespace process is writing there (it holds {}); \
                  wait for it or choose another --out",
                 dir.display(),
                 path.display()
             ),
-            Err(std::fs::TryLockError::Error(e)) => {
-                Err(e).with_context(|| format!("locking {}", path.display()))
-            }
+        }
+    }
+}
+
+/// Opens (creating) `path` and takes an exclusive OS lock on it without
+/// waiting: `None` when another process (or another handle) holds it. The
+/// lock is released when the file is closed, also when the process dies.
+pub fn try_lock_file(path: &Path) -> Result<Option<File>> {
+    if std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) {
+        std::fs::remove_file(path)
+            .with_context(|| format!("removing the symlink {}", path.display()))?;
+    }
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(path)
+        .with_context(|| format!("opening the lock file {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(Some(file)),
+        Err(std::fs::TryLockError::WouldBlock) => Ok(None),
+        Err(std::fs::TryLockError::Error(e)) => {
+            Err(e).with_context(|| format!("locking {}", path.display()))
         }
     }
 }

@@ -74,6 +74,12 @@ pub fn merge_run(m: &Manifest, dir: &Path, i: usize) -> Result<Reduction> {
 
 /// Merges every run; fails (writing nothing) unless every shard is done.
 pub fn merge(dir: &Path) -> Result<MergeOutcome> {
+    let _lock = super::CampaignLock::wait(dir, "campaign merge")?;
+    merge_unlocked(dir)
+}
+
+/// [`merge`] for a caller that holds the campaign lock.
+pub(crate) fn merge_unlocked(dir: &Path) -> Result<MergeOutcome> {
     let m = Manifest::load(dir)?;
     let st = states(&m, dir);
     let not_done: Vec<String> = st

@@ -4,7 +4,10 @@
 //! A shard writes into `shards/.<K>.tmp-<host>-<pid>/`, renames it to
 //! `shards/<K>/`, then writes `shards/<K>/DONE`. Without `DONE` a shard is
 //! not done, whatever else exists; its leftovers are removed when it runs
-//! again. Running the same shard twice at the same time is not supported.
+//! again. A process runs shard `K` only while it holds the OS lock
+//! `shards/.<K>.lock`: a second process (a requeued Slurm task, a second
+//! `campaign submit` or `campaign run`) skips the shard instead of removing
+//! the first one's files, and a shard with a valid `DONE` is never removed.
 
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
@@ -124,6 +127,8 @@ fn verify_done(rec: &ShardRecord, shard_dir: &Path, config_hash: &str) -> Option
 pub enum ShardOutcome {
     Ran(ShardRecord),
     AlreadyDone,
+    /// Another process holds the shard's lock (is running it): skipped.
+    Busy,
 }
 
 pub fn host() -> String {
@@ -148,8 +153,24 @@ fn injected_fault(k: usize) -> bool {
     })
 }
 
+/// What `run_shard` does when another process holds the shard's lock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WhenBusy {
+    /// Return [`ShardOutcome::Busy`] at once (`campaign run`: other shards
+    /// can go on).
+    Skip,
+    /// Wait until the lock is free, then run the shard unless it is done
+    /// (`shard run`: a second task of the same shard ends with the first).
+    Wait,
+}
+
 /// Runs shard `k` of the campaign in `dir` (skips it when done).
-pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOutcome> {
+pub fn run_shard(
+    dir: &Path,
+    k: usize,
+    progress: ProgressMode,
+    busy: WhenBusy,
+) -> Result<ShardOutcome> {
     let m = Manifest::load(dir)?;
     let Some(sh) = m.shards.get(k).copied() else {
         bail!(
@@ -160,6 +181,14 @@ pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOu
         );
     };
     let l = Layout::new(dir);
+    std::fs::create_dir_all(l.shards_dir())
+        .with_context(|| format!("creating {}", l.shards_dir().display()))?;
+    // Held until this function returns: the lock is the shard's ownership.
+    let _lock = match crate::output::try_lock_file(&l.shard_lock(k))? {
+        Some(f) => f,
+        None if busy == WhenBusy::Skip => return Ok(ShardOutcome::Busy),
+        None => wait_for_lock(&l.shard_lock(k), k)?,
+    };
     if shard_state(&m, &l, k).is_done() {
         return Ok(ShardOutcome::AlreadyDone);
     }
@@ -213,6 +242,21 @@ pub fn run_shard(dir: &Path, k: usize, progress: ProgressMode) -> Result<ShardOu
             Err(e)
         }
     }
+}
+
+fn wait_for_lock(path: &Path, k: usize) -> Result<std::fs::File> {
+    eprintln!(
+        "shard {k}: another process is running it (it holds {}); waiting for it to end",
+        path.display()
+    );
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(path)
+        .with_context(|| format!("opening the lock file {}", path.display()))?;
+    f.lock()
+        .with_context(|| format!("locking {}", path.display()))?;
+    Ok(f)
 }
 
 /// Removes a not-done `shards/<K>/` and the temporary folders of shard `k`.

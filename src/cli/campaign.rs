@@ -7,9 +7,13 @@ use std::path::Path;
 
 /// `shard run`: one shard of a campaign, unless it is done.
 pub fn shard_run(dir: &Path, index: usize, progress: ProgressMode) -> Result<Exit> {
-    use crate::campaign::shard::{run_shard, ShardOutcome};
-    match run_shard(dir, index, progress)? {
+    use crate::campaign::shard::{run_shard, ShardOutcome, WhenBusy};
+    match run_shard(dir, index, progress, WhenBusy::Wait)? {
         ShardOutcome::AlreadyDone => println!("shard {index}: already done"),
+        ShardOutcome::Busy => println!(
+            "shard {index}: another process is running it (it holds {}); skipped",
+            crate::campaign::Layout::new(dir).shard_lock(index).display()
+        ),
         ShardOutcome::Ran(r) => println!(
             "shard {index} ({}: frames {}..{}, chains {}..{}): {} frames sampled, {} skipped, {:.2} s wall, {:.2} s core",
             r.run, r.frames[0], r.frames[1], r.chains[0], r.chains[1],
@@ -59,8 +63,16 @@ pub fn run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<Exit> {
     for (k, e) in &o.failed {
         eprintln!("shard {k}: failed: {e}");
     }
+    for k in &o.busy {
+        eprintln!("shard {k}: another process is running it; skipped");
+    }
+    let busy = if o.busy.is_empty() {
+        String::new()
+    } else {
+        format!(", {} running elsewhere (not merged)", o.busy.len())
+    };
     println!(
-        "{} shards run, {} already done, {} failed{}",
+        "{} shards run, {} already done, {} failed{busy}{}",
         o.ran.len(),
         o.already_done,
         o.failed.len(),
@@ -70,10 +82,10 @@ pub fn run(dir: &Path, no_merge: bool, progress: ProgressMode) -> Result<Exit> {
             String::new()
         }
     );
-    Ok(if o.failed.is_empty() {
-        Exit::Success
-    } else {
+    Ok(if !o.failed.is_empty() {
         Exit::Other
+    } else {
+        Exit::partial_unless(o.busy.is_empty())
     })
 }
 

@@ -24,6 +24,9 @@ use std::path::Path;
 /// Convergence targets a frame must meet to count as converged.
 pub const RHAT_MAX: f64 = 1.01;
 pub const ESS_MIN: f64 = 400.0;
+/// Draws per chain below which split-R̂ and ESS are not defined (two halves
+/// of at least two draws each): such a frame is never converged.
+pub const MIN_CHAIN_DRAWS: u64 = 4;
 
 /// Per-frame summary of the diagnostics (worst actuator).
 #[derive(Debug, Clone, Copy)]
@@ -38,15 +41,39 @@ pub struct FrameVerdict {
     /// random-walk step far too large): their draws are one point, so their
     /// ESS and R̂ mean nothing.
     pub stuck_chains: usize,
+    /// Fewest draws any chain gave.
+    pub min_chain_draws: u64,
+}
+
+/// The largest value, NaN if any is NaN (`f64::max` would hide it).
+pub fn nan_max(v: impl IntoIterator<Item = f64>, empty: f64) -> f64 {
+    v.into_iter().fold(empty, |a, b| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.max(b)
+        }
+    })
+}
+
+/// The smallest value, NaN if any is NaN.
+pub fn nan_min(v: impl IntoIterator<Item = f64>, empty: f64) -> f64 {
+    v.into_iter().fold(empty, |a, b| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.min(b)
+        }
+    })
 }
 
 impl FrameVerdict {
     pub fn of(d: &FrameDiagnostics, reports: &[ChainReport]) -> Self {
-        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
         FrameVerdict {
-            max_rhat: d.rhat.iter().copied().fold(0.0, f64::max),
-            min_ess_bulk: min(&d.ess_bulk),
-            min_ess_tail: min(&d.ess_tail),
+            max_rhat: nan_max(d.rhat.iter().copied(), 0.0),
+            min_ess_bulk: nan_min(d.ess_bulk.iter().copied(), f64::INFINITY),
+            min_ess_tail: nan_min(d.ess_tail.iter().copied(), f64::INFINITY),
+            min_chain_draws: reports.iter().map(|r| r.emitted).min().unwrap_or(0),
             max_residual: reports
                 .iter()
                 .map(|r| r.max_emitted_residual)
@@ -62,10 +89,12 @@ impl FrameVerdict {
                 .count(),
         }
     }
-    /// R̂ ≤ [`RHAT_MAX`] and bulk and tail ESS ≥ [`ESS_MIN`] for every actuator.
-    /// NaN (too few draws) is not converged.
+    /// R̂ ≤ [`RHAT_MAX`] and bulk and tail ESS ≥ [`ESS_MIN`] for every
+    /// actuator, from at least [`MIN_CHAIN_DRAWS`] draws per chain. Any NaN
+    /// diagnostic is not converged.
     pub fn converged(&self) -> bool {
         self.stuck_chains == 0
+            && self.min_chain_draws >= MIN_CHAIN_DRAWS
             && self.max_rhat <= RHAT_MAX
             && self.min_ess_bulk >= ESS_MIN
             && self.min_ess_tail >= ESS_MIN
@@ -267,22 +296,23 @@ pub fn convergence_line(out: &RunOutcome) -> String {
     if verdicts.is_empty() {
         return "not converged: no frame was sampled".into();
     }
-    let worst_rhat =
-        verdicts.iter().map(|v| v.max_rhat).fold(
-            0.0,
-            |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-        );
-    let min_bulk = verdicts
-        .iter()
-        .map(|v| v.min_ess_bulk)
-        .fold(f64::INFINITY, f64::min);
-    let min_tail = verdicts
-        .iter()
-        .map(|v| v.min_ess_tail)
-        .fold(f64::INFINITY, f64::min);
+    let worst_rhat = nan_max(verdicts.iter().map(|v| v.max_rhat), 0.0);
+    let min_bulk = nan_min(verdicts.iter().map(|v| v.min_ess_bulk), f64::INFINITY);
+    let min_tail = nan_min(verdicts.iter().map(|v| v.min_ess_tail), f64::INFINITY);
     let bad = verdicts.iter().filter(|v| !v.converged()).count();
+    let short = verdicts
+        .iter()
+        .filter(|v| v.min_chain_draws < MIN_CHAIN_DRAWS)
+        .count();
+    let short_note = if short == 0 {
+        String::new()
+    } else {
+        format!(
+            " ({short} frames with fewer than {MIN_CHAIN_DRAWS} draws per chain: no R-hat or ESS)"
+        )
+    };
     let figures = format!(
-        "max split-R-hat {worst_rhat:.4} (target <= {RHAT_MAX}), min ESS bulk {min_bulk:.0} / tail {min_tail:.0} (target >= {ESS_MIN:.0})"
+        "max split-R-hat {worst_rhat:.4} (target <= {RHAT_MAX}), min ESS bulk {min_bulk:.0} / tail {min_tail:.0} (target >= {ESS_MIN:.0}){short_note}"
     );
     let skipped = out.frames.len() - verdicts.len();
     let skipped_note = if skipped == 0 {

@@ -813,3 +813,121 @@ fn a_two_term_tilt_is_refused_by_a_campaign() {
         musclespace::exit::Exit::Config
     );
 }
+
+/// Waits until `path` exists (a child process got that far), at most 60 s.
+fn wait_for_file(path: &Path) {
+    let end = Instant::now() + Duration::from_secs(60);
+    while !path.exists() {
+        assert!(Instant::now() < end, "{} never appeared", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Reliability round 2, item 1: a second `shard run` of a shard that is
+/// running (a requeued task, a second submit) waits for the first instead
+/// of deleting its folder, then finds the shard done; the shard equals an
+/// undisturbed run's. A `campaign run` meanwhile skips the running shard,
+/// runs the others and does not merge (exit 4); a second `campaign run`
+/// while one holds the campaign is refused naming the lock, and a second
+/// `campaign merge` waits for it.
+#[test]
+fn item01_two_runs_of_one_shard_at_once_keep_the_finished_shard() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (dir, reference) = (t.join("c"), t.join("ref"));
+    small_campaign(t, &dir);
+    small_campaign(t, &reference);
+    run_all(&reference, ProgressMode::None, true).unwrap();
+    let l = Layout::new(&dir);
+    let shard_run = || {
+        let mut c = bin();
+        c.args(["--progress", "none", "shard", "run"])
+            .arg(&dir)
+            .args(["--index", "0"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        c
+    };
+
+    let first = shard_run().env(PAUSE_ENV, "8000").spawn().unwrap();
+    let first_tmp = l.shards_dir().join(format!(
+        "{}{}-{}",
+        l.tmp_prefix(0),
+        musclespace::campaign::shard::host(),
+        first.id()
+    ));
+    wait_for_file(&first_tmp.join("shard.json"));
+    let second = shard_run().spawn().unwrap();
+
+    // A campaign run meanwhile: shard 0 skipped, the rest run, no merge.
+    let run = bin()
+        .args(["--progress", "none", "campaign", "run"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert_eq!(run.status.code(), Some(4), "{stdout}");
+    assert!(
+        stdout.contains("3 shards run, 0 already done, 0 failed, 1 running elsewhere"),
+        "{stdout}"
+    );
+    assert!(!dir.join("results").exists(), "merged with a shard running");
+    assert!(
+        first_tmp.join("shard.json").exists(),
+        "the running shard's folder was touched"
+    );
+
+    // One process holds the campaign: a second run is refused, a merge waits.
+    let held = musclespace::campaign::CampaignLock::acquire(&dir, "test").unwrap();
+    let o = bin()
+        .args(["--progress", "none", "campaign", "run"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(stderr.contains(".campaign.lock"), "{stderr}");
+
+    let first = first.wait_with_output().unwrap();
+    assert!(first.status.success(), "{first:?}");
+    let second = second.wait_with_output().unwrap();
+    let (out2, err2) = (
+        String::from_utf8_lossy(&second.stdout),
+        String::from_utf8_lossy(&second.stderr),
+    );
+    assert!(second.status.success(), "{out2}{err2}");
+    assert!(err2.contains("waiting for it to end"), "{err2}");
+    assert!(out2.contains("shard 0: already done"), "{out2}");
+    assert!(matches!(
+        shard_state(&Manifest::load(&dir).unwrap(), &l, 0),
+        ShardState::Done(_)
+    ));
+    assert!(!l.failed_marker(0).exists());
+    assert!(!first_tmp.exists());
+
+    let mut merge = bin()
+        .args(["--progress", "none", "campaign", "merge"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The merge says it waits for the lock, and does not merge until it is free.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stderr = merge.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line);
+        }
+    });
+    let line = rx.recv_timeout(Duration::from_secs(60)).unwrap();
+    assert!(line.contains("waiting for it to end"), "{line}");
+    assert!(!dir.join("results").exists(), "merged under another's lock");
+    drop(held);
+    assert!(merge.wait().unwrap().success());
+    assert_same_tree(&dir.join("results"), &reference.join("results"));
+}

@@ -18,6 +18,7 @@ mod joint_load;
 mod memory;
 mod reduce;
 mod reliability;
+mod reliability_round2;
 mod run_reduce;
 mod sampling;
 mod solve_fixtures;
