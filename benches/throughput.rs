@@ -30,7 +30,7 @@ fn load(label: &str) -> Option<Prepared> {
         _ => "muscles = [\"*\"]\n",
     };
     let text = format!(
-        "schema_version = 1\n[inputs]\nbundle = \"{}\"\n[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\n{select}[actuators]\nmuscle_bounds = [0.0, 1.0]\nreserves = \"none\"\n[sampling]\nwalk = \"hit-and-run\"\nsamples_per_frame = 1\nseed = 5\nradius = 0.1\n",
+        "schema_version = 1\n[inputs]\nbundle = \"{}\"\n[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\n{select}[actuators]\nmuscle_bounds = [0.0, 1.0]\nreserves = \"none\"\n[sampling]\nwalk = \"hit-and-run\"\nsamples_per_frame = 4\nseed = 5\nradius = 0.1\n",
         bundle.display()
     );
     let lc = LoadedConfig::from_str(&text, Path::new("bench.toml"), Path::new(".")).ok()?;

@@ -262,12 +262,28 @@ pub enum ReserveMode {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActuatorsConfig {
+    #[serde(default, deserialize_with = "optional_pair")]
     pub muscle_bounds: Option<[f64; 2]>,
     #[serde(default = "reserve_model")]
     pub reserves: ReserveMode,
     pub reserve_optimal_force: Option<f64>,
-    #[serde(default = "reserve_bounds")]
+    #[serde(default = "reserve_bounds", deserialize_with = "pair")]
     pub reserve_control_bounds: [f64; 2],
+}
+
+/// `[lo, hi]`: exactly two numbers (serde's fixed arrays ignore extra ones).
+fn pair<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = Vec::<f64>::deserialize(d)?;
+    <[f64; 2]>::try_from(v.as_slice()).map_err(|_| {
+        serde::de::Error::custom(format!(
+            "expected [lo, hi], two numbers; got {} of them",
+            v.len()
+        ))
+    })
+}
+
+fn optional_pair<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, D::Error> {
+    pair(d).map(Some)
 }
 
 impl Default for ActuatorsConfig {
@@ -689,6 +705,10 @@ impl SamplingConfig {
         self.burn_in.unwrap_or(per_dim * (d as u64).max(1))
     }
 }
+
+/// Draws per chain below which split-R̂ and ESS are not defined (two halves
+/// of at least two draws each): such a frame is never converged.
+pub const MIN_CHAIN_DRAWS: u64 = 4;
 
 /// Draws per frame when `sampling.samples_per_frame` is absent.
 pub const DEFAULT_SAMPLES_PER_FRAME: u64 = 20_000;
@@ -1150,6 +1170,12 @@ impl LoadedConfig {
                     format!("[{lo}, {hi}] is not a finite interval"),
                 ));
             }
+            if lo < 0.0 || hi > 1.0 {
+                return Err(key(
+                    "actuators.muscle_bounds",
+                    format!("[{lo}, {hi}] leaves [0, 1]: an activation is between 0 and 1"),
+                ));
+            }
         }
         let [rlo, rhi] = c.actuators.reserve_control_bounds;
         if !(rlo <= 0.0 && rhi >= 0.0) {
@@ -1190,9 +1216,7 @@ impl LoadedConfig {
                     format!(
                         "{} draws cannot be split over sampling.chains_per_frame = {} chains \
                          (at least one draw per chain; R-hat and ESS need at least {} per chain)",
-                        s.samples_per_frame,
-                        s.chains_per_frame,
-                        crate::commands::run::MIN_CHAIN_DRAWS
+                        s.samples_per_frame, s.chains_per_frame, MIN_CHAIN_DRAWS
                     ),
                 ));
             }

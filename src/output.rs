@@ -69,17 +69,24 @@ fn write_via_temporary(path: &Path, bytes: &[u8], flush: bool) -> Result<File> {
         _ => Path::new("."),
     };
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{name}."))
-        .suffix(".partial")
-        .tempfile_in(dir)
-        .with_context(|| {
-            format!(
-                "creating a temporary file for {} in {}",
-                path.display(),
-                dir.display()
-            )
-        })?;
+    let prefix = format!(".{name}.");
+    let mut b = tempfile::Builder::new();
+    b.prefix(&prefix).suffix(".partial");
+    // Mode 0666 for `open`, which the umask then restricts as for any file
+    // a program creates; a temporary file's own 0600 would keep the results
+    // from everyone else on a shared cluster.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        b.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = b.tempfile_in(dir).with_context(|| {
+        format!(
+            "creating a temporary file for {} in {}",
+            path.display(),
+            dir.display()
+        )
+    })?;
     tmp.write_all(bytes)
         .with_context(|| format!("writing {}", tmp.path().display()))?;
     if flush {

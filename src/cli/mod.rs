@@ -202,6 +202,7 @@ pub fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>)
     let lc = LoadedConfig::load(config)?;
     let (inputs, spec) = crate::load::problem(&lc)?;
     crate::pipeline::tilt::check_inputs(&lc, &inputs)?;
+    crate::pipeline::preflight::check(&lc, &inputs)?;
     let out = out.unwrap_or_else(|| default_out(config));
     let plan = resource_plan(&lc, &inputs, &spec, threads);
     println!(
@@ -264,6 +265,7 @@ pub fn run(
     // config error (exit 2), before the folder is created or touched.
     let run_spec = crate::pipeline::RunSpec::new(lc)?;
     let loaded = crate::load::problem(lc)?;
+    crate::pipeline::preflight::check(lc, &loaded.0)?;
     // The config's thread count applies unless --threads was given.
     let threads = run_spec.sampling.threads.filter(|_| !threads_set);
     let plan = resource_plan(lc, &loaded.0, &loaded.1, threads);

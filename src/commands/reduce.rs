@@ -304,6 +304,14 @@ fn open_shards(paths: &[std::path::PathBuf]) -> Result<(Vec<Reader>, Vec<String>
     Ok((readers, notes))
 }
 
+/// A config without its `[frames]` table (the text itself if it does not
+/// parse, so that two unparsable texts still compare as texts).
+fn sans_frames(text: &str) -> Result<toml::Table, String> {
+    let mut t: toml::Table = toml::from_str(text).map_err(|_| text.to_string())?;
+    t.remove("frames");
+    Ok(t)
+}
+
 /// The reduce settings and per-frame contexts the shards agree on (the
 /// same problem, seed and settings; a frame in several shards identical).
 fn shard_contexts(
@@ -337,13 +345,29 @@ fn shard_contexts(
             );
         }
         if r.metadata().seed != first.metadata().seed {
-            bail!(
-                "{} (seed {}) and {} (seed {}) are not shards of one run",
-                first.path().display(),
-                first.metadata().seed,
-                r.path().display(),
-                r.metadata().seed
-            );
+            return Err(crate::error::InputError::format(
+                r.path(),
+                format!(
+                    "seed {} and {} (seed {}) are not shards of one run",
+                    r.metadata().seed,
+                    first.path().display(),
+                    first.metadata().seed
+                ),
+            )
+            .into());
+        }
+        // Shards of one run share its config but for the frames they cover
+        // (`[frames]`); any other difference is another run, whatever frames.
+        if sans_frames(&r.metadata().config_toml) != sans_frames(&first.metadata().config_toml) {
+            return Err(crate::error::InputError::format(
+                r.path(),
+                format!(
+                    "written by another run than {} (their configs differ beyond [frames]): \
+                     `reduce` merges the sample files of one run only (shards of it by frames)",
+                    first.path().display()
+                ),
+            )
+            .into());
         }
         let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
         if c != cfg {

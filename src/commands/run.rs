@@ -24,9 +24,7 @@ use std::path::Path;
 /// Convergence targets a frame must meet to count as converged.
 pub const RHAT_MAX: f64 = 1.01;
 pub const ESS_MIN: f64 = 400.0;
-/// Draws per chain below which split-R̂ and ESS are not defined (two halves
-/// of at least two draws each): such a frame is never converged.
-pub const MIN_CHAIN_DRAWS: u64 = 4;
+pub use crate::config::MIN_CHAIN_DRAWS;
 
 /// Per-frame summary of the diagnostics (worst actuator).
 #[derive(Debug, Clone, Copy)]

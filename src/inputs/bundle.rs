@@ -124,15 +124,13 @@ pub fn read(src: &BundleSource) -> Result<Inputs, InputError> {
     let (n, m) = (coord_names.len(), muscle_names.len());
     refuse_duplicates(&meta_path, &muscle_names, &coord_names)?;
     let body_mass_kg = body_mass(&meta, &meta_path)?;
-    let coord_is_root: Vec<bool> = match meta.get("coord_is_root").and_then(Value::as_array) {
-        Some(a) if a.len() == n => a.iter().map(|v| v.as_bool().unwrap_or(false)).collect(),
-        _ => {
-            return Err(InputError::format(
+    let coord_is_root: Vec<bool> =
+        bools(&meta, "coord_is_root", n, &meta_path)?.ok_or_else(|| {
+            InputError::format(
                 &meta_path,
-                format!("key 'coord_is_root' missing or not {n} booleans"),
-            ))
-        }
-    };
+                format!("key 'coord_is_root' missing (a list of {n} booleans)"),
+            )
+        })?;
     let constraints = read_constraints(&meta, &meta_path, &coord_names, &coord_is_root)?;
     let times = frame_times(src)?;
     let t = times.len();
@@ -234,6 +232,26 @@ fn refuse_duplicates(
     coord_names: &[String],
 ) -> Result<(), InputError> {
     for (key, names) in [("muscle_names", muscle_names), ("coord_names", coord_names)] {
+        refuse_duplicate_names(meta_path, key, names)?;
+    }
+    Ok(())
+}
+
+/// Names become CSV headers and file names: unique, and without `,`, `"`,
+/// `/` or control characters.
+fn refuse_duplicate_names(meta_path: &Path, key: &str, names: &[String]) -> Result<(), InputError> {
+    for (i, a) in names.iter().enumerate() {
+        if a.is_empty()
+            || a.chars()
+                .any(|c| c == ',' || c == '"' || c == '/' || c.is_control())
+        {
+            return Err(InputError::format(
+                meta_path,
+                format!("key '{key}'[{i}]: {a:?} is empty or has a comma, quote, slash or control character"),
+            ));
+        }
+    }
+    {
         for (i, a) in names.iter().enumerate() {
             if let Some(j) = names[..i].iter().position(|b| b == a) {
                 return Err(InputError::format(
@@ -308,7 +326,7 @@ fn muscles(
         strings(meta, "muscle_class", meta_path).unwrap_or_else(|_| vec![String::new(); m]);
     let fmax = match meta.get("max_isometric_force_n").and_then(Value::as_array) {
         Some(a) if src.read("Fmax.npy")?.is_none() => {
-            let v: Vec<f64> = a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect();
+            let v = numbers(a, "max_isometric_force_n", meta_path)?;
             if v.len() != m {
                 return Err(InputError::format(
                     meta_path,
@@ -320,11 +338,17 @@ fn muscles(
         _ => src.array("Fmax.npy", "max isometric forces", &[m])?,
     };
     let so = meta.get("static_optimization");
-    let lower: Vec<f64> = so
-        .and_then(|s| s.pointer("/reserves/activation_lower_bound"))
-        .and_then(Value::as_array)
-        .map(|a| a.iter().map(|v| v.as_f64().unwrap_or(0.0)).collect())
-        .unwrap_or_else(|| vec![0.0; m]);
+    let key = "static_optimization.reserves.activation_lower_bound";
+    let lower: Vec<f64> = match so.and_then(|s| s.pointer("/reserves/activation_lower_bound")) {
+        None => vec![0.0; m],
+        Some(Value::Array(a)) => numbers(a, key, meta_path)?,
+        Some(v) => {
+            return Err(InputError::format(
+                meta_path,
+                format!("key '{key}': {v} is not a list of {m} numbers"),
+            ))
+        }
+    };
     if lower.len() != m {
         return Err(InputError::format(
             meta_path,
@@ -411,17 +435,38 @@ fn joint_maps(
             let j = js.len();
             let f0 = src.optional_array("reaction_f0.npy", &[t, j, 6])?;
             let g = src.optional_array("reaction_G.npy", &[t, j, 6, m])?;
-            match (f0, g) {
-                (Some(f0), Some(g)) => Some(JointMaps {
-                    names: js
-                        .iter()
-                        .map(|v| {
-                            v.get("joint")
-                                .and_then(Value::as_str)
-                                .unwrap_or("")
-                                .to_string()
+            let names: Vec<String> = js
+                .iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    v.get("joint")
+                        .and_then(Value::as_str)
+                        .map(String::from)
+                        .ok_or_else(|| {
+                            InputError::format(
+                                src.path("meta.json"),
+                                format!("key 'joints'[{i}].joint: missing or not a string"),
+                            )
                         })
-                        .collect(),
+                })
+                .collect::<Result<_, _>>()?;
+            refuse_duplicate_names(&src.path("meta.json"), "joints", &names)?;
+            let f0_missing = f0.is_none();
+            match (f0, g) {
+                (Some(_), None) | (None, Some(_)) => {
+                    let missing = if f0_missing {
+                        "reaction_f0.npy"
+                    } else {
+                        "reaction_G.npy"
+                    };
+                    return Err(InputError::format(
+                        src.path(missing),
+                        "missing: 'joints' lists reaction maps and the bundle has only one of \
+                         reaction_f0.npy and reaction_G.npy",
+                    ));
+                }
+                (Some(f0), Some(g)) => Some(JointMaps {
+                    names,
                     child_bodies: js
                         .iter()
                         .map(|v| {
@@ -445,6 +490,18 @@ struct BundleConstraints {
     /// Per coordinate: why it is no equilibrium row (locked / dependent).
     kind: Vec<Option<String>>,
     notes: Vec<String>,
+}
+
+/// Every entry a JSON number (not a string, null or bool read as one).
+fn numbers(a: &[Value], key: &str, path: &Path) -> Result<Vec<f64>, InputError> {
+    a.iter()
+        .enumerate()
+        .map(|(i, v)| {
+            v.as_f64().ok_or_else(|| {
+                InputError::format(path, format!("key '{key}'[{i}]: {v} is not a number"))
+            })
+        })
+        .collect()
 }
 
 fn bools(meta: &Value, key: &str, n: usize, path: &Path) -> Result<Option<Vec<bool>>, InputError> {

@@ -3,6 +3,7 @@
 //! call it and write what it returns; nothing here prints or writes files.
 
 pub mod joint_load;
+pub mod preflight;
 pub mod rounds;
 pub mod sample;
 mod solve;

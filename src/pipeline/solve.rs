@@ -57,6 +57,7 @@ pub fn solve_loaded(
 ) -> Result<SolveOutcome> {
     refuse_unbounded(spec, &problem)?;
     super::tilt::check_inputs(spec.lc, &inputs)?;
+    super::preflight::check(spec.lc, &inputs)?;
     let p = Progress::new(progress, "solve", problem.frames.len() as u64);
     let frames = frame_data(&problem, &inputs);
     let solutions = solve_all(&problem, &frames, &spec.options, &|| p.tick());

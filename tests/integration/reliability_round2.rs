@@ -81,3 +81,417 @@ fn item04_one_or_two_draws_never_converge() {
     let check = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
     assert_eq!(check.status.code(), Some(2), "{}", text(&check));
 }
+
+fn config_check(cfg: &Path) -> Output {
+    bin().args(["config", "check"]).arg(cfg).output().unwrap()
+}
+
+/// Item 9: activation bounds outside [0, 1] and a bounds list of three
+/// numbers are refused by `config check` and `run`, naming the key.
+#[test]
+fn item09_muscle_bounds_outside_zero_one_or_not_a_pair_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, bounds, says) in [
+        ("wide", "[-1.0, 2.0]", "leaves [0, 1]"),
+        ("above", "[0.0, 1.5]", "leaves [0, 1]"),
+        ("three", "[0.0, 0.5, 1.0]", "two numbers; got 3"),
+        ("one", "[0.5]", "two numbers; got 1"),
+    ] {
+        let cfg = example_config(
+            tmp.path(),
+            name,
+            &format!("[actuators]\nmuscle_bounds = {bounds}\n[sampling]\nseed = 1\n"),
+        );
+        for o in [config_check(&cfg), run(&cfg, &tmp.path().join(name))] {
+            let all = text(&o);
+            assert_eq!(o.status.code(), Some(2), "{name}: {all}");
+            assert!(
+                all.contains("actuators.muscle_bounds") && all.contains(says),
+                "{name}: {all}"
+            );
+        }
+        assert!(!tmp.path().join(name).join("diagnostics.csv").exists());
+    }
+    let cfg = example_config(
+        tmp.path(),
+        "reserve",
+        "[actuators]\nreserve_control_bounds = [-1.0, 0.0, 1.0]\n[sampling]\nseed = 1\n",
+    );
+    let o = config_check(&cfg);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("actuators.reserve_control_bounds"));
+}
+
+/// `config check` on the example with `reduce.measured = file` (`unit`).
+fn check_measured(dir: &Path, name: &str, body: &str, unit: &str) -> Output {
+    let file = dir.join(name);
+    std::fs::write(&file, body).unwrap();
+    measured_config_check(dir, &file, unit)
+}
+
+fn measured_config_check(dir: &Path, file: &Path, unit: &str) -> Output {
+    let stem = file
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .replace('.', "_");
+    let cfg = example_config(
+        dir,
+        &format!("m_{stem}"),
+        &format!(
+            "[sampling]\nseed = 1\n[reduce]\nmeasured = \"{}\"\nmeasured_unit = \"{unit}\"\n",
+            file.display()
+        ),
+    );
+    config_check(&cfg)
+}
+
+/// Item 8: the measured-force reader needs a header, one force column (the
+/// only one or one named `force`), magnitudes >= 0 and a plausible unit;
+/// each refusal is exit 3 naming the file. The example's body weight is
+/// 712 N, its knee forces 1-4 BW.
+#[test]
+fn item08_the_measured_force_reader_refuses_what_it_cannot_read_as_a_force() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (name, body, unit, says) in [
+        (
+            "headerless.csv",
+            "0.6,1500\n1.0,1800\n1.5,1400\n",
+            "N",
+            "not a header",
+        ),
+        (
+            "components.csv",
+            "time,fx,fy,fz\n0.6,-300,1500,20\n1.9,-200,1400,10\n",
+            "N",
+            "which is the force magnitude",
+        ),
+        (
+            "notime.csv",
+            "frame,force\n0,1500\n1,1400\n",
+            "N",
+            "not time",
+        ),
+        (
+            "negative.csv",
+            "time,force\n0.6,1500\n1.0,-37.97\n1.9,1400\n",
+            "N",
+            "is negative",
+        ),
+        (
+            "newtons_as_bw.csv",
+            "time,force\n0.6,2000\n1.9,1800\n",
+            "BW",
+            "is it in N",
+        ),
+        (
+            "bw_as_newtons.csv",
+            "time,force\n0.6,2.5\n1.9,1.8\n",
+            "N",
+            "is it in BW",
+        ),
+        (
+            "named_n_as_bw.csv",
+            "time,force_n\n0.6,2.5\n1.9,1.8\n",
+            "BW",
+            "named in N",
+        ),
+    ] {
+        let o = check_measured(d, name, body, unit);
+        let all = text(&o);
+        assert_eq!(o.status.code(), Some(3), "{name}: {all}");
+        assert!(all.contains(name) && all.contains(says), "{name}: {all}");
+    }
+    for (name, body, unit) in [
+        ("plain.csv", "time,force\n0.6,1500\n1.9,1400\n", "N"),
+        (
+            "named.csv",
+            "time,fx,force\n0.6,-300,1500\n1.9,-200,1400\n",
+            "N",
+        ),
+        ("in_bw.csv", "time,force_bw\n0.6,2.1\n1.9,1.9\n", "BW"),
+    ] {
+        let o = check_measured(d, name, body, unit);
+        assert_eq!(o.status.code(), Some(0), "{name}: {}", text(&o));
+    }
+    // An OpenSim JointReaction file: signed components of every joint.
+    let Some(fx) = crate::fixtures::fixture("gait10dof18musc_walk") else {
+        return;
+    };
+    let jr = fx.join("opensim/jr_JointReaction_ReactionLoads.sto");
+    let o = measured_config_check(d, &jr, "N");
+    let all = text(&o);
+    assert_eq!(o.status.code(), Some(3), "{all}");
+    assert!(all.contains("which is the force magnitude"), "{all}");
+}
+
+/// Item 11: what `run` would refuse after writing its solve outputs,
+/// `config check` refuses too, and `run` refuses it before `--out` exists.
+#[test]
+fn item11_config_check_runs_every_check_run_would() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (name, extra, code, says) in [
+        (
+            "missing",
+            "[reduce]\nmeasured = \"nowhere.csv\"\n",
+            3,
+            "nowhere.csv",
+        ),
+        (
+            "joint",
+            "[reduce]\njoints = [\"knee_r\", \"knee_x\"]\n",
+            2,
+            "reduce.joints[1]",
+        ),
+        (
+            "met",
+            "[reduce]\njoints = [\"knee_r\"]\nmet_joint = \"hip_r\"\n",
+            2,
+            "reduce.met_joint",
+        ),
+        (
+            "jl",
+            "[joint_load]\njoints = [\"knee_q\"]\n",
+            2,
+            "joint_load.joints[0]",
+        ),
+        (
+            "report",
+            "[joint_load]\njoints = [\"knee_r\"]\nreport = [\"hip_z\"]\n",
+            2,
+            "joint_load.report[0]",
+        ),
+    ] {
+        let cfg = example_config(d, name, &format!("[sampling]\nseed = 1\n{extra}"));
+        let out = d.join(format!("out_{name}"));
+        for o in [config_check(&cfg), run(&cfg, &out)] {
+            let all = text(&o);
+            assert_eq!(o.status.code(), Some(code), "{name}: {all}");
+            assert!(all.contains(says), "{name}: {all}");
+        }
+        assert!(!out.exists(), "{name}: run created {}", out.display());
+    }
+}
+
+/// Item 12: files are created with the umask's mode (0644 under 022, 0600
+/// under 077), tables and `samples.mcap` alike.
+#[cfg(unix)]
+#[test]
+fn item12_files_are_created_with_the_umask_mode() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = example_config(
+        tmp.path(),
+        "modes",
+        "[frames]\nstride = 25\n[sampling]\nseed = 1\nsamples_per_frame = 400\n",
+    );
+    for (umask, want) in [("022", 0o644), ("077", 0o600)] {
+        let out = tmp.path().join(format!("o{umask}"));
+        let o = Command::new("sh")
+            .arg("-c")
+            .arg(format!(
+                "umask {umask} && exec \"$0\" run --progress none --out \"$1\" \"$2\""
+            ))
+            .arg(env!("CARGO_BIN_EXE_musclespace"))
+            .arg(&out)
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        let mut seen = 0;
+        let mut dirs = vec![out.clone()];
+        while let Some(dir) = dirs.pop() {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let e = e.unwrap();
+                if e.file_type().unwrap().is_dir() {
+                    dirs.push(e.path());
+                    continue;
+                }
+                let mode = e.metadata().unwrap().permissions().mode() & 0o777;
+                assert_eq!(
+                    mode,
+                    want,
+                    "umask {umask}: {:?} has mode {mode:o}",
+                    e.path()
+                );
+                seen += 1;
+            }
+        }
+        assert!(out.join("samples.mcap").exists() && out.join("diagnostics.csv").exists());
+        assert!(seen > 10, "{seen} files");
+    }
+}
+
+/// Item 3: `reduce` refuses sample files of different runs even when their
+/// frames are disjoint (exit 3, naming the file), and still merges shards of
+/// one run by frames (configs equal but for `[frames]`).
+#[test]
+fn item03_reduce_refuses_files_of_different_runs_whatever_their_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let sampling = "[sampling]\nseed = 3\nsamples_per_frame = 400\n";
+    let early = example_config(
+        d,
+        "early",
+        &format!("[frames]\nstride = 25\nend_s = 1.0\n{sampling}"),
+    );
+    let late = example_config(
+        d,
+        "late",
+        &format!("[frames]\nstride = 25\nstart_s = 1.2\n{sampling}"),
+    );
+    let other = example_config(
+        d,
+        "other",
+        &format!("[frames]\nstride = 25\nstart_s = 1.2\n{sampling}radius = 0.1\n"),
+    );
+    for (cfg, out) in [(&early, "early"), (&late, "late"), (&other, "other")] {
+        let o = run(cfg, &d.join(out));
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let reduce = |a: &str, b: &str, out: &str| {
+        bin()
+            .args(["reduce", "--progress", "none"])
+            .arg(d.join(a).join("samples.mcap"))
+            .arg(d.join(b).join("samples.mcap"))
+            .arg("--out")
+            .arg(d.join(out))
+            .output()
+            .unwrap()
+    };
+    let o = reduce("early", "other", "mixed");
+    let all = text(&o);
+    assert_eq!(o.status.code(), Some(3), "{all}");
+    assert!(
+        all.contains("other/samples.mcap") && all.contains("another run"),
+        "{all}"
+    );
+    assert!(!d.join("mixed/reduced").exists());
+    let o = reduce("early", "late", "shards");
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+/// A copy of the built-in example's bundle with `meta.json` edited.
+fn edited_bundle(dir: &Path, name: &str, edit: impl Fn(&mut serde_json::Value)) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/gait10dof18musc_walk");
+    let b = dir.join(name);
+    std::fs::create_dir_all(&b).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, b.join(p.file_name().unwrap())).unwrap();
+    }
+    let mut meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(b.join("meta.json")).unwrap()).unwrap();
+    edit(&mut meta);
+    std::fs::write(b.join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
+    b
+}
+
+fn bundle_check(dir: &Path, bundle: &Path) -> Output {
+    let cfg = dir.join(format!(
+        "{}.toml",
+        bundle.file_name().unwrap().to_string_lossy()
+    ));
+    std::fs::write(
+        &cfg,
+        format!(
+            "[inputs]\nbundle = \"{}\"\n[sampling]\nseed = 1\n",
+            bundle.display()
+        ),
+    )
+    .unwrap();
+    config_check(&cfg)
+}
+
+/// Item 6: every `meta.json` key the engine reads is type-checked (exit 3
+/// naming the key), names are unique and CSV-safe, and joint maps are both
+/// there or refused.
+#[test]
+fn item06_bundle_metadata_of_the_wrong_type_is_refused_naming_the_key() {
+    use serde_json::json;
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "root_ints",
+            Box::new(|m| m["coord_is_root"] = json!([1, 1, 1, 0, 0, 0, 0, 0, 0, 0])),
+            "coord_is_root",
+        ),
+        (
+            "root_strings",
+            Box::new(|m| {
+                m["coord_is_root"] = json!([
+                    "true", "true", "true", "false", "false", "false", "false", "false", "false",
+                    "false"
+                ])
+            }),
+            "coord_is_root",
+        ),
+        (
+            "lower_string",
+            Box::new(|m| {
+                m["static_optimization"]["reserves"]["activation_lower_bound"] = json!("0")
+            }),
+            "activation_lower_bound",
+        ),
+        (
+            "lower_null",
+            Box::new(|m| {
+                m["static_optimization"]["reserves"]["activation_lower_bound"] = json!(null)
+            }),
+            "activation_lower_bound",
+        ),
+        (
+            "lower_entry",
+            Box::new(|m| {
+                m["static_optimization"]["reserves"]["activation_lower_bound"][3] = json!("0.1")
+            }),
+            "activation_lower_bound'[3]",
+        ),
+        (
+            "comma",
+            Box::new(|m| m["muscle_names"][0] = json!("hamstrings,r")),
+            "muscle_names'[0]",
+        ),
+        (
+            "newline",
+            Box::new(|m| m["muscle_names"][2] = json!("glut\nmax_r")),
+            "muscle_names'[2]",
+        ),
+        (
+            "joints_twice",
+            Box::new(|m| m["joints"][3]["joint"] = json!("knee_r")),
+            "'knee_r' appears twice",
+        ),
+        (
+            "joint_unnamed",
+            Box::new(|m| m["joints"][1] = json!({"child_body": "femur_r"})),
+            "joints'[1].joint",
+        ),
+    ];
+    for (name, edit, says) in cases {
+        let b = edited_bundle(d, name, edit);
+        let o = bundle_check(d, &b);
+        let all = text(&o);
+        assert_eq!(o.status.code(), Some(3), "{name}: {all}");
+        assert!(
+            all.contains("meta.json") && all.contains(says),
+            "{name}: {all}"
+        );
+    }
+    let b = edited_bundle(d, "no_f0", |_| {});
+    std::fs::remove_file(b.join("reaction_f0.npy")).unwrap();
+    let o = bundle_check(d, &b);
+    let all = text(&o);
+    assert_eq!(o.status.code(), Some(3), "{all}");
+    assert!(
+        all.contains("reaction_f0.npy") && all.contains("missing"),
+        "{all}"
+    );
+    let b = edited_bundle(d, "unchanged", |_| {});
+    let o = bundle_check(d, &b);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+}

@@ -54,7 +54,7 @@ fn every_walk_agrees_on_a_real_gait2392_frame() {
         let lc = bundle_config(
             &dir,
             &format!(
-                "[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[sampling]\nwalk = \"{walk}\"\nsamples_per_frame = 1\nseed = 7\nradius = 0.1\n"
+                "[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[sampling]\nwalk = \"{walk}\"\nsamples_per_frame = 4\nseed = 7\nradius = 0.1\n"
             ),
         );
         let s = lc.config.sampling.clone().unwrap();
