@@ -706,6 +706,10 @@ impl SamplingConfig {
     }
 }
 
+/// No human weighs more (the heaviest recorded, 635 kg); above it the
+/// value is in the wrong unit or a typo, and BW-scaled outputs would be 0.
+pub const MAX_BODY_MASS_KG: f64 = 700.0;
+
 /// Draws per chain below which split-R̂ and ESS are not defined (two halves
 /// of at least two draws each): such a frame is never converged.
 pub const MIN_CHAIN_DRAWS: u64 = 4;
@@ -849,7 +853,37 @@ impl LoadedConfig {
         let positive = |k: &str, v: Option<f64>| self.check_positive(k, v);
         let non_negative = |k: &str, v: f64| self.check_non_negative(k, v);
         positive("inputs.body_mass_kg", c.inputs.body_mass_kg)?;
+        if let Some(kg) = c.inputs.body_mass_kg.filter(|&kg| kg > MAX_BODY_MASS_KG) {
+            return Err(bad(
+                "inputs.body_mass_kg",
+                kg.to_string(),
+                &format!("a body mass in kg, at most {MAX_BODY_MASS_KG}"),
+            ));
+        }
         positive("output.max_memory_mib", c.output.max_memory_mib)?;
+        if c.problem.muscles.is_empty() {
+            return Err(self.key_error(
+                "problem.muscles",
+                "is empty: list name patterns, or leave it out for every muscle (\"*\")".into(),
+            ));
+        }
+        if let Some(cs) = &c.problem.coordinates {
+            if cs.is_empty() {
+                return Err(self.key_error(
+                    "problem.coordinates",
+                    "is empty: list coordinates, or leave it out for every muscle-driven one"
+                        .into(),
+                ));
+            }
+            for (i, a) in cs.iter().enumerate() {
+                if let Some(j) = cs[..i].iter().position(|b| b == a) {
+                    return Err(self.key_error(
+                        &format!("problem.coordinates[{i}]"),
+                        format!("'{a}' is listed twice (entries {j} and {i})"),
+                    ));
+                }
+            }
+        }
         for (k, v) in [
             ("frames.start_s", c.frames.start_s),
             ("frames.end_s", c.frames.end_s),

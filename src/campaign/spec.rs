@@ -199,6 +199,7 @@ impl CampaignFile {
     /// Relative input paths resolve against `base_dir` (the campaign file's
     /// folder); every run config is validated.
     pub fn expand(&self, path: &Path, base_dir: &Path) -> Result<Vec<RunEntry>, ConfigError> {
+        self.refuse_repeated_grid_values(path)?;
         let axes = self.axes(path)?;
         let mut runs = Vec::new();
         for input in &self.inputs {
@@ -248,6 +249,43 @@ impl CampaignFile {
     }
 
     /// The grid's axes, each defaulting to the run config's one value.
+    /// A value listed twice on one axis would plan identical runs.
+    fn refuse_repeated_grid_values(&self, path: &Path) -> Result<(), ConfigError> {
+        let g = &self.grid;
+        let show = |v: &dyn std::fmt::Debug| format!("{v:?}");
+        let axes: [(&str, Vec<String>); 5] = [
+            ("walk", g.walk.iter().flatten().map(|v| show(v)).collect()),
+            (
+                "radius",
+                g.radius.iter().flatten().map(|v| show(v)).collect(),
+            ),
+            ("tilt", g.tilt.iter().flatten().map(|v| show(v)).collect()),
+            (
+                "samples_per_frame",
+                g.samples_per_frame
+                    .iter()
+                    .flatten()
+                    .map(|v| show(v))
+                    .collect(),
+            ),
+            ("seed", g.seed.iter().flatten().map(|v| show(v)).collect()),
+        ];
+        for (k, vals) in axes {
+            for (i, a) in vals.iter().enumerate() {
+                if let Some(j) = vals[..i].iter().position(|b| b == a) {
+                    return Err(ConfigError::Key {
+                        path: path.to_path_buf(),
+                        key: format!("grid.{k}"),
+                        msg: format!(
+                            "{a} is listed twice (entries {j} and {i}): that plans identical runs"
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn axes(&self, path: &Path) -> Result<Axes, ConfigError> {
         let base_sampling = self
             .run

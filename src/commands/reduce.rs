@@ -312,6 +312,37 @@ fn sans_frames(text: &str) -> Result<toml::Table, String> {
     Ok(t)
 }
 
+/// `r` is a shard of `first`'s run: the same seed, the same config but for
+/// the frames it covers.
+fn same_run(first: &Reader, r: &Reader) -> Result<()> {
+    if r.metadata().seed != first.metadata().seed {
+        return Err(crate::error::InputError::format(
+            r.path(),
+            format!(
+                "seed {} and {} (seed {}) are not shards of one run",
+                r.metadata().seed,
+                first.path().display(),
+                first.metadata().seed
+            ),
+        )
+        .into());
+    }
+    // Shards of one run share its config but for the frames they cover
+    // (`[frames]`); any other difference is another run, whatever frames.
+    if sans_frames(&r.metadata().config_toml) != sans_frames(&first.metadata().config_toml) {
+        return Err(crate::error::InputError::format(
+            r.path(),
+            format!(
+                "written by another run than {} (their configs differ beyond [frames]): \
+                 `reduce` merges the sample files of one run only (shards of it by frames)",
+                first.path().display()
+            ),
+        )
+        .into());
+    }
+    Ok(())
+}
+
 /// The reduce settings and per-frame contexts the shards agree on (the
 /// same problem, seed and settings; a frame in several shards identical).
 fn shard_contexts(
@@ -344,31 +375,7 @@ fn shard_contexts(
                 r.metadata().inputs_hash
             );
         }
-        if r.metadata().seed != first.metadata().seed {
-            return Err(crate::error::InputError::format(
-                r.path(),
-                format!(
-                    "seed {} and {} (seed {}) are not shards of one run",
-                    r.metadata().seed,
-                    first.path().display(),
-                    first.metadata().seed
-                ),
-            )
-            .into());
-        }
-        // Shards of one run share its config but for the frames they cover
-        // (`[frames]`); any other difference is another run, whatever frames.
-        if sans_frames(&r.metadata().config_toml) != sans_frames(&first.metadata().config_toml) {
-            return Err(crate::error::InputError::format(
-                r.path(),
-                format!(
-                    "written by another run than {} (their configs differ beyond [frames]): \
-                     `reduce` merges the sample files of one run only (shards of it by frames)",
-                    first.path().display()
-                ),
-            )
-            .into());
-        }
+        same_run(first, r)?;
         let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
         if c != cfg {
             bail!(

@@ -495,3 +495,61 @@ fn item06_bundle_metadata_of_the_wrong_type_is_refused_naming_the_key() {
     let o = bundle_check(d, &b);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
 }
+
+/// Item 14: empty muscle or coordinate lists, a coordinate listed twice and
+/// an impossible body mass are refused by `config check` naming the key
+/// (exit 2); a campaign grid listing a seed twice is refused at plan time.
+#[test]
+fn item14_empty_or_repeated_selections_and_impossible_masses_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (name, extra, key) in [
+        ("no_muscles", "[problem]\nmuscles = []\n", "problem.muscles"),
+        (
+            "no_coords",
+            "[problem]\ncoordinates = []\n",
+            "problem.coordinates",
+        ),
+        (
+            "twice",
+            "[problem]\ncoordinates = [\"knee_angle_r\", \"hip_flexion_r\", \"knee_angle_r\"]\n",
+            "problem.coordinates[2]",
+        ),
+    ] {
+        let cfg = example_config(d, name, &format!("{extra}[sampling]\nseed = 1\n"));
+        let o = config_check(&cfg);
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
+        assert!(text(&o).contains(key), "{name}: {}", text(&o));
+    }
+    let cfg = d.join("mass.toml");
+    std::fs::write(
+        &cfg,
+        "[inputs]\nbundle = \"bundle\"\nbody_mass_kg = 1e308\n[sampling]\nseed = 1\n",
+    )
+    .unwrap();
+    let o = config_check(&cfg);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("inputs.body_mass_kg"), "{}", text(&o));
+
+    let file = d.join("twice.toml");
+    std::fs::write(
+        &file,
+        "schema_version = 1\n[[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+         [shards]\nframes = 10\nchains = 2\n[grid]\nseed = [1, 1]\n[run.sampling]\nsamples_per_frame = 400\n",
+    )
+    .unwrap();
+    let o = bin()
+        .args(["campaign", "plan"])
+        .arg(&file)
+        .arg("--out")
+        .arg(d.join("c"))
+        .args(["--no-calibrate"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("grid.seed") && text(&o).contains("twice"),
+        "{}",
+        text(&o)
+    );
+}
