@@ -101,6 +101,8 @@ impl Function {
     pub fn is_constant(&self) -> bool {
         match self {
             Function::Constant(_) => true,
+            // One coefficient: a constant written as a polynomial.
+            Function::Polynomial(c) => c.len() <= 1,
             Function::Multiplier { inner, .. } => inner.is_constant(),
             _ => false,
         }

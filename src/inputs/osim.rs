@@ -136,6 +136,14 @@ impl OsimModel {
             })
             .collect();
         let muscles = forces.muscles;
+        for (i, a) in muscles.iter().enumerate() {
+            if muscles[..i].iter().any(|b| b.name == a.name) {
+                return Err(err(format!(
+                    "muscle name '{}' appears twice in the ForceSet: each muscle's name must be unique",
+                    a.name
+                )));
+            }
+        }
         let muscle_bodies = muscle_bodies(force_set, &muscles);
         if muscles.is_empty() {
             return Err(err(

@@ -44,11 +44,13 @@ impl StoTable {
                 continue;
             }
             let t = data_row(line, line_no, &labels, time_s.len(), path, &mut values)?;
-            if !t.is_finite() || time_s.last().is_some_and(|&p| t < p) {
-                return Err(err(format!(
-                    "line {}: time {t} s is not increasing",
-                    line_no + 1
-                )));
+            if !t.is_finite() || time_s.last().is_some_and(|&p| t <= p) {
+                let what = if time_s.last() == Some(&t) {
+                    "repeats the previous row's time"
+                } else {
+                    "is not increasing"
+                };
+                return Err(err(format!("line {}: time {t} s {what}", line_no + 1)));
             }
             time_s.push(t);
         }

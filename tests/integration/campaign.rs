@@ -239,6 +239,15 @@ fn small_campaign(t: &Path, dir: &Path) {
     plan(&file, dir, false).unwrap();
 }
 
+/// `t/c` planned and `t/ref`, the same campaign, run to its merged results.
+fn planned_with_reference(t: &Path) -> (PathBuf, PathBuf) {
+    let (dir, reference) = (t.join("c"), t.join("ref"));
+    small_campaign(t, &dir);
+    small_campaign(t, &reference);
+    run_all(&reference, ProgressMode::None, true).unwrap();
+    (dir, reference)
+}
+
 #[test]
 fn injected_failure_blocks_merge_and_only_that_shard_is_retried() {
     let tmp = tempfile::tempdir().unwrap();
@@ -313,11 +322,7 @@ fn injected_failure_blocks_merge_and_only_that_shard_is_retried() {
 #[test]
 fn shard_killed_mid_write_is_not_done_and_is_redone() {
     let tmp = tempfile::tempdir().unwrap();
-    let t = tmp.path();
-    let (dir, reference) = (t.join("c"), t.join("ref"));
-    small_campaign(t, &dir);
-    small_campaign(t, &reference);
-    run_all(&reference, ProgressMode::None, true).unwrap();
+    let (dir, reference) = planned_with_reference(tmp.path());
     let l = Layout::new(&dir);
 
     // A real process, killed after it wrote its files into the temporary folder.
@@ -833,11 +838,7 @@ fn wait_for_file(path: &Path) {
 #[test]
 fn item01_two_runs_of_one_shard_at_once_keep_the_finished_shard() {
     let tmp = tempfile::tempdir().unwrap();
-    let t = tmp.path();
-    let (dir, reference) = (t.join("c"), t.join("ref"));
-    small_campaign(t, &dir);
-    small_campaign(t, &reference);
-    run_all(&reference, ProgressMode::None, true).unwrap();
+    let (dir, reference) = planned_with_reference(tmp.path());
     let l = Layout::new(&dir);
     let shard_run = || {
         let mut c = bin();

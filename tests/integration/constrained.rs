@@ -751,3 +751,59 @@ fn nonlinear_coupler_projection_equals_opensim_constrained_inverse_dynamics() {
         .as_deref()
         .is_some_and(|w| w.contains("knee_angle_l")));
 }
+
+/// Reliability round 2, item 7: the OpenSim readers refuse a muscle name
+/// used twice in the model, a time row repeated in the inverse-dynamics
+/// `.sto`, and coupler functions that are constants in disguise (a
+/// one-coefficient polynomial) or malformed (a one-coefficient linear
+/// function), each exit 3 naming the file.
+#[test]
+fn item07_opensim_readers_refuse_duplicates_and_degenerate_couplers() {
+    let Some(dir) = fixture(RAJ) else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let cases = [
+        ("name=\"addlong_r\"", "name=\"addbrev_r\"", "appears twice"),
+        (
+            LINEAR_R,
+            "<LinearFunction><coefficients> 1</coefficients></LinearFunction>",
+            "needs 2 values",
+        ),
+        (
+            LINEAR_R,
+            "<PolynomialFunction><coefficients> 0.5</coefficients></PolynomialFunction>",
+            "Constant coupler",
+        ),
+    ];
+    for (from, to, says) in cases {
+        let model = edited_model(&dir, t, from, to);
+        let (code, err) = solve_cli(&files_config(&dir, &model, None), t);
+        assert_eq!(code, 3, "{to}: {err}");
+        assert!(
+            err.contains("model.osim") && err.contains(says),
+            "{to}: {err}"
+        );
+    }
+    // The inverse dynamics with its second row written twice.
+    let id = dir.join("opensim/id_tool.sto");
+    let text = std::fs::read_to_string(&id).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    let first_row = lines.iter().position(|l| l.starts_with("time")).unwrap() + 2;
+    lines.insert(first_row + 1, lines[first_row]);
+    assert!(
+        text.contains("nRows=1236"),
+        "the fixture's row count changed"
+    );
+    let twice = t.join("id_twice.sto");
+    let body = lines.join("\n").replace("nRows=1236", "nRows=1237");
+    std::fs::write(&twice, body).unwrap();
+    let model = dir.join("opensim/so_model.osim");
+    let cfg = files_config(&dir, &model, None)
+        .replace(&id.display().to_string(), &twice.display().to_string());
+    let (code, err) = solve_cli(&cfg, t);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("id_twice.sto") && err.contains("repeats"),
+        "{err}"
+    );
+}
