@@ -706,6 +706,11 @@ impl SamplingConfig {
     }
 }
 
+/// Worker threads at most (`--threads`, `sampling.threads`, the Python
+/// package's `threads=`): far above any node's cores, and it keeps a typo
+/// such as 10**6 from spawning a million OS threads.
+pub const MAX_THREADS: usize = 1024;
+
 /// No human weighs more (the heaviest recorded, 635 kg); above it the
 /// value is in the wrong unit or a typo, and BW-scaled outputs would be 0.
 pub const MAX_BODY_MASS_KG: f64 = 700.0;
@@ -1256,6 +1261,12 @@ impl LoadedConfig {
             }
             if s.thin == Some(0) {
                 return Err(key("sampling.thin", "must be at least 1".into()));
+            }
+            if let Some(n) = s.threads.filter(|&n| n == 0 || n > MAX_THREADS) {
+                return Err(key(
+                    "sampling.threads",
+                    format!("{n} is outside 1..={MAX_THREADS}"),
+                ));
             }
             if let Some(r) = s.radius {
                 if !(r.is_finite() && r > 0.0) {

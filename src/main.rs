@@ -245,6 +245,13 @@ enum ConfigAction {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(n) = cli.threads {
+        if n == 0 || n > musclespace::config::MAX_THREADS {
+            eprintln!(
+                "error: --threads {n} is outside 1..={}",
+                musclespace::config::MAX_THREADS
+            );
+            return Exit::Config.into();
+        }
         if let Err(e) = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
@@ -306,7 +313,7 @@ fn run(cli: Cli) -> Result<Exit> {
             &trajectories,
             cli.force,
         ),
-        Command::Calibrate(c) => calibrate(c),
+        Command::Calibrate(c) => calibrate(c, cli.force),
         Command::Campaign { action } => campaign(action, cli.progress),
         Command::Shard {
             action: ShardAction::Run { dir, index },
@@ -344,7 +351,7 @@ fn parse_window(s: &str) -> Result<musclespace::commands::calibrate::Window, Str
     musclespace::commands::calibrate::Window::parse(s)
 }
 
-fn calibrate(c: CalibrateCli) -> Result<Exit> {
+fn calibrate(c: CalibrateCli, force: bool) -> Result<Exit> {
     let CalibrateCli {
         configs,
         measured,
@@ -411,8 +418,9 @@ fn calibrate(c: CalibrateCli) -> Result<Exit> {
             (beta, simulate_gamma.unwrap_or(0.0)),
             simulate_seed,
             &out,
+            force,
         ),
-        None => cli::calibrate(&args, &out),
+        None => cli::calibrate(&args, &out, force),
     }
 }
 

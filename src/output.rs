@@ -173,6 +173,24 @@ pub fn try_lock_file(path: &Path) -> Result<Option<File>> {
     }
 }
 
+/// Refuses (without `force`) a folder whose `run.json` says another command
+/// wrote it, for commands that add their own files to a folder instead of
+/// claiming it whole.
+pub fn refuse_other_command(dir: &Path, command: &str, force: bool) -> Result<()> {
+    let manifest: Option<serde_json::Value> = std::fs::read(dir.join(RUN_MANIFEST))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    match manifest {
+        Some(m) if m["command"] != command && !force => anyhow::bail!(
+            "{} holds the output of `{}` ({RUN_MANIFEST}); choose another folder, or pass --force \
+             to add to it",
+            dir.display(),
+            m["command"].as_str().unwrap_or("?")
+        ),
+        _ => Ok(()),
+    }
+}
+
 /// `run.json`: which command and config a folder holds, and whether it finished.
 pub const RUN_MANIFEST: &str = "run.json";
 
@@ -198,6 +216,25 @@ pub fn claim_output(
     seed: Option<u64>,
     force: bool,
 ) -> Result<()> {
+    for p in check_claim(dir, command, config_text, force)? {
+        let res = match std::fs::symlink_metadata(&p) {
+            Ok(md) if md.is_dir() => std::fs::remove_dir_all(&p),
+            _ => std::fs::remove_file(&p),
+        };
+        res.with_context(|| format!("removing the previous {}", p.display()))?;
+    }
+    write_manifest(dir, command, &config_hash(config_text), seed, "partial")
+}
+
+/// What [`claim_output`] would refuse, without touching the folder; the
+/// entries it would remove otherwise (a command that works long before it
+/// writes checks first, and claims only when it has its results).
+pub fn check_claim(
+    dir: &Path,
+    command: &str,
+    config_text: &str,
+    force: bool,
+) -> Result<Vec<PathBuf>> {
     let entries: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -232,15 +269,8 @@ pub fn claim_output(
                 m["config_hash"].as_str().unwrap_or("?")
             );
         }
-        for p in entries {
-            let res = match std::fs::symlink_metadata(&p) {
-                Ok(md) if md.is_dir() => std::fs::remove_dir_all(&p),
-                _ => std::fs::remove_file(&p),
-            };
-            res.with_context(|| format!("removing the previous {}", p.display()))?;
-        }
     }
-    write_manifest(dir, command, &hash, seed, "partial")
+    Ok(entries)
 }
 
 fn write_manifest(

@@ -33,6 +33,23 @@ pub struct SamplingArgs {
 impl SamplingArgs {
     /// `problem`'s config with these keys set; validated as a config file is.
     fn config(&self, p: &Problem) -> Result<LoadedConfig> {
+        // A config value is a TOML integer (i64): a larger one is refused,
+        // never wrapped to a negative number.
+        for (k, v) in [
+            ("samples_per_frame", self.n),
+            ("thin", self.thin),
+            ("burn_in", self.burn_in),
+            ("seed", self.seed),
+        ] {
+            if let Some(v) = v.filter(|&v| v > i64::MAX as u64) {
+                return Err(musclespace::config::ConfigError::Key {
+                    path: "sample()".into(),
+                    key: format!("sampling.{k}"),
+                    msg: format!("{v} is above {} (the largest config integer)", i64::MAX),
+                }
+                .into());
+            }
+        }
         let int = |v: u64| toml::Value::Integer(v as i64);
         let keys: Vec<(&str, toml::Value)> = [
             ("walk", self.walk.clone().map(toml::Value::String)),
@@ -111,6 +128,15 @@ impl DrawWriter for Collect {
     }
 }
 
+fn too_big(frames: usize, n: usize, na: usize) -> PyErr {
+    pyo3::exceptions::PyMemoryError::new_err(format!(
+        "sample(): {frames} frames x {n} draws x {na} actuators (about {:.1} GiB, twice while \
+         sampling) do not fit in the memory this process may use; sample fewer frames or draws, \
+         or stream them with iter_samples()",
+        frames as f64 * n as f64 * na as f64 * 8.0 / (1u64 << 30) as f64
+    ))
+}
+
 /// Samples `frames` (positions into `problem.frame_indices`; default all)
 /// as `musclespace run` does, with any `[sampling]` key given here set in
 /// the config (`n` = `samples_per_frame`, `chains` = `chains_per_frame`).
@@ -148,16 +174,32 @@ pub fn sample<'py>(
     };
     let (lc, pos, pool) = args.setup(problem, frames, threads)?;
     let s = lc.config.sampling.clone().expect("set above");
+    let na = problem.spec.n_actuators();
+    let n = s.samples_per_frame as usize;
+    // Everything this call holds, reserved before sampling: a request past
+    // the memory limit is a MemoryError, never an aborted interpreter.
     let mut sink = Collect {
         precision: lc.config.output.precision,
         chains: HashMap::new(),
     };
+    let chains = s.chains_per_frame as usize;
+    let per_chain = n.div_ceil(chains.max(1)).saturating_mul(na);
+    for &p in &pos {
+        for c in 0..chains {
+            let mut v = Vec::new();
+            v.try_reserve_exact(per_chain)
+                .map_err(|_| too_big(pos.len(), n, na))?;
+            sink.chains.insert((problem.spec.frames[p], c), v);
+        }
+    }
+    let mut out: Vec<f64> = Vec::new();
+    out.try_reserve_exact(pos.len().saturating_mul(n).saturating_mul(na))
+        .map_err(|_| too_big(pos.len(), n, na))?;
     let runs = py
         .detach(|| pool.install(|| run_into(&lc, &pos, &mut sink)))
         .map_err(py_err)?;
-    let na = problem.spec.n_actuators();
-    let n = s.samples_per_frame as usize;
-    let mut a = Array3::<f64>::from_elem((pos.len(), n, na), f64::NAN);
+    out.resize(pos.len() * n * na, f64::NAN);
+    let mut a = Array3::from_shape_vec((pos.len(), n, na), out).expect("frames × n × actuators");
     for (i, &p) in pos.iter().enumerate() {
         let f = problem.spec.frames[p];
         let mut flat = Vec::with_capacity(n * na);

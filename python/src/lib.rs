@@ -56,10 +56,11 @@ pub(crate) fn py_err(e: anyhow::Error) -> PyErr {
 pub(crate) fn pool(threads: Option<usize>) -> PyResult<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {
-        if n == 0 {
-            return Err(pyo3::exceptions::PyValueError::new_err(
-                "threads must be at least 1",
-            ));
+        let max = musclespace::config::MAX_THREADS;
+        if n == 0 || n > max {
+            return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                "threads must be in 1..={max}, got {n}"
+            )));
         }
         b = b.num_threads(n);
     }

@@ -22,17 +22,17 @@ pub fn calibrate_trials(
     hold_out: &[usize],
 ) -> Result<Vec<(PathBuf, PathBuf, bool)>> {
     if measured.len() != 1 && measured.len() != configs.len() {
-        anyhow::bail!(
+        return Err(crate::commands::calibrate::arg_error(format!(
             "--measured given {} times for {} configs: give one file for every trial, or one per config in CONFIG order",
             measured.len(),
             configs.len()
-        );
+        )));
     }
     if let Some(&k) = hold_out.iter().find(|&&k| k == 0 || k > configs.len()) {
-        anyhow::bail!(
+        return Err(crate::commands::calibrate::arg_error(format!(
             "--hold-out {k}: trials are numbered 1..={} in CONFIG order",
             configs.len()
-        );
+        )));
     }
     Ok(configs
         .iter()
@@ -44,12 +44,39 @@ pub fn calibrate_trials(
         .collect())
 }
 
+/// What a calibrate folder was written from (its `run.json` hash): every
+/// config's text and the command's arguments.
+fn calibrate_identity(configs: &[PathBuf], args: &str) -> Result<String> {
+    let mut text = String::new();
+    for c in configs {
+        text.push_str(&LoadedConfig::load(c)?.text);
+        text.push('\n');
+    }
+    text.push_str(args);
+    Ok(text)
+}
+
 /// `calibrate`: runs it, prints each evaluation and the chosen weights,
 /// writes its files.
-pub fn calibrate(args: &crate::commands::calibrate::CalibrateArgs, out: &Path) -> Result<Exit> {
+pub fn calibrate(
+    args: &crate::commands::calibrate::CalibrateArgs,
+    out: &Path,
+    force: bool,
+) -> Result<Exit> {
     use crate::commands::calibrate as cal;
+    let configs: Vec<PathBuf> = args.trials.iter().map(|t| t.config.clone()).collect();
+    let identity = calibrate_identity(&configs, &format!("{args:?}"))?;
+    // A folder it may not write is refused before the long work; the folder
+    // is locked and claimed only once that work succeeded, so refused
+    // arguments or a failed calibration create or change nothing.
+    if out.is_dir() {
+        crate::output::check_claim(out, "calibrate", &identity, force)?;
+    }
     let c = cal::calibrate(args, &mut |line| eprintln!("{line}"))?;
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    crate::output::claim_output(out, "calibrate", &identity, None, force)?;
     let files = cal::write(&c, args, out)?;
+    crate::output::finish_output(out, "calibrate", &identity, None, true)?;
     let e = &c.evaluations[c.best];
     let with_gamma = args.gammas.iter().any(|&g| g > 0.0);
     let gamma = if with_gamma {
@@ -106,14 +133,22 @@ pub fn simulate_reference(
     (beta, gamma): (f64, f64),
     seed: Option<u64>,
     out: &Path,
+    force: bool,
 ) -> Result<Exit> {
     use crate::commands::calibrate as cal;
     for (flag, v) in [("--simulate", beta), ("--simulate-gamma", gamma)] {
-        if !(v.is_finite() && v >= 0.0) {
-            anyhow::bail!("{flag} must be a finite weight >= 0, got {v}");
+        if !(v.is_finite() && (0.0..=cal::MAX_SIMULATED_WEIGHT).contains(&v)) {
+            return Err(cal::arg_error(format!(
+                "{flag} must be a finite weight in [0, {:e}], got {v}",
+                cal::MAX_SIMULATED_WEIGHT
+            )));
         }
     }
-    std::fs::create_dir_all(out)?;
+    // Simulated references gather in one folder (one file per weights and
+    // seed), so the folder is locked but not claimed; another command's
+    // folder (a run's) is refused.
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    crate::output::refuse_other_command(out, "calibrate --simulate", force)?;
     for c in configs {
         let lc = LoadedConfig::load(c)?;
         let seed = seed.unwrap_or_else(|| lc.config.sampling.as_ref().map_or(0, |s| s.seed) + 1);

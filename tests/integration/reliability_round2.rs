@@ -553,3 +553,113 @@ fn item14_empty_or_repeated_selections_and_impossible_masses_are_refused() {
         text(&o)
     );
 }
+
+/// Item 10: `calibrate` owns its `--out` as `run` does: it refuses a folder
+/// it did not write (a user's `calibration.csv`, a run's folder) unless
+/// `--force` replaces a musclespace folder, and refuses non-finite or
+/// absurd weights as config errors (exit 2) without writing anything.
+#[test]
+fn item10_calibrate_owns_its_output_folder_and_refuses_bad_weights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let cfg = example_config(
+        d,
+        "cal",
+        "[frames]\nstride = 25\n[sampling]\nseed = 1\nsamples_per_frame = 400\n",
+    );
+    let meas = d.join("m.csv");
+    std::fs::write(&meas, "time,force\n0.5,1500\n2.0,1500\n").unwrap();
+    let calibrate = |out: &Path, extra: &[&str], force: bool| {
+        let mut c = bin();
+        if force {
+            c.arg("--force");
+        }
+        c.args(["calibrate", "--joint", "knee_r", "--measured"])
+            .arg(&meas)
+            .args(extra)
+            .arg(&cfg)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    // A user's own table is never written over.
+    let mine = d.join("mine");
+    std::fs::create_dir_all(&mine).unwrap();
+    std::fs::write(mine.join("calibration.csv"), "my numbers\n").unwrap();
+    let betas = ["--betas", "0,10"];
+    for force in [false, true] {
+        let o = calibrate(&mine, &betas, force);
+        assert!(!o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("run.json"), "{}", text(&o));
+    }
+    assert_eq!(
+        std::fs::read_to_string(mine.join("calibration.csv")).unwrap(),
+        "my numbers\n"
+    );
+    // A run's folder: refused, its files untouched; --force replaces it whole.
+    let runs = d.join("run");
+    assert!(run(&cfg, &runs).status.success());
+    let diag = std::fs::read(runs.join("diagnostics.csv")).unwrap();
+    let o = calibrate(&runs, &betas, false);
+    assert!(
+        !o.status.success() && text(&o).contains("--force"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(std::fs::read(runs.join("diagnostics.csv")).unwrap(), diag);
+    assert!(!runs.join("calibration.csv").exists());
+    let o = calibrate(&runs, &betas, true);
+    assert!(o.status.success(), "{}", text(&o));
+    let manifest = std::fs::read_to_string(runs.join("run.json")).unwrap();
+    assert!(
+        manifest.contains("\"calibrate\"") && manifest.contains("complete"),
+        "{manifest}"
+    );
+    assert!(
+        !runs.join("diagnostics.csv").exists(),
+        "the run's files survived --force"
+    );
+    // Bad weights: exit 2, nothing written.
+    for v in ["nan", "1e300", "inf"] {
+        let out = d.join(format!("sim{v}"));
+        let o = bin()
+            .args(["calibrate", "--joint", "knee_r", "--simulate", v])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{v}: {}", text(&o));
+        assert!(
+            text(&o).contains("--simulate must be a finite weight"),
+            "{v}: {}",
+            text(&o)
+        );
+        assert!(!out.exists() || std::fs::read_dir(&out).unwrap().count() == 0);
+    }
+    let o = calibrate(&d.join("nanbeta"), &["--betas", "0,nan"], false);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--betas must be finite"), "{}", text(&o));
+    assert!(!d.join("nanbeta/calibration.csv").exists());
+}
+
+/// Item 13's command-line side: a thread count past the cap (the Python
+/// package's `threads=10**6` hung spawning OS threads) is refused at once,
+/// `--threads` and `sampling.threads` alike (exit 2).
+#[test]
+fn item13_absurd_thread_counts_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = example_config(tmp.path(), "t", "[sampling]\nseed = 1\n");
+    let o = bin()
+        .args(["--threads", "1000000", "config", "check"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--threads 1000000"), "{}", text(&o));
+    let cfg = example_config(tmp.path(), "u", "[sampling]\nseed = 1\nthreads = 1000000\n");
+    let o = config_check(&cfg);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("sampling.threads"), "{}", text(&o));
+}

@@ -247,3 +247,34 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     code = shared_fixtures.point_at_shared(code)
     exec(compile(code, "README.md", "exec"), {})
     assert (tmp_path / "knee_band.png").stat().st_size > 1000
+
+
+MEMORY_LIMIT_CHILD = """
+import resource, musclespace as ms
+p = ms.load()
+limit = 3 << 30
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+try:
+    # 51 frames x 3e6 draws x 24 actuators x 8 bytes: 29 GB, far past the limit.
+    ms.sample(p, n=3_000_000, seed=1)
+except MemoryError as e:
+    print("MemoryError:", e)
+"""
+
+
+def test_item13_python_limits_raise_instead_of_hanging_or_aborting():
+    """Reliability round 2, item 13: a sample() too large for the memory
+    limit raises MemoryError (the interpreter survives), an absurd thread
+    count is a ValueError at once, and a seed past the config's integer
+    range is a ConfigError naming the key, not 'integer -1'."""
+    r = subprocess.run([sys.executable, "-c", MEMORY_LIMIT_CHILD],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "MemoryError:" in r.stdout and "iter_samples" in r.stdout, r.stdout
+    p = ms.load()
+    with pytest.raises(ValueError, match="threads must be in 1..=1024"):
+        ms.solve(p, threads=10**6)
+    with pytest.raises(ms.ConfigError, match="sampling.seed"):
+        ms.sample(p, [0], n=400, seed=2**64 - 1)
+    x = ms.sample(p, [0], n=400, chains=4, seed=2**63 - 1)
+    assert x.shape[1] == 400

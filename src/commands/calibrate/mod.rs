@@ -27,7 +27,7 @@ use crate::progress::ProgressMode;
 use crate::reducers::{joint_force_kernel, FrameContext};
 use crate::static_opt::FrameStatus;
 use crate::stream::Precision;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -326,30 +326,49 @@ fn refinement(evals: &[Evaluation]) -> Vec<(f64, f64)> {
     next
 }
 
+/// A bad command-line value: a config error (exit 2), as for a bad key.
+pub fn arg_error(msg: String) -> anyhow::Error {
+    crate::config::ConfigError::Invalid {
+        path: "calibrate".into(),
+        msg,
+    }
+    .into()
+}
+
+/// The largest weight `--simulate` takes: far past any useful tilt (the
+/// target is then a point), and it keeps the file name short.
+pub const MAX_SIMULATED_WEIGHT: f64 = 1e9;
+
 fn validate(args: &CalibrateArgs) -> Result<()> {
     if args.trials.is_empty() {
-        bail!("calibrate needs at least one trial (CONFIG with --measured)");
+        return Err(arg_error(
+            "calibrate needs at least one trial (CONFIG with --measured)".into(),
+        ));
     }
     if args.trials.iter().all(|t| t.held_out) {
-        bail!("--hold-out leaves no trial to fit on");
+        return Err(arg_error("--hold-out leaves no trial to fit on".into()));
     }
     for (flag, v) in [("--betas", &args.betas), ("--gammas", &args.gammas)] {
         if v.is_empty() || v.iter().any(|x| !x.is_finite() || *x < 0.0) {
-            bail!("{flag} must be finite values >= 0, got {v:?}");
+            return Err(arg_error(format!(
+                "{flag} must be finite values >= 0, got {v:?}"
+            )));
         }
         if !v.windows(2).all(|w| w[0] < w[1]) {
-            bail!("{flag} must be strictly ascending, got {v:?}");
+            return Err(arg_error(format!(
+                "{flag} must be strictly ascending, got {v:?}"
+            )));
         }
     }
     if args.samples_per_frame == Some(0) {
-        bail!("--samples-per-frame must be at least 1");
+        return Err(arg_error("--samples-per-frame must be at least 1".into()));
     }
     if let (Some(f), Some(t)) = (&args.fit_window, &args.test_window) {
         if f.overlaps(t) {
-            bail!(
+            return Err(arg_error(format!(
                 "--fit-window {}:{} and --test-window {}:{} overlap: a frame cannot both choose the weights and test them",
                 f.t0, f.t1, t.t0, t.t1
-            );
+            )));
         }
     }
     Ok(())
@@ -366,21 +385,20 @@ fn require_roles(trials: &[Prepared], args: &CalibrateArgs) -> Result<()> {
             .count()
     };
     if count(Role::Fit) == 0 {
-        bail!(
+        return Err(arg_error(format!(
             "no sampled frame with a measured force is left to fit on{}",
             args.fit_window.map_or(String::new(), |w| format!(
                 " in --fit-window {}:{}",
                 w.t0, w.t1
             ))
-        );
+        )));
     }
     if let Some(w) = args.test_window.or(args.fit_window) {
         if count(Role::HeldOut) == 0 {
-            bail!(
+            return Err(arg_error(format!(
                 "the windows leave no frame with a measured force to test on (window {}:{})",
-                w.t0,
-                w.t1
-            );
+                w.t0, w.t1
+            )));
         }
     }
     Ok(())
@@ -465,10 +483,10 @@ fn prepare_with(
 ) -> Result<Prepared> {
     let mut lc = LoadedConfig::load(config)?;
     let Some(s) = lc.config.sampling.as_mut() else {
-        bail!(
+        return Err(arg_error(format!(
             "{}: calibrate needs a [sampling] table (see `musclespace config template`)",
             config.display()
-        );
+        )));
     };
     if let Some(n) = args.samples_per_frame {
         s.samples_per_frame = n;
@@ -508,7 +526,7 @@ fn prepare_with(
         })
         .collect();
     if contexts.is_empty() && measured.is_some() {
-        bail!(
+        return Err(arg_error(format!(
             "{}: no sampled frame lies in the time range of {}{}",
             config.display(),
             measured
@@ -519,7 +537,7 @@ fn prepare_with(
             } else {
                 ""
             }
-        );
+        )));
     }
     Ok(Prepared {
         lc,
