@@ -706,6 +706,11 @@ impl SamplingConfig {
     }
 }
 
+/// Joint-force histogram bins at most: 1e-4 BW wide over the default
+/// 10 BW, far finer than any force is known; each frame and joint holds
+/// its bins per chain, so 1e8 would fill a node's memory.
+pub const MAX_FORCE_BINS: usize = 100_000;
+
 /// Worker threads at most (`--threads`, `sampling.threads`, the Python
 /// package's `threads=`): far above any node's cores, and it keeps a typo
 /// such as 10**6 from spawning a million OS threads.
@@ -930,8 +935,12 @@ impl LoadedConfig {
         non_negative("reduce.met_tolerance", r.met_tolerance)?;
         non_negative("reduce.convergence_threshold", r.convergence_threshold)?;
         positive("reduce.force_max_bw", Some(r.force_max_bw))?;
-        if r.force_bins == 0 {
-            return Err(bad("reduce.force_bins", "0".into(), "at least 1"));
+        if r.force_bins == 0 || r.force_bins > MAX_FORCE_BINS {
+            return Err(bad(
+                "reduce.force_bins",
+                r.force_bins.to_string(),
+                &format!("1..={MAX_FORCE_BINS}"),
+            ));
         }
         if let Some(cp) = &r.checkpoints {
             if cp.is_empty() || cp.contains(&0) || !cp.windows(2).all(|w| w[0] < w[1]) {

@@ -145,9 +145,11 @@ pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
         .as_ref()
         .map_or(5.0, |v| v.len() as f64 + 1.0);
     let joints = cfg.reduce.joints.as_ref().map_or(nj, |j| j.len() as f64);
+    // Each joint holds a force histogram for the whole chain and one per
+    // checkpoint segment.
     let reducer = checkpoints * nm * 16.0
         + 4096.0 * 8.0
-        + joints * (cfg.reduce.force_bins as f64 * 8.0 + 3.0 * nm * 8.0 + 64.0)
+        + joints * (checkpoints * cfg.reduce.force_bins as f64 * 8.0 + 3.0 * nm * 8.0 + 64.0)
         + 3.0 * nm * 8.0
         + 1024.0;
     memory.push(item("reducers", (tasks + f) * reducer));

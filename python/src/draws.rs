@@ -184,12 +184,13 @@ pub fn sample<'py>(
     };
     let chains = s.chains_per_frame as usize;
     let per_chain = n.div_ceil(chains.max(1)).saturating_mul(na);
-    for &p in &pos {
+    // A position outside the frames is refused by the run itself.
+    for &f in pos.iter().filter_map(|&p| problem.spec.frames.get(p)) {
         for c in 0..chains {
             let mut v = Vec::new();
             v.try_reserve_exact(per_chain)
                 .map_err(|_| too_big(pos.len(), n, na))?;
-            sink.chains.insert((problem.spec.frames[p], c), v);
+            sink.chains.insert((f, c), v);
         }
     }
     let mut out: Vec<f64> = Vec::new();

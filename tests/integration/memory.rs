@@ -201,3 +201,41 @@ fn a_killed_run_keeps_every_chain_up_to_one_batch() {
         assert!(hi - lo <= 1, "frame {f}: batches per chain {per_chain:?}");
     }
 }
+
+/// Reliability round 2, item 5: the reducers' histograms are in the plan.
+/// At the largest `reduce.force_bins` a run's measured peak stays under its
+/// plan; past it (`1e8`, which took all of a 24 GiB node) the key is refused
+/// before anything runs (exit 2).
+#[test]
+fn item05_the_memory_plan_covers_the_force_histograms() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_cfg(
+        tmp.path(),
+        "bins.toml",
+        "[frames]\nend_s = 0.66\n[sampling]\nseed = 1\nsamples_per_frame = 4000\n[reduce]\nforce_bins = 100000\n[output]\nstore_samples = false\n",
+    );
+    let out = bin()
+        .args(["run", "--progress", "none", "--threads", "2", "--out"])
+        .arg(tmp.path().join("o"))
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let all = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{all}");
+    let (peak, plan) = peak_and_plan(&all);
+    eprintln!("force_bins 1e5: peak {peak:.1} MiB, planned at most {plan:.1} MiB");
+    assert!(peak < plan, "peak {peak} MiB over the plan {plan} MiB");
+    let cfg = write_cfg(
+        tmp.path(),
+        "huge.toml",
+        "[sampling]\nseed = 1\n[reduce]\nforce_bins = 100000000\n",
+    );
+    let o = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("reduce.force_bins"), "{err}");
+}
