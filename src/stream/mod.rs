@@ -10,8 +10,10 @@
 //!   batch, a 25-byte little-endian header then the row-major payload;
 //! - topic [`REFERENCE_TOPIC`], encoding `json`: one [`FrameReference`] per
 //!   frame, each alone in its own small chunk so it is cheap to find;
-//! - every message has `log_time = publish_time = frame_idx` (not
-//!   nanoseconds): the chunk index then works as a frame index;
+//! - every message has `log_time = frame_idx` (not nanoseconds): the chunk
+//!   index then works as a frame index; and `publish_time` = the run's
+//!   [`RunMetadata::identity`], so a chunk spliced in from another run (or
+//!   another shard) is refused by the reader;
 //! - metadata record [`END_METADATA_NAME`]: written by `finish()` only.
 //!
 //! Writers write `<path>.partial` and rename it on `finish()`; readers
@@ -84,6 +86,18 @@ pub struct RunMetadata {
     /// per-frame reducer contexts, so `musclespace reduce` needs only this file.
     #[serde(default)]
     pub extra: BTreeMap<String, String>,
+}
+
+impl RunMetadata {
+    /// The run's identity in every message (`publish_time`): FNV-1a over
+    /// this metadata as JSON, so it binds each batch to the config, seed,
+    /// inputs hash and frames of the file it was written into.
+    pub fn identity(&self) -> u64 {
+        let json = serde_json::to_string(self).unwrap_or_default();
+        json.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    }
 }
 
 /// Storage precision of sample values.

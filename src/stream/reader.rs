@@ -28,6 +28,8 @@ pub struct SampleReader {
     complete: bool,
     recovery_note: Option<String>,
     meta: RunMetadata,
+    /// `meta.identity()`: every message must carry it.
+    identity: u64,
     file: Mutex<File>,
     file_len: u64,
     chunks: Vec<ChunkIndex>,
@@ -85,6 +87,7 @@ impl SampleReader {
             path: path.to_path_buf(),
             complete: index.ended && note.is_none(),
             recovery_note: note,
+            identity: index.meta.identity(),
             meta: index.meta,
             file: Mutex::new(file),
             file_len,
@@ -216,6 +219,14 @@ impl SampleReader {
         for record in chunk_records(header, &data)? {
             if let Record::Message { header, data } = record {
                 if header.channel_id == channel && log_time.is_none_or(|t| header.log_time == t) {
+                    ensure!(
+                        header.publish_time == self.identity,
+                        "the chunk at offset {} holds a message of another run (identity {:016x}, \
+                         this file's run {:016x}): it was spliced in from another file",
+                        index.chunk_start_offset,
+                        header.publish_time,
+                        self.identity
+                    );
                     f(&data)?;
                 }
             }

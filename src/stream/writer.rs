@@ -59,6 +59,8 @@ pub struct SampleWriter {
     reference_channel: u16,
     samples_seq: u32,
     reference_seq: u32,
+    /// [`RunMetadata::identity`], the `publish_time` of every message.
+    identity: u64,
     n_rows_total: u64,
     buf: Vec<u8>,
 }
@@ -186,6 +188,7 @@ impl SampleWriter {
             reference_channel,
             samples_seq: 0,
             reference_seq: 0,
+            identity: meta.identity(),
             n_rows_total: 0,
             buf: Vec::new(),
         })
@@ -208,7 +211,7 @@ impl SampleWriter {
             channel_id: self.reference_channel,
             sequence: self.reference_seq,
             log_time: r.frame_idx as u64,
-            publish_time: r.frame_idx as u64,
+            publish_time: self.identity,
         };
         let ctx = self.ctx();
         self.mcap.flush().with_context(|| ctx.clone())?;
@@ -261,7 +264,7 @@ impl SampleWriter {
             channel_id: self.samples_channel,
             sequence: self.samples_seq,
             log_time: frame_idx as u64,
-            publish_time: frame_idx as u64,
+            publish_time: self.identity,
         };
         let ctx = self.ctx();
         self.mcap

@@ -469,3 +469,72 @@ fn stream_python_reader_matches() {
         }
     }
 }
+
+/// Reliability round 2, item 2: every message carries its run's identity
+/// (`publish_time`), so a chunk spliced in from another run's file (here
+/// seed 43 instead of 42, other values, every CRC valid) is refused when it
+/// is read instead of changing the tables; the unspliced files read.
+#[test]
+fn item02_a_chunk_spliced_from_another_run_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = WriterOptions {
+        compression: Compression::None,
+        ..small_chunks(Precision::F64)
+    };
+    let write = |name: &str, seed: u64, value: f64| {
+        let path = dir.path().join(name);
+        let m = RunMetadata {
+            seed,
+            ..meta(Precision::F64, &FRAMES)
+        };
+        let mut w = SampleWriter::create(&path, &m, &opts).unwrap();
+        for &f in &FRAMES {
+            for c in 0..2 {
+                w.write_batch(f, c, 0, &[value; N_COLS * 100]).unwrap();
+            }
+        }
+        w.finish().unwrap();
+        std::fs::read(&path).unwrap()
+    };
+    let (a, b) = (write("a.mcap", 42, 0.5), write("b.mcap", 43, 0.25));
+    assert_eq!(
+        a.len(),
+        b.len(),
+        "same layout: the splice keeps every offset"
+    );
+    // The bytes where the two files differ, past the metadata record: the
+    // sample chunks. Take the second half of them from b.
+    let diff: Vec<usize> = (0..a.len()).filter(|&i| a[i] != b[i]).collect();
+    let mid = diff[diff.len() / 2];
+    let mut spliced = a.clone();
+    spliced[mid..].copy_from_slice(&b[mid..]);
+    // b's summary has b's chunk CRCs and offsets, equal to a's layout; keep
+    // a's metadata record (the start of the file) so the file says "seed 42".
+    let path = dir.path().join("spliced.mcap");
+    std::fs::write(&path, &spliced).unwrap();
+    for name in ["a.mcap", "b.mcap"] {
+        let r = SampleReader::open(&dir.path().join(name)).unwrap();
+        for &f in &FRAMES {
+            r.frame_batches(f).unwrap();
+        }
+    }
+    let r = SampleReader::open(&path).unwrap();
+    assert_eq!(r.metadata().seed, 42);
+    // A frame either reads as a's draws or is refused (the cut itself falls
+    // inside one chunk, whose CRC then fails); b's whole chunks say why.
+    let mut refused = Vec::new();
+    for &f in &FRAMES {
+        match r.frame_batches(f) {
+            Ok(batches) => {
+                assert!(batches.iter().all(|b| b.samples.iter().all(|&x| x == 0.5)));
+            }
+            Err(e) => refused.push(format!("{e:#}")),
+        }
+    }
+    assert!(
+        refused
+            .iter()
+            .any(|e| e.contains("another run") && e.contains("spliced")),
+        "{refused:?}"
+    );
+}
