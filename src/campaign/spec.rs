@@ -8,9 +8,15 @@ use std::path::{Path, PathBuf};
 
 pub const CAMPAIGN_SCHEMA_VERSION: u32 = 1;
 
+fn campaign_schema_version() -> u32 {
+    CAMPAIGN_SCHEMA_VERSION
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CampaignFile {
+    /// Optional, as in a run config: absent means this build's schema.
+    #[serde(default = "campaign_schema_version")]
     pub schema_version: u32,
     /// Campaign name (job names, summary); default: the file stem.
     pub name: Option<String>,

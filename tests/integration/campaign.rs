@@ -932,3 +932,76 @@ fn item01_two_runs_of_one_shard_at_once_keep_the_finished_shard() {
     assert!(merge.wait().unwrap().success());
     assert_same_tree(&dir.join("results"), &reference.join("results"));
 }
+
+/// Reliability round 2, item 1 under a real Slurm: a running shard task is
+/// requeued (`scontrol requeue`, as a preemption or node failure does); Slurm
+/// kills it and runs it again, the rerun finds the killed run's folder
+/// (its process gone) and redoes the shard, the merge runs, and the results
+/// equal a single process's bit for bit.
+#[test]
+fn item01_slurm_requeue_of_a_running_shard_task_leaves_the_campaign_whole() {
+    if let Err(why) = slurm_available() {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but Slurm is unavailable: {why} (.ci/run starts it with ci/slurm/start-slurm.sh)");
+        }
+        eprintln!("SKIP slurm requeue: {why}; start one with ci/slurm/start-slurm.sh and export SLURM_CONF");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, reference) = planned_with_reference(tmp.path());
+    let l = Layout::new(&dir);
+    let out = bin()
+        .args(["campaign", "submit"])
+        .arg(&dir)
+        .args(["--max-parallel", "2", "--time", "00:10:00"])
+        .env(PAUSE_ENV, "15000")
+        .env_remove(FAIL_ENV)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "submit: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sub = musclespace::campaign::slurm::submissions(&dir)
+        .pop()
+        .unwrap();
+    let (arr, merge) = (sub.array_job.unwrap(), sub.merge_job);
+    // Shard 0's task has computed and is paused before its rename.
+    let end = Instant::now() + Duration::from_secs(300);
+    let running = || {
+        std::fs::read_dir(l.shards_dir()).ok().is_some_and(|rd| {
+            rd.filter_map(|e| e.ok()).any(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with(&l.tmp_prefix(0))
+                    && e.path().join("shard.json").exists()
+            })
+        })
+    };
+    while !running() {
+        assert!(
+            Instant::now() < end,
+            "shard 0 never ran: {}",
+            job_state(&arr)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let rq = Command::new("scontrol")
+        .args(["requeue", &format!("{arr}_0")])
+        .output()
+        .unwrap();
+    assert!(
+        rq.status.success(),
+        "requeue: {}",
+        String::from_utf8_lossy(&rq.stderr)
+    );
+    wait_for_jobs(&[arr.clone(), merge.clone()], Duration::from_secs(900));
+    assert_eq!(job_state(&merge), "COMPLETED", "merge job");
+    let m = Manifest::load(&dir).unwrap();
+    for k in 0..m.shards.len() {
+        assert_eq!(shard_state(&m, &l, k).name(), "done", "shard {k}");
+    }
+    assert!(!running(), "a temporary folder of shard 0 was left");
+    assert_same_tree(&dir.join("results"), &reference.join("results"));
+}

@@ -663,3 +663,31 @@ fn item13_absurd_thread_counts_are_refused() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("sampling.threads"), "{}", text(&o));
 }
+
+/// Item 14, the last part: a campaign file may leave `schema_version` out,
+/// as a run config may (absent: this build's schema); a wrong one is still
+/// refused naming the key.
+#[test]
+fn item14_campaign_files_need_no_schema_version_like_run_configs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let body = "[[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+                [shards]\nframes = 10\nchains = 2\n[run.sampling]\nseed = 1\nsamples_per_frame = 400\n";
+    let plan = |name: &str, text: &str| {
+        let file = d.join(format!("{name}.toml"));
+        std::fs::write(&file, text).unwrap();
+        bin()
+            .args(["campaign", "plan"])
+            .arg(&file)
+            .arg("--out")
+            .arg(d.join(name))
+            .arg("--no-calibrate")
+            .output()
+            .unwrap()
+    };
+    let o = plan("plain", body);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = plan("wrong", &format!("schema_version = 7\n{body}"));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("schema_version"), "{}", text(&o));
+}
