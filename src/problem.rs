@@ -246,6 +246,13 @@ fn select_frames(inputs: &Inputs, config: &Config) -> Result<Vec<usize>, InputEr
     Ok(frames)
 }
 
+fn include_count(names: &[&str], include: &[(glob::Pattern, String)]) -> usize {
+    names
+        .iter()
+        .filter(|n| include.iter().any(|(p, _)| p.matches(n)))
+        .count()
+}
+
 /// The muscles the `problem.muscles`/`exclude` patterns select (each pattern
 /// must match some muscle), as input indices.
 fn select_muscles(inputs: &Inputs, pc: &ProblemConfig) -> Result<Vec<usize>, InputError> {
@@ -266,9 +273,12 @@ fn select_muscles(inputs: &Inputs, pc: &ProblemConfig) -> Result<Vec<usize>, Inp
         .filter(|&i| !exclude.iter().any(|(p, _)| p.matches(names[i])))
         .collect();
     if muscle_idx.is_empty() {
-        return Err(InputError::Selection(
-            "the muscle selection is empty".into(),
-        ));
+        return Err(InputError::Selection(format!(
+            "config keys 'problem.muscles'/'problem.exclude' leave no muscle: the patterns exclude \
+             all {} muscles of {} that they include",
+            include_count(&names, &include),
+            inputs.source
+        )));
     }
     Ok(muscle_idx)
 }

@@ -110,6 +110,8 @@ fn force_column(path: &Path, labels: &[String]) -> Result<usize, InputError> {
 /// `time,force` CSV: a header first (time, then the column names), then rows.
 fn read_csv(path: &Path) -> Result<(Vec<f64>, Vec<f64>, String), InputError> {
     let text = std::fs::read_to_string(path).map_err(|e| InputError::io(path, e))?;
+    // Spreadsheets write a UTF-8 byte-order mark before the header.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut lines = text
         .lines()
         .enumerate()

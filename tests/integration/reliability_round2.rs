@@ -691,3 +691,31 @@ fn item14_campaign_files_need_no_schema_version_like_run_configs() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("schema_version"), "{}", text(&o));
 }
+
+/// Found by this round's own probe: a measured-force CSV saved by a
+/// spreadsheet (a UTF-8 byte-order mark before the header, CRLF line ends)
+/// reads like a plain one; excluding every muscle names the two keys.
+#[test]
+fn probe_spreadsheet_csvs_read_and_an_empty_muscle_selection_names_its_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let o = check_measured(
+        d,
+        "bom.csv",
+        "\u{feff}time,force\r\n0.6,1500\r\n1.9,1400\r\n",
+        "N",
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let cfg = example_config(
+        d,
+        "none",
+        "[problem]\nexclude = [\"*\"]\n[sampling]\nseed = 1\n",
+    );
+    let o = config_check(&cfg);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert!(
+        text(&o).contains("problem.muscles") && text(&o).contains("problem.exclude"),
+        "{}",
+        text(&o)
+    );
+}
