@@ -711,6 +711,11 @@ impl SamplingConfig {
 /// its bins per chain, so 1e8 would fill a node's memory.
 pub const MAX_FORCE_BINS: usize = 100_000;
 
+/// Steps a frame's chains may take at most (`samples_per_frame · thin +
+/// burn_in`): at a microsecond per step, days per frame; a larger value is
+/// a typo, and would run forever after writing the solve outputs.
+pub const MAX_CHAIN_STEPS: u64 = 1_000_000_000_000;
+
 /// Worker threads at most (`--threads`, `sampling.threads`, the Python
 /// package's `threads=`): far above any node's cores, and it keeps a typo
 /// such as 10**6 from spawning a million OS threads.
@@ -1270,6 +1275,24 @@ impl LoadedConfig {
             }
             if s.thin == Some(0) {
                 return Err(key("sampling.thin", "must be at least 1".into()));
+            }
+            let steps = s
+                .samples_per_frame
+                .checked_mul(s.thin.unwrap_or(1))
+                .and_then(|n| n.checked_add(s.burn_in.unwrap_or(0)));
+            if steps.is_none_or(|n| n > MAX_CHAIN_STEPS) {
+                let k = if s.burn_in.unwrap_or(0) > MAX_CHAIN_STEPS {
+                    "sampling.burn_in"
+                } else {
+                    "sampling.thin"
+                };
+                return Err(key(
+                    k,
+                    format!(
+                        "samples_per_frame x thin + burn_in is above {MAX_CHAIN_STEPS:e} steps, \
+                         more than a run can take (days per frame)"
+                    ),
+                ));
             }
             if let Some(n) = s.threads.filter(|&n| n == 0 || n > MAX_THREADS) {
                 return Err(key(

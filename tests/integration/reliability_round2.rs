@@ -719,3 +719,24 @@ fn probe_spreadsheet_csvs_read_and_an_empty_muscle_selection_names_its_keys() {
         text(&o)
     );
 }
+
+/// Found by the probe: a thin or burn-in so large that the run would never
+/// end (after writing its solve outputs) is refused by `config check` and
+/// `run`, naming the key (exit 2).
+#[test]
+fn probe_step_counts_a_run_cannot_take_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (name, extra, key) in [
+        ("thin", "thin = 18446744073709551615\n", "sampling.thin"),
+        ("burn", "burn_in = 9000000000000000\n", "sampling.burn_in"),
+    ] {
+        let cfg = example_config(d, name, &format!("[sampling]\nseed = 1\n{extra}"));
+        let out = d.join(format!("o{name}"));
+        for o in [config_check(&cfg), run(&cfg, &out)] {
+            assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
+            assert!(text(&o).contains(key), "{name}: {}", text(&o));
+        }
+        assert!(!out.exists());
+    }
+}
