@@ -13,6 +13,7 @@ pub mod config;
 pub mod error;
 pub mod example;
 pub mod exit;
+pub mod files;
 pub mod inputs;
 pub mod joint_force;
 pub mod load;

@@ -81,7 +81,7 @@ fn joint_loads<'py>(py: Python<'py>, out: &SolveOutcome) -> PyResult<Bound<'py, 
         let st: Vec<String> = s
             .status
             .iter()
-            .map(musclespace::commands::joint_load::status_label)
+            .map(musclespace::files::joint_load::status_label)
             .collect();
         e.set_item("status", st)?;
         let f = PyDict::new(py);

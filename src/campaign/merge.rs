@@ -5,6 +5,8 @@
 use super::plan::Manifest;
 use super::shard::{states, ShardState};
 use super::{csv_field, Layout};
+use crate::files::run::{ShardFrames, SHARD_FRAMES};
+use crate::files::tables::RunFrames;
 use crate::output::write_atomic;
 use crate::reducers::{FrameContext, ReduceConfig, Reduction, Tables};
 use anyhow::{bail, Context, Result};
@@ -19,6 +21,29 @@ pub struct MergeOutcome {
 
 fn read(p: &Path) -> Result<String> {
     std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
+}
+
+/// Every frame of run `i` its shards cover (sampled or not) and its muscle
+/// names, from the shards' `frames.json`; None for shards written before
+/// they kept one (their tables then have rows for sampled frames only).
+fn run_frames(m: &Manifest, dir: &Path, i: usize) -> Result<Option<ShardFrames>> {
+    let l = Layout::new(dir);
+    let mut frames = BTreeMap::new();
+    let mut names = Vec::new();
+    for s in m.shards.iter().filter(|s| s.run == i) {
+        let p = l.shard(s.index).join(SHARD_FRAMES);
+        if !p.exists() {
+            return Ok(None);
+        }
+        let sf: ShardFrames =
+            serde_json::from_str(&read(&p)?).with_context(|| format!("reading {}", p.display()))?;
+        frames.extend(sf.frames);
+        names = sf.muscle_names;
+    }
+    Ok(Some(ShardFrames {
+        frames: frames.into_iter().collect(),
+        muscle_names: names,
+    }))
 }
 
 /// The merged reduction of run `i` from its shards' states.
@@ -128,7 +153,14 @@ fn write_results(m: &Manifest, dir: &Path, st: &[ShardState], res: &Path) -> Res
     for (i, r) in m.runs.iter().enumerate() {
         let tables = merge_run(m, dir, i)?.finish();
         let out = res.join(&r.entry.id);
-        crate::commands::reduce::write_tables(&tables, &out)?;
+        // The same writer, frames and plot setting as the run itself.
+        let frames = run_frames(m, dir, i)?;
+        let all = frames.as_ref().map(|f| RunFrames {
+            frames: &f.frames,
+            muscle_names: &f.muscle_names,
+        });
+        let plots = m.run_config(dir, i)?.config.output.plots;
+        crate::files::tables::write_tables_with(&tables, &out, all, &[], plots)?;
         write_atomic(&out.join("config.toml"), r.entry.config_toml.as_bytes())?;
         runs.push((r.entry.id.clone(), tables));
     }

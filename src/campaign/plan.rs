@@ -322,7 +322,7 @@ pub fn plan(campaign: &Path, dir: &Path, calibrate: bool) -> Result<PlanOutcome>
 /// Timings per calibration point (their spread gives the low and high models).
 pub const CALIBRATION_REPEATS: usize = 2;
 
-/// Times real shard computations ([`crate::commands::run::compute_into`]: solve,
+/// Times real shard computations ([`crate::files::run::compute_into`]: solve,
 /// sampling, reducers, files) of one and two middle frames at two draw
 /// counts, once per distinct (input, walk, radius, tilt), fits [`CostModel`]s and
 /// sums them over every run's shards. A run under a stop rule is costed at
@@ -394,7 +394,7 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
     })
 }
 
-/// Times [`crate::commands::run::compute_into`] on frames around the middle of run
+/// Times [`crate::files::run::compute_into`] on frames around the middle of run
 /// `r` with `chains` chains: (1 frame, N1 draws), (1, 16·N1), (2, N1), each
 /// [`CALIBRATION_REPEATS`] times, N1 = max(10 per chain, samples_per_frame / 20).
 fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<Calibration> {
@@ -423,7 +423,7 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
         let mut secs = Vec::new();
         for _ in 0..CALIBRATION_REPEATS {
             let cpu0 = crate::resources::process_cpu_s();
-            let out = crate::commands::run::compute_into(
+            let out = crate::files::run::compute_into(
                 &short,
                 frames.clone(),
                 0..s.chains_per_frame,

@@ -300,7 +300,7 @@ fn compute(
     let lc = m.run_config(dir, sh.run)?;
     let spec = RunSpec::new(&lc)?;
     let samples = run.store_samples;
-    let out = crate::commands::run::compute_into(
+    let out = crate::files::run::compute_into(
         &spec,
         sh.frames[0]..sh.frames[1],
         sh.chains[0]..sh.chains[1],

@@ -269,7 +269,7 @@ pub fn solve(lc: &LoadedConfig, out: &Path, progress: ProgressMode, force: bool)
     announce(out, progress);
     let outcome = solve::solve(lc, progress)?;
     crate::output::claim_output(out, "solve", &lc.text, None, force)?;
-    solve::write(&outcome, lc, out)?;
+    crate::files::solve::write(&outcome, lc, out)?;
     print_notes_and_warnings(&outcome);
     let bad = outcome.n_not_optimal();
     let failed = outcome.failed_checks();
@@ -347,7 +347,7 @@ pub fn run(
             diagnostics,
             reports,
             ..
-        } => crate::commands::run::FrameVerdict::of(diagnostics, reports).residual_failures > 0,
+        } => crate::pipeline::verdict::FrameVerdict::of(diagnostics, reports).residual_failures > 0,
         _ => false,
     });
     if let Some(peak) = crate::resources::peak_rss() {

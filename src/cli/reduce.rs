@@ -12,9 +12,7 @@ pub fn reduce(
     trajectories: &[String],
     force: bool,
 ) -> Result<Exit> {
-    use crate::commands::reduce::{
-        reduce_files, run_frames_of, supplied_trajectory, write_tables_with, RunFrames,
-    };
+    use crate::commands::reduce::{reduce_files, run_frames_of, supplied_trajectory};
     let (tables, notes) = reduce_files(files, m.as_ref())?;
     for n in &notes {
         eprintln!("warning: {n}");
@@ -46,10 +44,10 @@ pub fn reduce(
         m.as_ref().map(|m| (&m.path, m.unit, &m.joint, &m.label))
     );
     crate::output::claim_output(out, "reduce", &what, None, force)?;
-    write_tables_with(
+    crate::files::tables::write_tables_with(
         &tables,
         out,
-        Some(RunFrames {
+        Some(crate::files::tables::RunFrames {
             frames: &frames,
             muscle_names: &muscles,
         }),

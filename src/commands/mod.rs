@@ -1,6 +1,5 @@
 //! The CLI's subcommands as library functions, so tests drive them directly.
 pub mod calibrate;
-pub mod joint_load;
 pub mod reduce;
 pub mod run;
 pub mod solve;

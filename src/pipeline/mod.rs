@@ -4,11 +4,13 @@
 
 pub mod joint_load;
 pub mod preflight;
+pub mod reduce;
 pub mod rounds;
 pub mod sample;
 mod solve;
 pub mod spec;
 pub mod tilt;
+pub mod verdict;
 
 pub use solve::{solve, solve_loaded, SolveOutcome};
 pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunSpec, SolveSpec};

@@ -73,6 +73,51 @@ fn paths_after<'a>(text: &'a str, from: &str) -> Vec<&'a str> {
     out
 }
 
+/// A file's code without comments and without its `#[cfg(test)]` items
+/// (each cut to its closing brace, so code after a test module counts).
+fn code_of(text: &str) -> String {
+    let code: String = text
+        .lines()
+        .map(|l| l.split("//").next().unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let mut out = String::new();
+    let mut rest = code.as_str();
+    while let Some(i) = rest.find("#[cfg(test)]") {
+        out.push_str(&rest[..i]);
+        let after = &rest[i..];
+        // The item ends at its first `;` before any `{`, or at the brace
+        // that closes its first `{`.
+        let (semi, open) = (after.find(';'), after.find('{'));
+        let end = match (semi, open) {
+            (Some(s), Some(o)) if s < o => s + 1,
+            (_, Some(o)) => {
+                let mut depth = 0usize;
+                let mut end = after.len();
+                for (k, c) in after[o..].char_indices() {
+                    match c {
+                        '{' => depth += 1,
+                        '}' => {
+                            depth -= 1;
+                            if depth == 0 {
+                                end = o + k + 1;
+                                break;
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                end
+            }
+            (Some(s), None) => s + 1,
+            (None, None) => after.len(),
+        };
+        rest = &after[end..];
+    }
+    out.push_str(rest);
+    out
+}
+
 /// Module graph of a crate: an edge a → b when a's code (tests excluded)
 /// names an item of b (`crate::`, `super::` or a child's relative path;
 /// items a parent re-exports with `pub use child::…` resolve to the child).
@@ -85,13 +130,7 @@ fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
         .iter()
         .map(|f| {
             let text = std::fs::read_to_string(f).unwrap();
-            let code = text.split("#[cfg(test)]").next().unwrap_or("");
-            let code: String = code
-                .lines()
-                .map(|l| l.split("//").next().unwrap_or(""))
-                .collect::<Vec<_>>()
-                .join("\n");
-            (module_of(src, f), code)
+            (module_of(src, f), code_of(&text))
         })
         .collect();
     let mut reexports: BTreeMap<String, String> = BTreeMap::new();
@@ -221,7 +260,9 @@ fn no_import_cycles_between_modules() {
         &["joint_force"],
         &["checks"],
         &["pipeline"],
-        &["plot", "resources", "exit", "commands"],
+        &["plot", "resources", "exit"],
+        &["files"],
+        &["commands"],
         &["campaign"],
         &["cli"],
         &[""],
@@ -233,14 +274,33 @@ fn no_import_cycles_between_modules() {
             .position(|l| l.contains(&top))
             .unwrap_or_else(|| panic!("module {m} is in no layer of ARCHITECTURE.md"))
     };
+    let child = |m: &str, of: &str| -> Option<String> {
+        let rest = m.strip_prefix(of)?.strip_prefix("::")?;
+        Some(rest.split("::").next().unwrap_or("").to_string())
+    };
     for (from, tos) in module_graph(&root.join("src")) {
         for to in tos {
             assert!(
                 layer(&to) <= layer(&from),
                 "{from} uses {to}, a later layer (see ARCHITECTURE.md, Layering)"
             );
+            // Commands are file writers over pipeline results: none calls another.
+            if let (Some(a), Some(b)) = (child(&from, "commands"), child(&to, "commands")) {
+                assert_eq!(a, b, "{from} uses {to}: a command calls another command");
+            }
+            assert!(
+                !(from.starts_with("campaign") && to.starts_with("commands")),
+                "{from} uses {to}: campaigns call the pipeline and files, never commands"
+            );
         }
     }
+    // Inline paths count as well as `use` lines, and code after a test
+    // module is read.
+    let planted = "use crate::a::{b, c};\n#[cfg(test)]\nmod t { use crate::x; }\nfn f() { crate::commands::run::go(); } // crate::y\n";
+    assert_eq!(
+        paths_after(&code_of(planted), "crate::"),
+        ["a", "b", "c", "commands::run::go"]
+    );
     // The check sees cycles: a planted one is found.
     let mut g = module_graph(&root.join("src"));
     g.entry("stream::scan".into())

@@ -234,7 +234,7 @@ fn infeasible_frame_is_reported_and_the_run_continues() {
         }
         s => panic!("expected infeasible, got {s:?}"),
     }
-    musclespace::commands::solve::write(&out, &lc, &tmp.path().join("out")).unwrap();
+    musclespace::files::solve::write(&out, &lc, &tmp.path().join("out")).unwrap();
     let summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(tmp.path().join("out/solve_summary.json")).unwrap(),
     )

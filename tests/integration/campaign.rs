@@ -10,7 +10,7 @@ use musclespace::campaign::{run_all, Layout, FAIL_ENV, PAUSE_ENV};
 use musclespace::commands::run::run_to_dir;
 use musclespace::progress::ProgressMode;
 use proptest::prelude::*;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -195,12 +195,16 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
             .collect();
         let (tables, notes) = musclespace::commands::reduce::reduce_files(&files, None).unwrap();
         assert!(notes.is_empty());
-        musclespace::commands::reduce::write_tables(&tables, &t.join("offline")).unwrap();
+        musclespace::files::tables::write_tables(&tables, &t.join("offline")).unwrap();
         assert_same_tree(&t.join("offline"), &direct.join("reduced"));
         std::fs::remove_dir_all(t.join("offline")).unwrap();
     }
     let conv = std::fs::read_to_string(dir.join("results/convergence.csv")).unwrap();
     assert!(conv.starts_with("input,walk,radius,tilt,seed,muscle,n,prefix_r_lp,independent_r_lp\n"));
+    // Rows for both sample sizes (a header alone would pass the check below).
+    let n_of = |l: &str| l.split(',').nth(6).unwrap_or("").to_string();
+    let ns: BTreeSet<String> = conv.lines().skip(1).map(n_of).collect();
+    assert_eq!(ns, BTreeSet::from(["600".into(), "1200".into()]), "{conv}");
     assert!(conv.lines().skip(1).all(|l| !l.ends_with("NaN,NaN")));
     // The study's plot: prefixes and independent runs against N.
     let png = std::fs::read(dir.join("results/convergence.png")).unwrap();
@@ -208,6 +212,8 @@ fn local_campaign_equals_direct_runs_bit_for_bit() {
     // The band study: prefix and independent widths per joint and N.
     let bands = std::fs::read_to_string(dir.join("results/convergence_joint_force.csv")).unwrap();
     assert!(bands.starts_with("input,walk,radius,tilt,seed,joint,n,prefix_q05_q95_bw,prefix_min_max_bw,independent_q05_q95_bw,independent_min_max_bw\n"));
+    let ns: BTreeSet<String> = bands.lines().skip(1).map(n_of).collect();
+    assert_eq!(ns, BTreeSet::from(["600".into(), "1200".into()]), "{bands}");
     for l in bands.lines().skip(1) {
         let v: Vec<f64> = l.split(',').skip(7).map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|w| w.is_finite() && *w > 0.0), "{l}");
@@ -774,7 +780,7 @@ fn warm_start_campaign_equals_the_direct_run_bit_for_bit() {
         .collect();
     let (tables, notes) = musclespace::commands::reduce::reduce_files(&files, None).unwrap();
     assert!(notes.is_empty());
-    musclespace::commands::reduce::write_tables(&tables, &t.join("offline")).unwrap();
+    musclespace::files::tables::write_tables(&tables, &t.join("offline")).unwrap();
     assert_same_tree(&t.join("offline"), &direct.join("reduced"));
     // Each shard's starts are the direct run's rows for its frames and chains.
     let direct_starts = std::fs::read_to_string(direct.join("starts.csv")).unwrap();
@@ -1004,4 +1010,73 @@ fn item01_slurm_requeue_of_a_running_shard_task_leaves_the_campaign_whole() {
     }
     assert!(!running(), "a temporary folder of shard 0 was left");
     assert_same_tree(&dir.join("results"), &reference.join("results"));
+}
+
+/// A campaign whose run has frames that cannot be sampled (muscles capped
+/// at 0.4, no reserves: some frames of the example cannot be balanced)
+/// merges to the same files as the run itself: the unsampled frames keep
+/// their NaN rows, with the run's plot setting (both settings checked).
+#[test]
+fn a_campaign_with_infeasible_frames_merges_to_the_single_run() {
+    for plots in [true, false] {
+        let tmp = tempfile::tempdir().unwrap();
+        let t = tmp.path();
+        let file = t.join("infeasible.toml");
+        std::fs::write(
+            &file,
+            format!(
+                "schema_version = 1\nname = \"infeasible\"\n\
+                 [[inputs]]\nname = \"example\"\nbuiltin = \"gait10dof18musc_walk\"\n\
+                 [grid]\nwalk = [\"hit-and-run\"]\nseed = [3]\n\
+                 [shards]\nframes = 2\nchains = 2\n\
+                 [run.frames]\nstride = 10\n\
+                 [run.actuators]\nmuscle_bounds = [0.0, 0.4]\nreserves = \"none\"\n\
+                 [run.sampling]\nchains_per_frame = 2\nsamples_per_frame = 400\n\
+                 [run.reduce]\njoints = [\"knee_r\"]\n\
+                 [run.output]\nplots = {plots}\n"
+            ),
+        )
+        .unwrap();
+        let dir = t.join("c");
+        plan(&file, &dir, false).unwrap();
+        let o = run_all(&dir, ProgressMode::None, true).unwrap();
+        assert!(o.failed.is_empty());
+        let m = Manifest::load(&dir).unwrap();
+        let lc = m.run_config(&dir, 0).unwrap();
+        let direct = t.join("direct");
+        let out = run_to_dir(&lc, &direct, ProgressMode::None).unwrap();
+        let skipped = out
+            .frames
+            .iter()
+            .filter(|f| matches!(f, musclespace::pipeline::sample::FrameRun::Skipped(_)))
+            .count();
+        assert!(
+            skipped > 0 && skipped < out.frames.len(),
+            "the test needs sampled and unsampled frames: {skipped} of {}",
+            out.frames.len()
+        );
+        let merged = dir.join("results").join(&m.runs[0].entry.id);
+        std::fs::remove_file(merged.join("config.toml")).unwrap();
+        assert_same_tree(&merged, &direct.join("reduced"));
+        // One row per frame of the run, sampled or not.
+        let rr = std::fs::read_to_string(merged.join("range_ratio_lp.csv")).unwrap();
+        assert_eq!(rr.lines().count(), out.frames.len() + 1, "{rr}");
+        let nan_rows = rr
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').skip(1).all(|v| v == "NaN"))
+            .count();
+        assert_eq!(nan_rows, skipped, "{rr}");
+        let pngs = std::fs::read_dir(&merged)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "png")
+            })
+            .count();
+        assert_eq!(pngs > 0, plots, "plots = {plots}: {pngs} figures");
+    }
 }

@@ -2,7 +2,8 @@
 //! bundles on disk so the whole reader → solver → CSV path runs.
 
 use crate::fixtures::config;
-use musclespace::commands::solve::{solve, write};
+use musclespace::commands::solve::solve;
+use musclespace::files::solve::write;
 use musclespace::inputs::npy::to_bytes;
 use musclespace::progress::ProgressMode;
 use musclespace::static_opt::FrameStatus;

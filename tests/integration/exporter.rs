@@ -105,7 +105,7 @@ fn exporter_bundle_feeds_solve_with_joint_load_and_fmatch() {
         reached >= out.spec.frames.len() / 2,
         "J_Fmatch reached only {reached} frames"
     );
-    musclespace::commands::solve::write(&out, &lc, &tmp.path().join("out")).unwrap();
+    musclespace::files::solve::write(&out, &lc, &tmp.path().join("out")).unwrap();
     for f in [
         "j_f_knee_r.csv",
         "j_f_hip_r.csv",

@@ -2,8 +2,9 @@
 //! agree byte for byte, and shards merge to the whole.
 
 use crate::fixtures::config;
-use musclespace::commands::reduce::{reduce_files, write_tables, MeasuredArg};
+use musclespace::commands::reduce::{reduce_files, MeasuredArg};
 use musclespace::commands::run::run_to_dir;
+use musclespace::files::tables::write_tables;
 use musclespace::inputs::measured::ForceUnit;
 use musclespace::progress::ProgressMode;
 use std::path::Path;
@@ -194,11 +195,11 @@ fn frames_without_samples_keep_nan_rows_in_the_reduced_tables() {
             let (frames, muscles) =
                 musclespace::commands::reduce::run_frames_of(&[t.join("run/samples.mcap")])
                     .unwrap();
-            let all = musclespace::commands::reduce::RunFrames {
+            let all = musclespace::files::tables::RunFrames {
                 frames: &frames,
                 muscle_names: &muscles,
             };
-            musclespace::commands::reduce::write_tables_with(
+            musclespace::files::tables::write_tables_with(
                 &tables,
                 &t.join(dir),
                 Some(all),

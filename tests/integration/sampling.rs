@@ -2,9 +2,9 @@
 //! output is independent of thread count and of how frames are split.
 
 use crate::fixtures::{bundle_config, config, fixture};
-use musclespace::commands::run::diagnostics_csv;
 use musclespace::commands::solve::solve;
 use musclespace::config::WalkKind;
+use musclespace::files::run::diagnostics_csv;
 use musclespace::pipeline::sample::{prepare, run, walk_of};
 use musclespace::progress::ProgressMode;
 use musclespace_samplers::{run_tasks, ChainConfig, CollectSink, Task};
@@ -207,8 +207,8 @@ fn frame_without_interior_is_skipped_and_reported() {
 /// same frames converge by the stated targets.
 #[test]
 fn short_runs_are_flagged_and_the_defaults_converge() {
-    use musclespace::commands::run::{FrameVerdict, RHAT_MAX};
     use musclespace::pipeline::sample::FrameRun;
+    use musclespace::pipeline::verdict::{FrameVerdict, RHAT_MAX};
     let base =
         "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstart_s = 1.0\nend_s = 1.1\n";
     let tmp = tempfile::tempdir().unwrap();

@@ -5,8 +5,8 @@
 //! error, and clear refusals.
 
 use crate::fixtures::{config, run_on_threads};
-use musclespace::commands::run::diagnostics_csv;
 use musclespace::config::LoadedConfig;
+use musclespace::files::run::diagnostics_csv;
 use musclespace::pipeline::sample::run;
 use musclespace::progress::ProgressMode;
 use std::path::Path;
@@ -257,7 +257,7 @@ fn cutting_a_segment_is_refused() {
         tmp.path(),
     );
     let spec = musclespace::pipeline::RunSpec::new(&lc).unwrap();
-    let Err(err) = musclespace::commands::run::compute_into(
+    let Err(err) = musclespace::files::run::compute_into(
         &spec,
         1..3,
         0..3,
@@ -275,7 +275,7 @@ fn cutting_a_segment_is_refused() {
         "{msg}"
     );
     // Whole segments are fine.
-    let ok = musclespace::commands::run::compute_into(
+    let ok = musclespace::files::run::compute_into(
         &spec,
         2..4,
         0..3,

@@ -511,7 +511,7 @@ fn prepare_with(
             joint: Some(args.joint.clone()),
         }),
     };
-    let (ctx, _) = crate::commands::reduce::contexts(&solved, &rs, &sampled)
+    let (ctx, _) = crate::pipeline::reduce::contexts(&solved, &rs, &sampled)
         .with_context(|| format!("{}", config.display()))?;
     let contexts: BTreeMap<usize, (FrameContext, Role)> = ctx
         .into_iter()
@@ -727,7 +727,7 @@ fn trial_score(frames: &[FrameRun]) -> TrialScore {
             ..
         } = fr
         {
-            let v = crate::commands::run::FrameVerdict::of(diagnostics, reports);
+            let v = crate::pipeline::verdict::FrameVerdict::of(diagnostics, reports);
             s.frames_sampled += 1;
             s.frames_converged += usize::from(v.converged());
             s.max_rhat = s.max_rhat.max(v.max_rhat);
