@@ -93,7 +93,7 @@ impl SampleSink for Count {
 
 struct Streaming<'a>(&'a mut SampleWriter);
 impl SampleSink for Streaming<'_> {
-    type Error = anyhow::Error;
+    type Error = musclespace::error::Error;
     fn batch(&mut self, f: usize, c: usize, first: u64, s: &[f64]) -> Result<bool, Self::Error> {
         self.0.write_batch(f, c, first, s)?;
         Ok(true)

@@ -22,8 +22,8 @@
 //! (gait2392's right leg, frames 0.80-1.06 s, from ../shared). Under `cargo
 //! test` it runs once at a tiny size on the built-in example.
 
-use anyhow::Result;
 use musclespace::config::LoadedConfig;
+use musclespace::error::Result;
 use musclespace::pipeline::sample::{sample, DrawWriter, FrameRun, RunTargets};
 use musclespace::pipeline::RunSpec;
 use musclespace::progress::ProgressMode;

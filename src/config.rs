@@ -785,19 +785,7 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     })
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    #[error("{path}: cannot read config: {err}")]
-    Io { path: PathBuf, err: std::io::Error },
-    #[error("{path}: key '{key}': {msg}")]
-    Key {
-        path: PathBuf,
-        key: String,
-        msg: String,
-    },
-    #[error("{path}: {msg}")]
-    Invalid { path: PathBuf, msg: String },
-}
+pub use crate::error::ConfigError;
 
 /// A parsed config plus the folder its relative paths resolve against.
 #[derive(Debug, Clone)]

@@ -1,8 +1,6 @@
 //! Exit codes of the command line, in one place (README, "Exit codes").
 
-use crate::config::ConfigError;
-use crate::error::InputError;
-use crate::stream::StreamError;
+use crate::error::{Error, Kind};
 
 /// What a command's exit status says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -35,21 +33,13 @@ impl Exit {
         }
     }
 
-    /// The exit status of a failed command, from its error's type.
-    pub fn of_error(e: &anyhow::Error) -> Exit {
-        if e.downcast_ref::<ConfigError>().is_some()
-            || matches!(
-                e.downcast_ref::<InputError>(),
-                Some(InputError::BadPattern(_))
-            )
-        {
-            Exit::Config
-        } else if e.downcast_ref::<InputError>().is_some()
-            || e.downcast_ref::<StreamError>().is_some()
-        {
-            Exit::Input
-        } else {
-            Exit::Other
+    /// The exit status of a failed command, from its error's kind: the
+    /// one mapping of error types to codes.
+    pub fn of_error(e: &Error) -> Exit {
+        match e.kind() {
+            Kind::Config => Exit::Config,
+            Kind::Input | Kind::SampleFile => Exit::Input,
+            Kind::Other => Exit::Other,
         }
     }
 }

@@ -6,10 +6,10 @@
 
 #![deny(dead_code)]
 
-use anyhow::Result;
 use clap::{Parser, Subcommand};
 use musclespace::cli;
 use musclespace::config::{LoadedConfig, TEMPLATE};
+use musclespace::error::Result;
 use musclespace::exit::Exit;
 use musclespace::progress::ProgressMode;
 use std::path::PathBuf;

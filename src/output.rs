@@ -4,7 +4,7 @@
 //! target folder, so an existing file or symlink is never written through;
 //! one output folder has one writer at a time ([`OutputLock`]).
 
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -128,7 +128,7 @@ impl OutputLock {
         if let Ok(m) = std::fs::symlink_metadata(dir) {
             if m.file_type().is_symlink() && !dir.exists() {
                 let target = std::fs::read_link(dir).unwrap_or_default();
-                anyhow::bail!(
+                crate::bail!(
                     "--out {} is a symlink to {}, which does not exist; create it or choose another folder",
                     dir.display(),
                     target.display()
@@ -139,7 +139,7 @@ impl OutputLock {
         let path = dir.join(Self::FILE);
         match try_lock_file(&path)? {
             Some(file) => Ok(OutputLock { _file: file, path }),
-            None => anyhow::bail!(
+            None => crate::bail!(
                 "{} is in use: another musclespace process is writing there (it holds {}); \
                  wait for it or choose another --out",
                 dir.display(),
@@ -181,7 +181,7 @@ pub fn refuse_other_command(dir: &Path, command: &str, force: bool) -> Result<()
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
     match manifest {
-        Some(m) if m["command"] != command && !force => anyhow::bail!(
+        Some(m) if m["command"] != command && !force => crate::bail!(
             "{} holds the output of `{}` ({RUN_MANIFEST}); choose another folder, or pass --force \
              to add to it",
             dir.display(),
@@ -251,7 +251,7 @@ pub fn check_claim(
                 .take(5)
                 .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
                 .collect();
-            anyhow::bail!(
+            crate::bail!(
                 "{} is not empty ({}{}) and holds no {RUN_MANIFEST}, so musclespace did not write it; \
                  choose an empty or new folder",
                 dir.display(),
@@ -261,7 +261,7 @@ pub fn check_claim(
         };
         let same = m["command"] == command && m["config_hash"] == hash.as_str();
         if !same && !force {
-            anyhow::bail!(
+            crate::bail!(
                 "{} holds the output of another config or command ({} of config {}); \
                  choose another folder, or pass --force to replace it whole",
                 dir.display(),

@@ -3,8 +3,8 @@
 use crate::problem::Problem;
 use crate::py_err;
 use crate::solve::positions;
-use anyhow::Result;
 use musclespace::config::LoadedConfig;
+use musclespace::error::Result;
 use musclespace::pipeline::sample::{self as ps, DrawWriter, FrameRun, RunTargets};
 use musclespace::pipeline::RunSpec;
 use musclespace::progress::ProgressMode;
@@ -285,7 +285,7 @@ impl DrawWriter for Channel {
     fn write_batch(&mut self, f: usize, c: usize, first: u64, rows: &[f64]) -> Result<()> {
         self.tx
             .send(Msg::Batch(f, c, first, stored(rows, self.precision)))
-            .map_err(|_| anyhow::anyhow!("the Python iterator was closed"))
+            .map_err(|_| musclespace::err!("the Python iterator was closed"))
     }
 }
 

@@ -8,7 +8,6 @@ mod files;
 mod problem;
 mod solve;
 
-use musclespace::exit::Exit;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 
@@ -38,17 +37,14 @@ pyo3::create_exception!(
 );
 
 /// The Python exception of an engine error, with the CLI's message.
-pub(crate) fn py_err(e: anyhow::Error) -> PyErr {
+pub(crate) fn py_err(e: musclespace::error::Error) -> PyErr {
+    use musclespace::error::Kind;
     let msg = format!("{e:#}");
-    if e.downcast_ref::<musclespace::stream::StreamError>()
-        .is_some()
-    {
-        return SampleFileError::new_err(msg);
-    }
-    match Exit::of_error(&e) {
-        Exit::Config => ConfigError::new_err(msg),
-        Exit::Input => InputError::new_err(msg),
-        _ => MusclespaceError::new_err(msg),
+    match e.kind() {
+        Kind::Config => ConfigError::new_err(msg),
+        Kind::SampleFile => SampleFileError::new_err(msg),
+        Kind::Input => InputError::new_err(msg),
+        Kind::Other => MusclespaceError::new_err(msg),
     }
 }
 

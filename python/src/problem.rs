@@ -20,7 +20,7 @@ pub struct Problem {
 }
 
 impl Problem {
-    pub(crate) fn from_config(lc: LoadedConfig) -> anyhow::Result<Problem> {
+    pub(crate) fn from_config(lc: LoadedConfig) -> musclespace::error::Result<Problem> {
         let (inputs, spec) = musclespace::load::problem(&lc)?;
         Ok(Problem { lc, inputs, spec })
     }
@@ -31,13 +31,13 @@ impl Problem {
         &self,
         table: &str,
         keys: Vec<(&str, toml::Value)>,
-    ) -> anyhow::Result<LoadedConfig> {
+    ) -> musclespace::error::Result<LoadedConfig> {
         let mut doc: toml::Table = toml::from_str(&self.lc.text)?;
         let t = doc
             .entry(table)
             .or_insert_with(|| toml::Value::Table(Default::default()));
         let toml::Value::Table(t) = t else {
-            anyhow::bail!("config key '{table}' is not a table");
+            musclespace::bail!("config key '{table}' is not a table");
         };
         for (k, v) in keys {
             t.insert(k.to_string(), v);
@@ -75,7 +75,7 @@ impl Problem {
     }
 }
 
-fn path_str(p: &Path) -> anyhow::Result<String> {
+fn path_str(p: &Path) -> musclespace::error::Result<String> {
     let abs = std::path::absolute(p)?;
     Ok(abs.to_string_lossy().into_owned())
 }
@@ -84,11 +84,11 @@ fn path_str(p: &Path) -> anyhow::Result<String> {
 fn config_text(
     path: Option<&Path>,
     opensim: [Option<&Path>; 4],
-) -> anyhow::Result<(String, PathBuf, PathBuf)> {
+) -> musclespace::error::Result<(String, PathBuf, PathBuf)> {
     let here = std::env::current_dir()?;
     let [model, id, ma, kin] = opensim;
     match (path, model) {
-        (Some(_), Some(_)) => anyhow::bail!("give either a path or model=..., not both"),
+        (Some(_), Some(_)) => musclespace::bail!("give either a path or model=..., not both"),
         (Some(p), None) if p.is_dir() => Ok((
             format!("[inputs]\nbundle = {:?}\n", path_str(p)?),
             p.join("meta.json"),

@@ -5,11 +5,12 @@
 use super::plan::Manifest;
 use super::shard::{states, ShardState};
 use super::{csv_field, Layout};
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::files::run::{ShardFrames, SHARD_FRAMES};
 use crate::files::tables::RunFrames;
 use crate::output::write_atomic;
 use crate::reducers::{FrameContext, ReduceConfig, Reduction, Tables};
-use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 

@@ -111,7 +111,7 @@ pub fn run_all(
     dir: &Path,
     progress: crate::progress::ProgressMode,
     do_merge: bool,
-) -> anyhow::Result<LocalOutcome> {
+) -> crate::error::Result<LocalOutcome> {
     let m = plan::Manifest::load(dir)?;
     let _lock = CampaignLock::acquire(dir, "campaign run")?;
     let mut out = LocalOutcome {
@@ -145,8 +145,8 @@ pub struct CampaignLock {
 impl CampaignLock {
     /// Blocks until no other process holds the campaign (a second merge job
     /// waits for the first and merges again, to the same files).
-    pub fn wait(dir: &Path, what: &str) -> anyhow::Result<CampaignLock> {
-        use anyhow::Context;
+    pub fn wait(dir: &Path, what: &str) -> crate::error::Result<CampaignLock> {
+        use crate::error::Context;
         let path = Layout::new(dir).campaign_lock();
         if let Some(file) = crate::output::try_lock_file(&path)? {
             return Ok(CampaignLock { _file: file });
@@ -166,11 +166,11 @@ impl CampaignLock {
     }
 
     /// Takes the campaign's lock or refuses, naming it.
-    pub fn acquire(dir: &Path, what: &str) -> anyhow::Result<CampaignLock> {
+    pub fn acquire(dir: &Path, what: &str) -> crate::error::Result<CampaignLock> {
         let path = Layout::new(dir).campaign_lock();
         match crate::output::try_lock_file(&path)? {
             Some(file) => Ok(CampaignLock { _file: file }),
-            None => anyhow::bail!(
+            None => crate::bail!(
                 "{what}: the campaign in {} is being run or merged by another process \
                  (it holds {}); wait for it to end (`campaign status` shows the shards)",
                 dir.display(),

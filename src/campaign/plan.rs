@@ -3,11 +3,12 @@
 
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
+use crate::bail;
 use crate::config::LoadedConfig;
+use crate::error::{Context, Result};
 use crate::pipeline::sample::chain_samples;
 use crate::pipeline::RunSpec;
 use crate::progress::ProgressMode;
-use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -236,7 +237,7 @@ fn planned_runs(
     let mut shape = Vec::new();
     for e in entries {
         let lc = LoadedConfig::from_str(&e.config_toml, campaign, base_dir)?;
-        let (_, spec) = crate::load::problem(&lc).map_err(anyhow::Error::from)?;
+        let (_, spec) = crate::load::problem(&lc).map_err(crate::error::Error::from)?;
         let s = RunSpec::new(&lc)?.sampling;
         shape.push(RunShape {
             n_frames: spec.frames.len(),

@@ -11,10 +11,11 @@
 
 use super::plan::{Manifest, ShardSpec};
 use super::{Layout, FAIL_ENV, PAUSE_ENV};
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::output::write_atomic;
 use crate::pipeline::RunSpec;
 use crate::progress::ProgressMode;
-use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};

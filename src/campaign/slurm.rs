@@ -7,8 +7,9 @@
 use super::plan::Manifest;
 use super::shard::states;
 use super::Layout;
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::output::write_atomic;
-use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::Command;

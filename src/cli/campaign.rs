@@ -1,8 +1,8 @@
 //! `musclespace campaign …` and `shard run`.
 
+use crate::error::Result;
 use crate::exit::Exit;
 use crate::progress::ProgressMode;
-use anyhow::Result;
 use std::path::Path;
 
 /// `shard run`: one shard of a campaign, unless it is done.

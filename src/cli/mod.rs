@@ -9,9 +9,9 @@ pub use reduce::reduce;
 
 use crate::commands::solve;
 use crate::config::LoadedConfig;
+use crate::error::Result;
 use crate::exit::Exit;
 use crate::progress::ProgressMode;
-use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 /// Pairs `configs` with their measured files (one file for all, or one
@@ -144,6 +144,13 @@ pub fn simulate_reference(
             )));
         }
     }
+    // Every config is checked before the folder is touched: a refused one
+    // leaves nothing.
+    for c in configs {
+        let lc = LoadedConfig::load(c)?;
+        crate::pipeline::RunSpec::new(&lc)?;
+        crate::pipeline::preflight::check(&lc, &crate::load::problem(&lc)?.0)?;
+    }
     // Simulated references gather in one folder (one file per weights and
     // seed), so the folder is locked but not claimed; another command's
     // folder (a run's) is refused.
@@ -195,7 +202,7 @@ pub fn prepare(args: &[std::ffi::OsString]) -> Result<Exit> {
         Ok(_) => None,
     };
     if let Some(why) = missing {
-        anyhow::bail!(
+        crate::bail!(
             "prepare is the Python package's (musclespace.prepare), and {} cannot import it: {}\n\
              install it with: pip install 'musclespace[opensim]' (from this repository: \
              pip install maturin && maturin build --release -m python/Cargo.toml -o target/wheels \
@@ -265,9 +272,11 @@ pub fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>)
 
 pub fn solve(lc: &LoadedConfig, out: &Path, progress: ProgressMode, force: bool) -> Result<Exit> {
     let started = std::time::Instant::now();
+    // A refused config or bad input leaves no folder: it is created, locked
+    // and claimed once the solve succeeded.
+    let outcome = solve::solve(lc, progress)?;
     let _lock = crate::output::OutputLock::acquire(out)?;
     announce(out, progress);
-    let outcome = solve::solve(lc, progress)?;
     crate::output::claim_output(out, "solve", &lc.text, None, force)?;
     crate::files::solve::write(&outcome, lc, out)?;
     print_notes_and_warnings(&outcome);

@@ -1,7 +1,7 @@
 //! `musclespace reduce`.
 
+use crate::error::Result;
 use crate::exit::Exit;
-use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 /// `reduce`: tables, plots and manifest of stored samples into `out`.
@@ -20,7 +20,7 @@ pub fn reduce(
     let mut supplied = Vec::new();
     for t in trajectories {
         let Some((name, file)) = t.split_once('=') else {
-            anyhow::bail!("--trajectory '{t}': expected NAME=FILE");
+            crate::bail!("--trajectory '{t}': expected NAME=FILE");
         };
         supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
     }
@@ -31,7 +31,7 @@ pub fn reduce(
         let f = std::fs::canonicalize(f).unwrap_or_else(|_| f.to_path_buf());
         out_abs.as_ref().is_some_and(|o| f.starts_with(o))
     }) {
-        anyhow::bail!(
+        crate::bail!(
             "--out {} holds the input {}; reduce into another folder",
             out.display(),
             f.display()

@@ -1,9 +1,10 @@
 //! Reductions of a run's samples: the per-frame contexts built from the
 //! solve (online, during `run`) and the finished tables and plots.
 
+use crate::bail;
+use crate::error::Result;
 use crate::inputs::measured::Measured;
 use crate::reducers::{FrameContext, FrameReducer, ReduceConfig, Reduction, Tables};
-use anyhow::{bail, Result};
 use std::path::Path;
 
 /// Every frame (index, time) of the runs in `paths` and their muscle names,
@@ -164,7 +165,7 @@ fn shard_contexts(
     let first = &readers[0];
     let extra = |r: &Reader, key: &str| -> Result<String> {
         r.metadata().extra.get(key).cloned().ok_or_else(|| {
-            anyhow::anyhow!(
+            crate::err!(
                 "{}: no '{key}' record; it was not written by `musclespace run`",
                 r.path().display()
             )

@@ -6,6 +6,7 @@
 //! is identical for any thread count.
 
 use crate::config::LoadedConfig;
+use crate::error::{Context, Result};
 use crate::files::run::{diagnostics_csv, sample_into, starts_csv, Sampled};
 use crate::output::write_atomic;
 use crate::pipeline::sample::{ChainStart, FrameRun, RunOutcome, StartUsed, StopKind};
@@ -14,7 +15,6 @@ use crate::pipeline::verdict::{
 };
 use crate::pipeline::RunSpec;
 use crate::progress::ProgressMode;
-use anyhow::{Context, Result};
 use std::path::Path;
 
 /// "  start warm 3/4 burn-in 4300" for a frame with a warm-started chain or

@@ -4,8 +4,8 @@ use crate::config::LoadedConfig;
 use crate::progress::ProgressMode;
 use crate::static_opt::FrameStatus;
 
+use crate::error::Result;
 pub use crate::pipeline::SolveOutcome;
-use anyhow::Result;
 
 /// The `solve` command's computation: its spec built once from `lc`.
 pub fn solve(lc: &LoadedConfig, progress: ProgressMode) -> Result<SolveOutcome> {

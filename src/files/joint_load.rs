@@ -1,10 +1,10 @@
 //! Joint-load part of `musclespace solve`: J_Fj per listed joint, J_Fmatch
 //! against a measured force, contact forces of every solution, peak changes.
 
+use crate::error::Result;
 use crate::joint_force::LoadStatus;
 use crate::output::{write_atomic, write_frame_table};
 use crate::pipeline::SolveOutcome;
-use anyhow::Result;
 
 pub use crate::pipeline::joint_load::{JointLoadOutcome, ReportJoint, Solution};
 use std::path::Path;

@@ -2,6 +2,7 @@
 //! `starts.csv`, the sample file, and the sampling into them and the online
 //! reducers ([`sample_into`], the one sampling path of both).
 
+use crate::error::{Context, Result};
 use crate::output::write_atomic;
 use crate::pipeline::sample::{
     inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets, StartUsed,
@@ -12,7 +13,6 @@ use crate::progress::ProgressMode;
 use crate::reducers::Reduction;
 use crate::static_opt::FrameStatus;
 use crate::stream::{FrameReference, RunMetadata, SampleWriter, WriterOptions};
-use anyhow::{Context, Result};
 use std::path::Path;
 
 /// `diagnostics.csv`: one row per frame and actuator. ESS, R̂ and MCSE come

@@ -2,10 +2,10 @@
 //! forces, LP ranges, `solve_summary.json`, and the joint-load tables.
 
 use crate::config::LoadedConfig;
+use crate::error::{Context, Result};
 use crate::output::{write_frame_table, write_json};
 use crate::pipeline::SolveOutcome;
 use crate::static_opt::FrameStatus;
-use anyhow::{Context, Result};
 use serde_json::json;
 use std::path::Path;
 

@@ -1,8 +1,8 @@
 //! The tables, plots and manifest of a finished reduction: one writer for
 //! a run's `reduced/`, `reduce` and a campaign's merged runs.
 
+use crate::error::{Context, Result};
 use crate::reducers::Tables;
-use anyhow::{Context, Result};
 use std::path::Path;
 
 /// Writes the tables, plots and manifest of a finished reduction into `dir`.

@@ -1,13 +1,13 @@
 //! Joint-load solutions over all frames: J_Fj per listed joint and
 //! J_Fmatch against a measured force, beside J_act.
 
-use super::spec::{JointLoadSpec, MeasuredSpec};
+use super::spec::{key_error, JointLoadSpec, MeasuredSpec};
+use crate::error::Result;
 use crate::inputs::measured::Measured;
 use crate::inputs::{Inputs, JointMaps};
 use crate::joint_force::{actuator_map, j_f, j_fmatch, ActuatorMap, LoadStatus, G_BW};
 use crate::problem::{FrameData, ProblemSpec};
 use crate::static_opt::{FrameSolution, FrameStatus, SolveOptions};
-use anyhow::{bail, Result};
 use rayon::prelude::*;
 
 /// One solution over all frames: activations and a status per frame.
@@ -54,14 +54,39 @@ impl JointLoadOutcome {
 }
 
 /// Joint `name`'s index in `maps`, or an error naming config key `key`.
-fn resolve(maps: &JointMaps, key: &str, name: &str) -> Result<usize> {
-    match maps.joint(name) {
-        Some(j) => Ok(j),
-        None => bail!(
-            "config key '{key}': unknown joint '{name}' (the inputs have {})",
-            maps.names.join(", ")
-        ),
-    }
+fn resolve(maps: &JointMaps, jl: &JointLoadSpec, key: &str, name: &str) -> Result<usize> {
+    maps.joint(name).ok_or_else(|| {
+        key_error(
+            &jl.config,
+            key,
+            format!(
+                "unknown joint '{name}' (the inputs have {})",
+                maps.names.join(", ")
+            ),
+        )
+    })
+}
+
+/// The inputs' reaction maps and body mass, which `[joint_load]` needs.
+fn maps_and_mass<'a>(inputs: &'a Inputs, jl: &JointLoadSpec) -> Result<(&'a JointMaps, f64)> {
+    let Some(maps) = &inputs.joints else {
+        return Err(key_error(
+            &jl.config,
+            "joint_load",
+            format!(
+                "needs joint-reaction maps (reaction_f0/reaction_G in the bundle); {} has none",
+                inputs.source
+            ),
+        ));
+    };
+    let Some(mass) = inputs.body_mass_kg else {
+        return Err(key_error(
+            &jl.config,
+            "inputs.body_mass_kg",
+            "[joint_load] needs the body mass: set it",
+        ));
+    };
+    Ok((maps, mass))
 }
 
 /// J_Fj per joint of `jl` and J_Fmatch, from the J_act `solutions`.
@@ -73,12 +98,7 @@ pub fn compute(
     jl: &JointLoadSpec,
     opts: &SolveOptions,
 ) -> Result<JointLoadOutcome> {
-    let Some(maps) = &inputs.joints else {
-        bail!("[joint_load] needs joint-reaction maps (reaction_f0/reaction_G in the bundle); {} has none", inputs.source);
-    };
-    let Some(mass) = inputs.body_mass_kg else {
-        bail!("[joint_load] needs the body mass: set inputs.body_mass_kg");
-    };
+    let (maps, mass) = maps_and_mass(inputs, jl)?;
     let per_frame = |j: usize| -> Vec<ActuatorMap> {
         (0..spec.frames.len())
             .map(|k| actuator_map(inputs, maps, spec, k, j))
@@ -86,12 +106,12 @@ pub fn compute(
     };
     let mut minimised = Vec::new();
     for (i, name) in jl.joints.iter().enumerate() {
-        let j = resolve(maps, &format!("joint_load.joints[{i}]"), name)?;
+        let j = resolve(maps, jl, &format!("joint_load.joints[{i}]"), name)?;
         minimised.push((name, per_frame(j)));
     }
     let mut report = Vec::new();
     for (i, name) in jl.report.iter().enumerate() {
-        let j = resolve(maps, &format!("joint_load.report[{i}]"), name)?;
+        let j = resolve(maps, jl, &format!("joint_load.report[{i}]"), name)?;
         report.push(ReportJoint {
             name: name.clone(),
             maps: per_frame(j),
@@ -109,7 +129,14 @@ pub fn compute(
     }) = &jl.matching
     {
         let Some(j) = maps.joint(joint) else {
-            bail!("config key 'joint_load.match_joint': unknown joint '{joint}'");
+            return Err(key_error(
+                &jl.config,
+                "joint_load.match_joint",
+                format!(
+                    "unknown joint '{joint}' (the inputs have {})",
+                    maps.names.join(", ")
+                ),
+            ));
         };
         let meas = Measured::read(file, *unit, Some(mass * G_BW))?;
         let targets: Vec<Option<f64>> = spec

@@ -4,10 +4,10 @@
 //! and `run` call it before they create `--out`.
 
 use crate::config::{ConfigError, LoadedConfig};
+use crate::error::Result;
 use crate::inputs::measured::Measured;
 use crate::inputs::Inputs;
 use crate::joint_force::G_BW;
-use anyhow::Result;
 
 pub fn check(lc: &LoadedConfig, inputs: &Inputs) -> Result<()> {
     let c = &lc.config;

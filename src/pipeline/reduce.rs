@@ -2,11 +2,12 @@
 //! the joints reduced, the measured force per frame, the checkpoints.
 
 use crate::config::ReduceTomlConfig;
+use crate::error::Result;
 use crate::inputs::measured::Measured;
 use crate::joint_force::G_BW;
+use crate::pipeline::spec::key_error;
 use crate::pipeline::{ReduceSpec, SolveOutcome};
 use crate::reducers::{ForceBins, FrameContext, JointMap, ReduceConfig};
-use anyhow::{bail, Result};
 
 /// The reduce settings for `n_chains` chains per frame.
 pub fn reduce_config(
@@ -50,10 +51,15 @@ pub fn default_checkpoints(samples_per_frame: u64, n_chains: usize) -> Vec<u64> 
 
 /// Joints to reduce (indices into the inputs' reaction maps, none without
 /// maps): configured, or every joint a selected muscle crosses.
-pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec<usize>> {
+pub fn joints_to_reduce(out: &SolveOutcome, rs: &ReduceSpec) -> Result<Vec<usize>> {
+    let rc = rs.reduce;
     let Some(maps) = &out.inputs.joints else {
         if rc.joints.as_ref().is_some_and(|j| !j.is_empty()) {
-            bail!("config key 'reduce.joints': the inputs have no joint-reaction maps");
+            return Err(key_error(
+                &rs.config,
+                "reduce.joints",
+                "the inputs have no joint-reaction maps",
+            ));
         }
         return Ok(Vec::new());
     };
@@ -61,10 +67,14 @@ pub fn joints_to_reduce(out: &SolveOutcome, rc: &ReduceTomlConfig) -> Result<Vec
         let mut idx = Vec::with_capacity(list.len());
         for (i, j) in list.iter().enumerate() {
             let Some(k) = maps.joint(j) else {
-                bail!(
-                    "config key 'reduce.joints[{i}]': unknown joint '{j}' (the inputs have {})",
-                    maps.names.join(", ")
-                );
+                return Err(key_error(
+                    &rs.config,
+                    &format!("reduce.joints[{i}]"),
+                    format!(
+                        "unknown joint '{j}' (the inputs have {})",
+                        maps.names.join(", ")
+                    ),
+                ));
             };
             idx.push(k);
         }
@@ -90,7 +100,7 @@ pub fn contexts(
 ) -> Result<(Vec<FrameContext>, Option<String>)> {
     let rc = rs.reduce;
     let (inputs, spec) = (&out.inputs, &out.spec);
-    let idx = joints_to_reduce(out, rc)?;
+    let idx = joints_to_reduce(out, rs)?;
     let joints: Vec<String> = match &inputs.joints {
         Some(jm) => idx.iter().map(|&j| jm.names[j].clone()).collect(),
         None => Vec::new(),
@@ -102,19 +112,24 @@ pub fn contexts(
     };
     let met_joint = match (&rc.met_joint, &measured) {
         (Some(j), _) if !joints.contains(j) => {
-            bail!("config key 'reduce.met_joint': '{j}' is not among the reduced joints")
+            return Err(key_error(
+                &rs.config,
+                "reduce.met_joint",
+                format!("'{j}' is not among the reduced joints"),
+            ))
         }
         (Some(j), _) => Some(j.clone()),
-        (None, Some(_)) => Some(
-            joints
-                .first()
-                .cloned()
-                .ok_or_else(|| anyhow::anyhow!("reduce.measured needs joint-reaction maps"))?,
-        ),
+        (None, Some(_)) => Some(joints.first().cloned().ok_or_else(|| {
+            key_error(&rs.config, "reduce.measured", "needs joint-reaction maps")
+        })?),
         (None, None) => None,
     };
     let Some(bw) = bw.or((joints.is_empty()).then_some(1.0)) else {
-        bail!("joint forces in BW need the body mass: set inputs.body_mass_kg");
+        return Err(key_error(
+            &rs.config,
+            "inputs.body_mass_kg",
+            "joint forces in BW need the body mass: set it",
+        ));
     };
     let m = spec.n_muscles();
     let ctx = sampled

@@ -8,8 +8,8 @@
 //! of its frames (R̂ and ESS are over all of them).
 
 use crate::config::{SamplingConfig, StopRule};
+use crate::error::Result;
 use crate::reducers::ratios;
-use anyhow::Result;
 use musclespace_samplers::{
     advance_tasks, advance_tasks_ordered, start_tasks, DiagnosticsSink, FrameDiagnostics, LiveTask,
     SampleSink, Task, TaskOutput, STREAM_WIDTH,

@@ -8,12 +8,13 @@ pub use super::rounds::{chain_samples, StopKind, StopOutcome, STOP_MUSCLES_LISTE
 use super::rounds::{HasDiagnostics, RoundFrame};
 use super::solve::SolveOutcome;
 use super::spec::{RunSpec, SolveSpec};
+use crate::bail;
 use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
+use crate::error::Result;
 use crate::progress::{Progress, ProgressMode};
 use crate::reducers::{FrameReducer, Reduction};
 use crate::static_opt::FrameStatus;
 use crate::stream::{Precision, SampleWriter};
-use anyhow::{bail, Result};
 use musclespace_samplers::{
     chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
     Basis, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem,
@@ -143,7 +144,7 @@ pub fn solve_positions(
 
 /// [`solve_positions`] for any ascending, distinct list of positions.
 pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutcome> {
-    let (inputs, mut spec) = crate::load::problem(solve.lc).map_err(anyhow::Error::from)?;
+    let (inputs, mut spec) = crate::load::problem(solve.lc).map_err(crate::error::Error::from)?;
     let n = spec.frames.len();
     if let Some(&p) = positions.iter().find(|&&p| p >= n) {
         bail!("frame position {p} is outside the run's {n} frames (0..{n})");
@@ -408,15 +409,18 @@ pub fn sample_chains(
     let s = spec.sampling;
     let chains = chains.start.min(s.chains_per_frame)..chains.end.min(s.chains_per_frame);
     if s.stop.is_some() && chains != (0..s.chains_per_frame) {
-        bail!(
-            "sampling.stop needs every chain of a frame in one run (R-hat and ESS are over all \
-             of them); chains {}..{} of {} were asked for",
-            chains.start,
-            chains.end,
-            s.chains_per_frame
-        );
+        return Err(crate::pipeline::spec::key_error(
+            &spec.lc.path,
+            "sampling.stop",
+            format!(
+                "needs every chain of a frame in one run (R-hat and ESS are over all of them); \
+                 chains {}..{} of {} were asked for",
+                chains.start, chains.end, s.chains_per_frame
+            ),
+        ));
     }
-    check_whole_segments(&solved, s)?;
+    check_whole_segments(&solved, s)
+        .map_err(|m| crate::pipeline::spec::key_error(&spec.lc.path, "sampling.warm_start", m))?;
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let n_chains = (chains.end - chains.start).max(1) as usize;
@@ -480,20 +484,20 @@ fn waves(positions: &[usize], l: usize, group: usize) -> Vec<Vec<usize>> {
 
 /// With warm starts, a frame inside a segment needs the frame before it in
 /// the same run: a shard or a frame selection must not cut a segment.
-fn check_whole_segments(solved: &SolveOutcome, s: &SamplingConfig) -> Result<()> {
+fn check_whole_segments(solved: &SolveOutcome, s: &SamplingConfig) -> Result<(), String> {
     let l = s.segment_frames();
     let pos = &solved.positions;
     for (k, &p) in pos.iter().enumerate() {
         if p % l != 0 && (k == 0 || pos[k - 1] + 1 != p) {
             let seg = p / l;
-            bail!(
-                "sampling.warm_start: frame position {p} is inside warm-start segment {seg} \
+            return Err(format!(
+                "frame position {p} is inside warm-start segment {seg} \
                  (positions {}..{}, segment_frames = {l}) but frame position {} is not in this \
                  run; select whole segments",
                 seg * l,
                 (seg + 1) * l,
                 p - 1
-            );
+            ));
         }
     }
     Ok(())

@@ -3,12 +3,12 @@
 
 use super::joint_load::JointLoadOutcome;
 use super::spec::SolveSpec;
+use crate::error::Result;
 use crate::inputs::Inputs;
 use crate::problem::FrameData;
 use crate::problem::ProblemSpec;
 use crate::progress::{Progress, ProgressMode};
 use crate::static_opt::{frame_data, solve_all, FrameSolution, FrameStatus};
-use anyhow::Result;
 
 /// The inputs, the problem and every frame's solution.
 pub struct SolveOutcome {
@@ -44,7 +44,7 @@ impl SolveOutcome {
 /// Solves every frame of `spec`'s config; with `spec.sampling_radius`, a
 /// frame that radius leaves unbounded is refused before any solve.
 pub fn solve(spec: &SolveSpec, progress: ProgressMode) -> Result<SolveOutcome> {
-    let loaded = crate::load::problem(spec.lc).map_err(anyhow::Error::from)?;
+    let loaded = crate::load::problem(spec.lc).map_err(crate::error::Error::from)?;
     solve_loaded(spec, loaded, progress)
 }
 

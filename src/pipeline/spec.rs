@@ -7,6 +7,16 @@ use crate::inputs::measured::ForceUnit;
 use crate::static_opt::SolveOptions;
 use std::path::PathBuf;
 
+/// An error naming config key `key` of the config at `path` (exit 2).
+pub fn key_error(path: &std::path::Path, key: &str, msg: impl Into<String>) -> crate::error::Error {
+    ConfigError::Key {
+        path: path.to_path_buf(),
+        key: key.into(),
+        msg: msg.into(),
+    }
+    .into()
+}
+
 /// A measured joint force: its file (resolved against the config's folder),
 /// its unit, and the joint it belongs to (None: chosen from the inputs).
 #[derive(Debug, Clone)]
@@ -20,6 +30,8 @@ pub struct MeasuredSpec {
 /// J_Fmatch target (file and joint always set together).
 #[derive(Debug, Clone)]
 pub struct JointLoadSpec {
+    /// The config file, for errors naming its keys.
+    pub config: PathBuf,
     pub joints: Vec<String>,
     pub report: Vec<String>,
     pub matching: Option<MeasuredSpec>,
@@ -37,6 +49,7 @@ impl JointLoadSpec {
             _ => None,
         };
         JointLoadSpec {
+            config: lc.path.clone(),
             joints: jl.joints.clone(),
             report: jl.report.clone().unwrap_or_else(|| jl.joints.clone()),
             matching,
@@ -75,6 +88,8 @@ impl<'a> SolveSpec<'a> {
 /// What the reducers need from `[reduce]`, its measured file resolved.
 #[derive(Debug, Clone)]
 pub struct ReduceSpec<'a> {
+    /// The config file, for errors naming its keys.
+    pub config: PathBuf,
     pub reduce: &'a ReduceTomlConfig,
     pub measured: Option<MeasuredSpec>,
 }
@@ -83,6 +98,7 @@ impl<'a> ReduceSpec<'a> {
     pub fn new(lc: &'a LoadedConfig) -> Self {
         let r = &lc.config.reduce;
         ReduceSpec {
+            config: lc.path.clone(),
             reduce: r,
             measured: r.measured.as_ref().map(|p| MeasuredSpec {
                 file: lc.resolve(p),

@@ -6,8 +6,8 @@ use super::{
     caption_with_unsampled, colour_bar, draw_unsampled, err, legend_row, render_png, time_edges,
     time_plot_width, time_range, unsampled, viridis, UNSAMPLED_FILL,
 };
+use crate::error::Result;
 use crate::reducers::{FrameSummary, Tables};
-use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -5,7 +5,7 @@
 //! distance to J_act against β on the same axis.
 
 use super::{draw_legend, err, render_png};
-use anyhow::Result;
+use crate::error::Result;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;

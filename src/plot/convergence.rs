@@ -4,8 +4,8 @@
 //! the checkpoint where each settled, the others in grey, and the 1.0 line.
 
 use super::{draw_legend, err, render_png};
+use crate::error::Result;
 use crate::reducers::Tables;
-use anyhow::Result;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;

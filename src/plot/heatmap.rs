@@ -5,9 +5,9 @@ use super::{
     caption_with_unsampled, colour_bar, draw_unsampled, err, render_png, time_edges,
     time_plot_width, time_range, unsampled, viridis,
 };
+use crate::error::Result;
 use crate::reducers::write::RatioRef;
 use crate::reducers::Tables;
-use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 

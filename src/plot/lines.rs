@@ -2,7 +2,7 @@
 //! J_Fmatch) over the gait cycle, one panel per joint, y in body weights.
 
 use super::{err, legend_row, render_png};
-use anyhow::Result;
+use crate::error::Result;
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -25,9 +25,10 @@ pub use convergence::{
 pub use heatmap::{distance_heatmap, range_ratio_heatmap};
 pub use lines::force_trajectories;
 
+use crate::err;
+use crate::error::Result;
 use crate::reducers::write::{joint_file_name, ManifestEntry, RatioRef};
 use crate::reducers::Tables;
-use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::OnceLock;
@@ -35,8 +36,8 @@ use std::sync::OnceLock;
 /// Registers the bundled font as "sans-serif" (once per process).
 /// A plotters error as an error of ours (plotters' errors are generic over
 /// the backend, so they are formatted, not wrapped).
-pub(crate) fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow!("plot: {e:?}")
+pub(crate) fn err<E: std::fmt::Debug>(e: E) -> crate::error::Error {
+    err!("plot: {e:?}")
 }
 
 pub(crate) fn ensure_font() -> Result<()> {
@@ -47,7 +48,7 @@ pub(crate) fn ensure_font() -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(anyhow!("bundled font could not be parsed"))
+        Err(err!("bundled font could not be parsed"))
     }
 }
 
@@ -168,7 +169,7 @@ where
         .margin_right(8)
         .y_label_area_size(44)
         .build_cartesian_2d(0.0..1.0, 0.0..vmax)
-        .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+        .map_err(|e| err!("colour bar: {e:?}"))?;
     c.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
@@ -183,7 +184,7 @@ where
         .y_desc(desc)
         .label_style(("sans-serif", 12))
         .draw()
-        .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+        .map_err(|e| err!("colour bar: {e:?}"))?;
     let n = 64;
     c.draw_series((0..n).map(|k| {
         let (a, b) = (k as f64 / n as f64, (k + 1) as f64 / n as f64);
@@ -192,7 +193,7 @@ where
             viridis((a + b) / 2.0).filled(),
         )
     }))
-    .map_err(|e| anyhow!("colour bar: {e:?}"))?;
+    .map_err(|e| err!("colour bar: {e:?}"))?;
     Ok(())
 }
 
@@ -215,7 +216,7 @@ pub(crate) fn render_png(
     {
         let root = text::CachedText(BitMapBackend::with_buffer(&mut rgb, size)).into_drawing_area();
         draw(&root)?;
-        root.present().map_err(|e| anyhow!("{e:?}"))?;
+        root.present().map_err(|e| err!("{e:?}"))?;
     }
     // Encoding was most of a small run's fixed cost: on a one-frame run's
     // eight plots fast deflate (fdeflate) with the Sub filter took 3.5 ms,
@@ -252,7 +253,7 @@ fn encode_png(
     let mut png = Vec::new();
     image::codecs::png::PngEncoder::new_with_quality(&mut png, compression, filter)
         .write_image(rgb, w, h, image::ColorType::Rgb8)
-        .map_err(|e| anyhow!("encoding {}: {e}", path.display()))?;
+        .map_err(|e| err!("encoding {}: {e}", path.display()))?;
     Ok(png)
 }
 
@@ -263,7 +264,7 @@ fn encode_png(
 pub fn write_plots(t: &Tables, dir: &Path) -> Result<Vec<ManifestEntry>> {
     use rayon::prelude::*;
     type Render<'a> = Box<dyn Fn(&Path) -> Result<()> + Send + Sync + 'a>;
-    std::fs::create_dir_all(dir).map_err(|e| anyhow!("creating {}: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|e| err!("creating {}: {e}", dir.display()))?;
     ensure_font()?;
     // The plots over time show every run frame, unsampled ones as marked gaps.
     let full = with_unsampled_frames(t);

@@ -4,7 +4,7 @@
 //! in s, activations and ratios dimensionless).
 
 use super::summary::{Row, Tables};
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
 

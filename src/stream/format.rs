@@ -4,7 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{bail, ensure, Context};
+use crate::error::Context;
+use crate::{bail, ensure};
 
 use super::{Batch, Precision, RunMetadata, SCHEMA_VERSION};
 
@@ -73,7 +74,7 @@ fn le_u32(b: &[u8], at: usize) -> u32 {
 
 /// Decodes one sample message; every length is checked against the data so
 /// a corrupt message is an error, never a panic or a short read.
-pub(crate) fn decode_samples(data: &[u8]) -> anyhow::Result<Batch> {
+pub(crate) fn decode_samples(data: &[u8]) -> crate::error::Result<Batch> {
     ensure!(
         data.len() >= SAMPLE_HEADER_LEN,
         "sample message of {} bytes is shorter than its {SAMPLE_HEADER_LEN}-byte header",
@@ -119,7 +120,9 @@ pub(crate) fn decode_samples(data: &[u8]) -> anyhow::Result<Batch> {
 }
 
 /// The key/value map of the run metadata record.
-pub(crate) fn encode_run_metadata(meta: &RunMetadata) -> anyhow::Result<BTreeMap<String, String>> {
+pub(crate) fn encode_run_metadata(
+    meta: &RunMetadata,
+) -> crate::error::Result<BTreeMap<String, String>> {
     let json = serde_json::to_string(meta).context("serialising run metadata")?;
     Ok(BTreeMap::from([
         (
@@ -134,7 +137,9 @@ pub(crate) fn encode_run_metadata(meta: &RunMetadata) -> anyhow::Result<BTreeMap
     ]))
 }
 
-pub(crate) fn decode_run_metadata(map: &BTreeMap<String, String>) -> anyhow::Result<RunMetadata> {
+pub(crate) fn decode_run_metadata(
+    map: &BTreeMap<String, String>,
+) -> crate::error::Result<RunMetadata> {
     let version: u32 = map
         .get(KEY_SCHEMA_VERSION)
         .context("run metadata has no schema_version")?

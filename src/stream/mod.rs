@@ -29,12 +29,7 @@ use std::collections::BTreeMap;
 
 pub use reader::SampleReader;
 
-/// A sample file that cannot be read (missing, not an MCAP file, damaged,
-/// or its content contradicts the run): an input error, exit 3. The
-/// message names the file and, where it applies, the frame.
-#[derive(Debug, thiserror::Error)]
-#[error("{0:#}")]
-pub struct StreamError(pub anyhow::Error);
+pub use crate::error::StreamError;
 pub use writer::{partial_path, Compression, SampleWriter, WriterOptions};
 
 /// Version of the file layout described in `docs/mcap.md`. Bump it on any

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
-use anyhow::{bail, ensure, Context};
+use crate::error::Context;
+use crate::{bail, ensure};
 use mcap::records::{op, ChunkIndex, Record};
 use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
@@ -57,7 +58,7 @@ impl SampleReader {
         } else {
             let partial = partial_path(path);
             if !partial.exists() {
-                return Err(StreamError(anyhow::anyhow!(
+                return Err(StreamError(crate::err!(
                     "{}: no such file (nor {})",
                     path.display(),
                     partial.display()
@@ -70,7 +71,7 @@ impl SampleReader {
             .map_err(StreamError)
     }
 
-    fn open_exact(path: &Path) -> anyhow::Result<Self> {
+    fn open_exact(path: &Path) -> crate::error::Result<Self> {
         let mut file = File::open(path)?;
         let file_len = file.metadata()?.len();
         let mut magic = [0u8; 8];
@@ -167,7 +168,7 @@ impl SampleReader {
     pub fn for_each_frame_batch(
         &self,
         frame_idx: usize,
-        mut f: impl FnMut(Batch) -> anyhow::Result<()>,
+        mut f: impl FnMut(Batch) -> crate::error::Result<()>,
     ) -> Result<(), StreamError> {
         let (Some(channel), Some(chunks)) =
             (self.samples_channel, self.frame_chunks.get(&frame_idx))
@@ -199,8 +200,8 @@ impl SampleReader {
         c: usize,
         channel: u16,
         log_time: Option<u64>,
-        mut f: impl FnMut(&[u8]) -> anyhow::Result<()>,
-    ) -> anyhow::Result<()> {
+        mut f: impl FnMut(&[u8]) -> crate::error::Result<()>,
+    ) -> crate::error::Result<()> {
         let index = &self.chunks[c];
         let body = {
             let mut file = self.file.lock().unwrap_or_else(|e| e.into_inner());
@@ -257,7 +258,12 @@ fn read_summary(file: &mut File, file_len: u64) -> mcap::McapResult<Option<mcap:
 /// Reads the body of the record at `offset`, checking its opcode and that
 /// its length fits in the file (a corrupt length is an error, not an
 /// allocation).
-fn read_record(file: &mut File, file_len: u64, offset: u64, opcode: u8) -> anyhow::Result<Vec<u8>> {
+fn read_record(
+    file: &mut File,
+    file_len: u64,
+    offset: u64,
+    opcode: u8,
+) -> crate::error::Result<Vec<u8>> {
     let mut prefix = [0u8; RECORD_PREFIX as usize];
     ensure!(
         offset
@@ -286,7 +292,7 @@ fn index_from_summary(
     file: &mut File,
     file_len: u64,
     summary: &mcap::Summary,
-) -> anyhow::Result<Index> {
+) -> crate::error::Result<Index> {
     let mut meta = None;
     let mut ended = false;
     for mi in &summary.metadata_indexes {

@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{bail, ensure};
+use crate::{bail, ensure};
 use mcap::records::{ChunkHeader, ChunkIndex, Record};
 
 use super::{RunMetadata, REFERENCE_TOPIC, SAMPLES_ENCODING, SAMPLES_TOPIC};
@@ -23,7 +23,7 @@ const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
 pub(super) fn chunk_records(
     header: ChunkHeader,
     data: &[u8],
-) -> anyhow::Result<Vec<Record<'static>>> {
+) -> crate::error::Result<Vec<Record<'static>>> {
     ensure!(
         header.uncompressed_size <= MAX_CHUNK_UNCOMPRESSED,
         "chunk claims {} uncompressed bytes (limit {MAX_CHUNK_UNCOMPRESSED})",
@@ -39,7 +39,7 @@ pub(super) fn chunk_records(
         "" => std::borrow::Cow::Borrowed(data),
         "zstd" => {
             let v = zstd::bulk::decompress(data, size)
-                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
+                .map_err(|e| crate::err!("chunk does not decompress: {e}"))?;
             ensure!(
                 v.len() == size,
                 "chunk decompresses to {} bytes, its header says {size}",
@@ -52,7 +52,7 @@ pub(super) fn chunk_records(
             let mut v = Vec::with_capacity(size);
             lz4::Decoder::new(data)
                 .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut v))
-                .map_err(|e| anyhow::anyhow!("chunk does not decompress: {e}"))?;
+                .map_err(|e| crate::err!("chunk does not decompress: {e}"))?;
             ensure!(
                 v.len() == size,
                 "chunk decompresses to {} bytes or more, its header says {size}",
@@ -107,7 +107,7 @@ pub(super) struct Index {
 
 pub(super) fn channel_ids<'a>(
     channels: impl Iterator<Item = (u16, &'a str, &'a str)>,
-) -> anyhow::Result<(Option<u16>, Option<u16>)> {
+) -> crate::error::Result<(Option<u16>, Option<u16>)> {
     let (mut samples, mut reference) = (None, None);
     for (id, topic, encoding) in channels {
         if topic == SAMPLES_TOPIC {

@@ -6,7 +6,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 
-use anyhow::{bail, Context};
+use crate::bail;
+use crate::error::Context;
 use mcap::records::{op, ChunkIndex, Record};
 
 use super::format::decode_run_metadata;
@@ -20,7 +21,7 @@ pub(super) fn scan(
     file: &mut File,
     file_len: u64,
     why: &str,
-) -> anyhow::Result<(Index, Option<String>)> {
+) -> crate::error::Result<(Index, Option<String>)> {
     let mut meta = None;
     let mut ended = false;
     let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
@@ -129,7 +130,7 @@ fn scan_record(
     body: &[u8],
     pos: u64,
     channels: &mut BTreeMap<u16, (String, String)>,
-) -> anyhow::Result<Scanned> {
+) -> crate::error::Result<Scanned> {
     match mcap::parse_record(opcode, body)? {
         Record::Metadata(m) => Ok(Scanned::Metadata(m)),
         Record::Chunk { header, data } => {

@@ -6,7 +6,8 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{ensure, Context};
+use crate::ensure;
+use crate::error::Context;
 
 use super::format::{self, encode_samples};
 use super::{
@@ -76,7 +77,7 @@ pub fn partial_path(path: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
-fn check_metadata(meta: &RunMetadata, opts: &WriterOptions) -> anyhow::Result<()> {
+fn check_metadata(meta: &RunMetadata, opts: &WriterOptions) -> crate::error::Result<()> {
     ensure!(
         meta.schema_version == SCHEMA_VERSION,
         "RunMetadata.schema_version is {}, this writer writes {SCHEMA_VERSION}",
@@ -122,7 +123,11 @@ fn check_metadata(meta: &RunMetadata, opts: &WriterOptions) -> anyhow::Result<()
 impl SampleWriter {
     /// Creates `<path>.partial` (truncating any stale one) and writes the
     /// header, the run metadata record and the channel definitions.
-    pub fn create(path: &Path, meta: &RunMetadata, opts: &WriterOptions) -> anyhow::Result<Self> {
+    pub fn create(
+        path: &Path,
+        meta: &RunMetadata,
+        opts: &WriterOptions,
+    ) -> crate::error::Result<Self> {
         check_metadata(meta, opts).with_context(|| format!("creating {}", path.display()))?;
         ensure!(opts.chunk_size_bytes > 0, "chunk_size_bytes must be > 0");
         let partial_path = partial_path(path);
@@ -200,7 +205,7 @@ impl SampleWriter {
 
     /// Writes one frame's reference in a chunk of its own (flushed to the OS
     /// at once), so `references()` reads only these small chunks.
-    pub fn write_reference(&mut self, r: &FrameReference) -> anyhow::Result<()> {
+    pub fn write_reference(&mut self, r: &FrameReference) -> crate::error::Result<()> {
         ensure!(
             self.frames.contains(&r.frame_idx),
             "reference for frame {} which is not in RunMetadata.frame_indices",
@@ -230,7 +235,7 @@ impl SampleWriter {
         chain_idx: usize,
         first_step: u64,
         samples: &[f64],
-    ) -> anyhow::Result<()> {
+    ) -> crate::error::Result<()> {
         let n_cols = self.n_cols;
         ensure!(
             !samples.is_empty() && samples.len().is_multiple_of(n_cols),
@@ -277,7 +282,7 @@ impl SampleWriter {
 
     /// Writes the end record, the summary (indexes) and the footer, syncs,
     /// and renames `<path>.partial` to `path` (replacing an older file).
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    pub fn finish(mut self) -> crate::error::Result<()> {
         let ctx = self.ctx();
         let end = BTreeMap::from([
             ("n_batches".to_string(), self.samples_seq.to_string()),

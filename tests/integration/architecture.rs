@@ -378,6 +378,31 @@ fn committed_joint_load_results_regenerate_byte_identical() {
     }
 }
 
+/// The library's errors are typed (`musclespace::error`): no file of the
+/// engine, the samplers or the Python package names `anyhow`, whose
+/// strings would reach the exit code as "other" (1) whatever they say.
+#[test]
+fn no_untyped_errors_below_the_command_line() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    for d in ["src", "samplers/src", "python/src"] {
+        rs_files(&root.join(d), &mut files);
+    }
+    assert!(files.len() > 50, "{} files", files.len());
+    let cli = root.join("src/cli");
+    let untyped: Vec<String> = files
+        .iter()
+        .filter(|f| !f.starts_with(&cli) && !f.ends_with("src/main.rs"))
+        .filter(|f| code_of(&std::fs::read_to_string(f).unwrap()).contains("anyhow"))
+        .map(|f| f.display().to_string())
+        .collect();
+    assert!(untyped.is_empty(), "anyhow below cli/: {untyped:?}");
+    for manifest in ["Cargo.toml", "python/Cargo.toml", "samplers/Cargo.toml"] {
+        let text = std::fs::read_to_string(root.join(manifest)).unwrap();
+        assert!(!text.contains("anyhow"), "{manifest} depends on anyhow");
+    }
+}
+
 /// Errors carry their class to the exit code (`musclespace::exit::Exit`):
 /// a bad config key 2, a bad input or sample file 3 (a damaged or missing
 /// `.mcap` was 1 before sample-file errors were typed).

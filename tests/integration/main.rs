@@ -8,6 +8,7 @@ mod campaign;
 mod centre;
 mod cli;
 mod closed_form;
+mod config_errors;
 mod configs;
 mod constrained;
 mod disk;

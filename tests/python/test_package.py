@@ -278,3 +278,22 @@ def test_item13_python_limits_raise_instead_of_hanging_or_aborting():
         ms.sample(p, [0], n=400, seed=2**64 - 1)
     x = ms.sample(p, [0], n=400, chains=4, seed=2**63 - 1)
     assert x.shape[1] == 400
+
+
+def test_a_config_key_error_is_a_config_error_wherever_it_is_found(tmp_path):
+    """A joint the inputs lack, in reduce.joints or joint_load.joints, is a
+    ConfigError naming the key from load/solve and from run, and run leaves
+    no folder (the CLI's exit 2)."""
+    base = "[inputs]\nbuiltin = 'gait10dof18musc_walk'\n[frames]\nend_s = 0.7\n[sampling]\nseed = 1\nsamples_per_frame = 400\n"
+    for key, extra in [
+        ("reduce.joints[0]", "[reduce]\njoints = ['elbow']\n"),
+        ("joint_load.joints[0]", "[joint_load]\njoints = ['elbow']\n"),
+    ]:
+        cfg = tmp_path / f"{key[:6]}.toml"
+        cfg.write_text(base + extra)
+        out = tmp_path / f"out_{key[:6]}"
+        with pytest.raises(ms.ConfigError, match=re.escape(key)):
+            ms.run(cfg, out)
+        assert not out.exists()
+        with pytest.raises(ms.ConfigError, match=re.escape(key)):
+            ms.solve(ms.load(cfg))

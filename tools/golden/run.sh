@@ -74,7 +74,9 @@ cd "$OUT"
 touch exits.txt
 find . -type f ! -name run.json ! -name 'log.txt' ! -name '*.log' ! -path '*/logs/*' ! -name '*.lock' \
   ! -name 'shard.json' ! -name 'records.csv' ! -name DONE ! -name estimate.json \
-  ! -path './campaign/results/summary.*' -print0 | sort -z | xargs -0 sha256sum
-# The campaign's summary without its timing columns (wall_s, core_s).
-[ -f campaign/results/summary.csv ] && cut -d, -f1-8 campaign/results/summary.csv | sha256sum | sed 's|-$|campaign summary.csv without times|'
+  ! -path '*/results/summary.*' -print0 | sort -z | xargs -0 sha256sum
+# Each campaign's summary without its timing columns (wall_s, core_s).
+for c in campaign gait2392_tilt; do
+  [ -f $c/results/summary.csv ] && cut -d, -f1-8 $c/results/summary.csv | sha256sum | sed "s|-\$|$c summary.csv without times|"
+done
 true

@@ -19,6 +19,7 @@ mod write;
 pub use write::{replot, write};
 
 use crate::config::{LoadedConfig, TiltConfig, TiltTerms};
+use crate::error::{Context, Result};
 use crate::inputs::measured::ForceUnit;
 use crate::pipeline::sample::{DrawWriter, FrameRun, RunTargets};
 use crate::pipeline::spec::{MeasuredSpec, ReduceSpec, RunSpec};
@@ -27,7 +28,6 @@ use crate::progress::ProgressMode;
 use crate::reducers::{joint_force_kernel, FrameContext};
 use crate::static_opt::FrameStatus;
 use crate::stream::Precision;
-use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -327,7 +327,7 @@ fn refinement(evals: &[Evaluation]) -> Vec<(f64, f64)> {
 }
 
 /// A bad command-line value: a config error (exit 2), as for a bad key.
-pub fn arg_error(msg: String) -> anyhow::Error {
+pub fn arg_error(msg: String) -> crate::error::Error {
     crate::config::ConfigError::Invalid {
         path: "calibrate".into(),
         msg,
@@ -504,6 +504,7 @@ fn prepare_with(
         .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
         .collect();
     let rs = ReduceSpec {
+        config: lc.path.clone(),
         reduce: &rc,
         measured: measured.as_ref().map(|m| MeasuredSpec {
             file: m.clone(),

@@ -3,7 +3,7 @@
 //! chosen weights), `calibration.json` and `calibration.png`.
 
 use super::{CalibrateArgs, Calibration, Evaluation, SetScore, Trial, TrialScore};
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// Writes the calibration's files into `dir`.
