@@ -102,6 +102,7 @@ fn run(setup: &Setup, sampling: &str) -> (Moments, BTreeMap<usize, Vec<f64>>) {
         solved,
         ProgressMode::None,
         RunTargets {
+            frames: None,
             reduction: None,
             writer: Some(&mut mo),
             precision: Precision::F64,

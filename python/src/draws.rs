@@ -96,6 +96,7 @@ fn run_into(
     let spec = RunSpec::new(lc)?;
     let solved = ps::solve_frames(&spec.solve, pos)?;
     let targets = RunTargets {
+        frames: None,
         reduction: None,
         writer: Some(writer),
         precision: lc.config.output.precision,

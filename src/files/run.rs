@@ -157,6 +157,7 @@ pub fn sample_into(
         .map(|p| create_writer(spec, &solved, &contexts, &rcfg, p))
         .transpose()?;
     let targets = RunTargets {
+        frames: None,
         reduction: Some(&mut reduction),
         writer: writer
             .as_mut()

@@ -4,6 +4,7 @@
 
 pub mod joint_load;
 pub mod preflight;
+pub mod prepare;
 pub mod reduce;
 pub mod rounds;
 pub mod sample;

@@ -4,21 +4,20 @@
 //! ([`RunTargets`]) in (frame, chain) order, so every output is identical
 //! for any thread count.
 
+pub use super::prepare::{prepare, FrameCache, Prepared, SkipReason};
 pub use super::rounds::{chain_samples, StopKind, StopOutcome, STOP_MUSCLES_LISTED};
 use super::rounds::{HasDiagnostics, RoundFrame};
 use super::solve::SolveOutcome;
 use super::spec::{RunSpec, SolveSpec};
 use crate::bail;
-use crate::config::{LoadedConfig, SamplingConfig, StartKind, WalkKind};
+use crate::config::{LoadedConfig, SamplingConfig, WalkKind};
 use crate::error::Result;
 use crate::progress::{Progress, ProgressMode};
 use crate::reducers::{FrameReducer, Reduction};
-use crate::static_opt::FrameStatus;
 use crate::stream::{Precision, SampleWriter};
 use musclespace_samplers::{
-    chebyshev_centre, dispersed_start, resolve_start, run_tasks, run_tasks_ordered, start_stream,
-    Basis, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink, FrameDiagnostics, FrameProblem,
-    SampleSink, Start, StepSize, Task, Walk, STREAM_WIDTH,
+    run_tasks, run_tasks_ordered, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink,
+    FrameDiagnostics, FrameProblem, SampleSink, StepSize, Task, Walk, STREAM_WIDTH,
 };
 
 /// What happened to one frame's sampling.
@@ -48,55 +47,12 @@ pub enum FrameRun {
     Skipped(SkipReason),
 }
 
-/// Why a frame was not sampled. Displayed in `diagnostics.csv` and the
-/// run's frame lines.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SkipReason {
-    /// J_act is not optimal (its status name).
-    NotOptimal(String),
-    /// The frame's polytope is malformed.
-    BadPolytope(String),
-    /// No null-space basis.
-    Basis(String),
-    /// The polytope has no interior (a point, or empty at the tolerance).
-    NoInterior(String),
-    /// No feasible start point (for one chain, or for all).
-    Start { chain: Option<u64>, why: String },
-}
-
-impl std::fmt::Display for SkipReason {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            SkipReason::NotOptimal(s) => write!(f, "not sampled: J_act is {s}"),
-            SkipReason::BadPolytope(e) => write!(f, "bad polytope: {e}"),
-            SkipReason::Basis(e) => write!(f, "null-space basis: {e}"),
-            SkipReason::NoInterior(e) => write!(f, "no interior: {e}"),
-            SkipReason::Start {
-                chain: Some(c),
-                why,
-            } => write!(f, "start point of chain {c}: {why}"),
-            SkipReason::Start { chain: None, why } => write!(f, "start point: {why}"),
-        }
-    }
-}
-
 pub struct RunOutcome {
     pub solved: SolveOutcome,
     pub frames: Vec<FrameRun>,
     /// The joints of the tilt's joint-load terms (`sampling.tilt.joint_load`),
     /// whose mean (‖F_j‖/BW)² each sampled frame reports.
     pub load_joints: Vec<String>,
-}
-
-/// One frame ready to sample.
-pub struct Prepared {
-    pub k: usize,
-    pub problem: FrameProblem,
-    pub basis: Basis,
-    /// Start point of every chain of the frame (index = chain).
-    pub starts: Vec<Vec<f64>>,
-    /// The Chebyshev centre (warm starts are pulled toward it).
-    pub centre: Vec<f64>,
 }
 
 /// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
@@ -165,75 +121,6 @@ pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutco
         spec,
         solutions,
         joint_load: None,
-    })
-}
-
-/// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
-pub fn prepare(
-    solved: &SolveOutcome,
-    s: &SamplingConfig,
-    k: usize,
-) -> Result<Prepared, SkipReason> {
-    let sol = &solved.solutions[k];
-    if sol.status != FrameStatus::Optimal {
-        return Err(SkipReason::NotOptimal(sol.status.name().to_string()));
-    }
-    let fd = &solved.frames[k];
-    let problem = FrameProblem {
-        n_rows: fd.n_rows,
-        n_cols: fd.n_cols,
-        a: fd.a.clone(),
-        b: fd.b.clone(),
-        lo: sol.lo.clone(),
-        hi: sol.hi.clone(),
-    };
-    problem
-        .validate()
-        .map_err(|e| SkipReason::BadPolytope(e.to_string()))?;
-    let basis = Basis::new(&problem).map_err(|e| SkipReason::Basis(e.to_string()))?;
-    let (cheb, _r) =
-        chebyshev_centre(&problem, &basis).map_err(|e| SkipReason::NoInterior(e.to_string()))?;
-    let frame_idx = solved.spec.frames[k] as u64;
-    if s.start == StartKind::Dispersed {
-        let starts = (0..s.chains_per_frame as u64)
-            .map(|c| {
-                let mut rng = start_stream(s.seed, frame_idx, c);
-                dispersed_start(&problem, &basis, &cheb, &mut rng).map_err(|e| SkipReason::Start {
-                    chain: Some(c),
-                    why: e.to_string(),
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        return Ok(Prepared {
-            k,
-            problem,
-            basis,
-            starts,
-            centre: cheb,
-        });
-    }
-    let start = match s.start {
-        StartKind::Dispersed => unreachable!("handled above"),
-        StartKind::Chebyshev => Start::Chebyshev,
-        StartKind::TowardChebyshev => Start::Toward {
-            point: sol.activation.clone(),
-            fraction: s.start_fraction,
-        },
-        StartKind::Metabolica => Start::MetabolicaNudge {
-            point: sol.activation.clone(),
-            nudge: s.start_nudge,
-        },
-    };
-    let start = resolve_start(&problem, &basis, &cheb, &start).map_err(|e| SkipReason::Start {
-        chain: None,
-        why: e.to_string(),
-    })?;
-    Ok(Prepared {
-        k,
-        problem,
-        basis,
-        starts: vec![start; s.chains_per_frame as usize],
-        centre: cheb,
     })
 }
 
@@ -366,6 +253,9 @@ pub struct RunTargets<'a> {
     /// Reducers see the samples at the stored precision, so that reducing
     /// the file later gives identical results.
     pub precision: Precision,
+    /// Frames prepared once for several runs of one solve (the weights of
+    /// a calibration): None prepares every frame afresh.
+    pub frames: Option<&'a FrameCache>,
 }
 
 /// Runs the sampling with diagnostics only.
@@ -377,6 +267,7 @@ pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
         solved,
         progress,
         RunTargets {
+            frames: None,
             reduction: None,
             writer: None,
             precision: Precision::F64,
@@ -516,7 +407,13 @@ fn sample_wave(
 ) -> Result<Vec<Result<FrameRun>>> {
     let mut prepared: Vec<Result<Prepared, SkipReason>> = {
         use rayon::prelude::*;
-        wave.par_iter().map(|&k| prepare(solved, s, k)).collect()
+        let cache = targets.frames;
+        wave.par_iter()
+            .map(|&k| match cache {
+                Some(c) => c.prepare(solved, s, k),
+                None => prepare(solved, s, k),
+            })
+            .collect()
     };
     let (starts, carried): (Vec<Vec<ChainStart>>, Vec<Vec<Carried>>) = prepared
         .iter_mut()
@@ -824,6 +721,7 @@ fn run_group(
         reduction,
         writer,
         precision,
+        ..
     } = targets;
     let shared = reduction.as_deref();
     let round_f32 = *precision == Precision::F32;

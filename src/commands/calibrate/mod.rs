@@ -232,6 +232,9 @@ pub fn crps(sorted: &[f64], y: f64) -> f64 {
 struct Prepared {
     lc: LoadedConfig,
     solved: Option<SolveOutcome>,
+    /// Its frames' polytopes, bases and starts, prepared once for every
+    /// weight pair (they do not depend on the tilt).
+    frames: crate::pipeline::prepare::FrameCache,
     /// The scored frames' contexts and roles.
     contexts: BTreeMap<usize, (FrameContext, Role)>,
 }
@@ -543,6 +546,7 @@ fn prepare_with(
     Ok(Prepared {
         lc,
         solved: Some(solved),
+        frames: Default::default(),
         contexts,
     })
 }
@@ -676,6 +680,7 @@ fn sample_forces(
         solved,
         ProgressMode::None,
         RunTargets {
+            frames: Some(&t.frames),
             reduction: None,
             writer: Some(&mut forces),
             precision: Precision::F64,
