@@ -1,7 +1,7 @@
 //! `load`: a config, a bundle folder or OpenSim files → [`Problem`].
 
 use crate::py_err;
-use musclespace::config::LoadedConfig;
+use musclespace::config::{LoadedConfig, Overrides};
 use musclespace::inputs::Inputs;
 use musclespace::problem::ProblemSpec;
 use numpy::ndarray::{Array1, Array2, Array3};
@@ -25,29 +25,18 @@ impl Problem {
         Ok(Problem { lc, inputs, spec })
     }
 
-    /// The same config with `[table] key = value` set for every pair (the
-    /// CLI's validation applies, so errors name the key as a file would).
+    /// The same config with `[table] key = value` set for every pair
+    /// ([`Overrides`], so the CLI's validation applies and errors name the
+    /// key as a file would).
     pub(crate) fn with_keys(
         &self,
         table: &str,
         keys: Vec<(&str, toml::Value)>,
     ) -> musclespace::error::Result<LoadedConfig> {
-        let mut doc: toml::Table = toml::from_str(&self.lc.text)?;
-        let t = doc
-            .entry(table)
-            .or_insert_with(|| toml::Value::Table(Default::default()));
-        let toml::Value::Table(t) = t else {
-            musclespace::bail!("config key '{table}' is not a table");
-        };
-        for (k, v) in keys {
-            t.insert(k.to_string(), v);
-        }
-        let text = toml::to_string(&doc)?;
-        Ok(LoadedConfig::from_str(
-            &text,
-            &self.lc.path,
-            &self.lc.base_dir,
-        )?)
+        let o = keys
+            .into_iter()
+            .fold(Overrides::new(), |o, (k, v)| o.set(table, k, v));
+        Ok(self.lc.with_overrides(&o)?)
     }
 }
 

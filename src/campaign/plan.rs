@@ -4,7 +4,7 @@
 use super::spec::{CampaignFile, RunEntry, ShardSize};
 use super::Layout;
 use crate::bail;
-use crate::config::LoadedConfig;
+use crate::config::{LoadedConfig, Overrides};
 use crate::error::{Context, Result};
 use crate::pipeline::sample::chain_samples;
 use crate::pipeline::RunSpec;
@@ -399,13 +399,14 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
 /// `r` with `chains` chains: (1 frame, N1 draws), (1, 16·N1), (2, N1), each
 /// [`CALIBRATION_REPEATS`] times, N1 = max(10 per chain, samples_per_frame / 20).
 fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<Calibration> {
-    let mut s = spec.sampling.clone();
-    s.chains_per_frame = chains.max(1);
-    s.stop = None;
+    let chains = chains.max(1);
     // Timed frames may sit inside a warm-start segment; cold burn-in makes
     // the estimate an upper bound for a warm run.
-    s.warm_start = None;
-    let n1 = (10 * s.chains_per_frame as u64).max(spec.sampling.samples_per_frame / 20);
+    let timing = Overrides::new()
+        .chains_per_frame(chains)
+        .remove("sampling", "stop")
+        .remove("sampling", "warm_start");
+    let n1 = (10 * chains as u64).max(spec.sampling.samples_per_frame / 20);
     let k = r.n_frames / 2;
     let two = if k + 2 <= r.n_frames {
         k..k + 2
@@ -416,18 +417,17 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
     let tmp = dir.join(format!(".calibration-{}", std::process::id()));
     let mut timed = Vec::new();
     for (frames, n) in points {
-        s.samples_per_frame = n;
-        let short = RunSpec {
-            sampling: &s,
-            ..spec.clone()
-        };
+        let lc = spec
+            .lc
+            .with_overrides(&timing.clone().samples_per_frame(n)?)?;
+        let short = RunSpec::new(&lc)?;
         let mut secs = Vec::new();
         for _ in 0..CALIBRATION_REPEATS {
             let cpu0 = crate::resources::process_cpu_s();
             let out = crate::files::run::compute_into(
                 &short,
                 frames.clone(),
-                0..s.chains_per_frame,
+                0..chains,
                 r.store_samples,
                 &tmp,
                 ProgressMode::None,
@@ -461,7 +461,7 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
         walk: r.entry.walk.clone(),
         radius: r.entry.radius,
         tilt: r.entry.tilt,
-        chains: s.chains_per_frame,
+        chains,
         model: fit(&mean),
         model_low: fit(&min),
         model_high: fit(&max),

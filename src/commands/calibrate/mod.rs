@@ -18,7 +18,7 @@ mod write;
 
 pub use write::{replot, write};
 
-use crate::config::{LoadedConfig, TiltConfig, TiltTerms};
+use crate::config::{LoadedConfig, Overrides, TiltConfig, TiltTerms};
 use crate::error::{Context, Result};
 use crate::inputs::measured::ForceUnit;
 use crate::pipeline::sample::{DrawWriter, FrameRun, RunTargets};
@@ -484,17 +484,19 @@ fn prepare_with(
     held_out: bool,
     args: &CalibrateArgs,
 ) -> Result<Prepared> {
-    let mut lc = LoadedConfig::load(config)?;
-    let Some(s) = lc.config.sampling.as_mut() else {
+    let lc = LoadedConfig::load(config)?;
+    if lc.config.sampling.is_none() {
         return Err(arg_error(format!(
             "{}: calibrate needs a [sampling] table (see `musclespace config template`)",
             config.display()
         )));
-    };
-    if let Some(n) = args.samples_per_frame {
-        s.samples_per_frame = n;
     }
-    validate_grid(&mut lc, args, config)?;
+    let mut o = Overrides::new();
+    if let Some(n) = args.samples_per_frame {
+        o = o.samples_per_frame(n)?;
+    }
+    let lc = lc.with_overrides(&o)?;
+    validate_grid(&lc, args, config)?;
     let measured = measured
         .map(|m| std::path::absolute(m).with_context(|| format!("resolving {}", m.display())))
         .transpose()?;
@@ -552,11 +554,11 @@ fn prepare_with(
 }
 
 /// Every corner of the grid must be a valid tilt for this config (its walk).
-fn validate_grid(lc: &mut LoadedConfig, args: &CalibrateArgs, config: &Path) -> Result<()> {
+fn validate_grid(lc: &LoadedConfig, args: &CalibrateArgs, config: &Path) -> Result<()> {
     for &g in [args.gammas.first(), args.gammas.last()].iter().flatten() {
         for &b in [args.betas.first(), args.betas.last()].iter().flatten() {
-            set_tilt(lc, tilt_at(&args.joint, *b, *g));
-            lc.validate().with_context(|| {
+            let tilt = Overrides::new().tilt(&tilt_at(&args.joint, *b, *g));
+            lc.with_overrides(&tilt).with_context(|| {
                 format!(
                     "{}: cannot sample the tilted target at beta = {b}, gamma = {g} (calibrate sets sampling.tilt)",
                     config.display()
@@ -565,12 +567,6 @@ fn validate_grid(lc: &mut LoadedConfig, args: &CalibrateArgs, config: &Path) -> 
         }
     }
     Ok(())
-}
-
-fn set_tilt(lc: &mut LoadedConfig, tilt: TiltConfig) {
-    if let Some(s) = lc.config.sampling.as_mut() {
-        s.tilt = Some(tilt);
-    }
 }
 
 /// Every trial sampled at `w` = (β, γ), scored.
@@ -661,11 +657,11 @@ fn sample_forces(
     w: (f64, f64),
     seed: Option<u64>,
 ) -> Result<(BTreeMap<usize, Vec<f64>>, TrialScore)> {
-    let mut lc = t.lc.clone();
-    set_tilt(&mut lc, tilt_at(joint, w.0, w.1));
-    if let Some(s) = lc.config.sampling.as_mut() {
-        s.seed = seed.unwrap_or(s.seed);
+    let mut o = Overrides::new().tilt(&tilt_at(joint, w.0, w.1));
+    if let Some(seed) = seed {
+        o = o.seed(seed)?;
     }
+    let lc = t.lc.with_overrides(&o)?;
     let spec = RunSpec::new(&lc)?;
     let solved = t
         .solved

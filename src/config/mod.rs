@@ -6,7 +6,7 @@
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-pub const TEMPLATE: &str = include_str!("../configs/default.toml");
+pub const TEMPLATE: &str = include_str!("../../configs/default.toml");
 pub const SCHEMA_VERSION: u32 = 1;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -786,6 +786,9 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
 }
 
 pub use crate::error::ConfigError;
+
+mod overrides;
+pub use overrides::Overrides;
 
 /// A parsed config plus the folder its relative paths resolve against.
 #[derive(Debug, Clone)]
