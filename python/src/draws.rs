@@ -86,15 +86,23 @@ fn status_of(f: &FrameRun) -> String {
     }
 }
 
+/// A `Problem`'s inputs and problem, read once: the keyword arguments set
+/// `[sampling]` keys only, which neither depends on.
+type Loaded = (
+    musclespace::inputs::Inputs,
+    musclespace::problem::ProblemSpec,
+);
+
 /// Runs the sampling of `positions` of `lc` into `writer`: the CLI's
 /// path (`pipeline::sample`), so draws equal the stored ones.
 fn run_into(
     lc: &LoadedConfig,
+    loaded: Loaded,
     pos: &[usize],
     writer: &mut dyn DrawWriter,
 ) -> Result<Vec<FrameRun>> {
     let spec = RunSpec::new(lc)?;
-    let solved = ps::solve_frames(&spec.solve, pos)?;
+    let solved = ps::solve_frames_loaded(&spec.solve, loaded, pos)?;
     let targets = RunTargets {
         frames: None,
         reduction: None,
@@ -198,7 +206,7 @@ pub fn sample<'py>(
     out.try_reserve_exact(pos.len().saturating_mul(n).saturating_mul(na))
         .map_err(|_| too_big(pos.len(), n, na))?;
     let runs = py
-        .detach(|| pool.install(|| run_into(&lc, &pos, &mut sink)))
+        .detach(|| pool.install(|| run_into(&lc, problem.loaded(), &pos, &mut sink)))
         .map_err(py_err)?;
     out.resize(pos.len() * n * na, f64::NAN);
     let mut a = Array3::from_shape_vec((pos.len(), n, na), out).expect("frames × n × actuators");
@@ -365,12 +373,13 @@ pub fn iter_samples(
     let (lc, pos, pool) = args.setup(problem, frames, threads)?;
     let (tx, rx) = sync_channel(4);
     let precision = lc.config.output.precision;
+    let loaded = problem.loaded();
     std::thread::spawn(move || {
         let mut w = Channel {
             tx: tx.clone(),
             precision,
         };
-        let r = pool.install(|| run_into(&lc, &pos, &mut w));
+        let r = pool.install(|| run_into(&lc, loaded, &pos, &mut w));
         let _ = tx.send(Msg::End(r));
     });
     Ok(SampleIter {

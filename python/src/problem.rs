@@ -25,6 +25,12 @@ impl Problem {
         Ok(Problem { lc, inputs, spec })
     }
 
+    /// The inputs and problem read at `load`, for every call on this
+    /// problem (no call reads the input files again).
+    pub(crate) fn loaded(&self) -> (Inputs, ProblemSpec) {
+        (self.inputs.clone(), self.spec.clone())
+    }
+
     /// The same config with `[table] key = value` set for every pair
     /// ([`Overrides`], so the CLI's validation applies and errors name the
     /// key as a file would).

@@ -118,9 +118,9 @@ pub fn solve<'py>(
         .detach(|| {
             pool.install(|| {
                 if all {
-                    pipeline::solve(&spec, ProgressMode::None)
+                    pipeline::solve_loaded(&spec, problem.loaded(), ProgressMode::None)
                 } else {
-                    pipeline::sample::solve_frames(&spec, &pos)
+                    pipeline::sample::solve_frames_loaded(&spec, problem.loaded(), &pos)
                 }
             })
         })

@@ -100,7 +100,17 @@ pub fn solve_positions(
 
 /// [`solve_positions`] for any ascending, distinct list of positions.
 pub fn solve_frames(solve: &SolveSpec, positions: &[usize]) -> Result<SolveOutcome> {
-    let (inputs, mut spec) = crate::load::problem(solve.lc).map_err(crate::error::Error::from)?;
+    let loaded = crate::load::problem(solve.lc).map_err(crate::error::Error::from)?;
+    solve_frames_loaded(solve, loaded, positions)
+}
+
+/// [`solve_frames`] on the config's inputs and problem already loaded (the
+/// Python package's `Problem` holds them).
+pub fn solve_frames_loaded(
+    solve: &SolveSpec,
+    (inputs, mut spec): (crate::inputs::Inputs, crate::problem::ProblemSpec),
+    positions: &[usize],
+) -> Result<SolveOutcome> {
     let n = spec.frames.len();
     if let Some(&p) = positions.iter().find(|&&p| p >= n) {
         bail!("frame position {p} is outside the run's {n} frames (0..{n})");

@@ -297,3 +297,18 @@ def test_a_config_key_error_is_a_config_error_wherever_it_is_found(tmp_path):
         assert not out.exists()
         with pytest.raises(ms.ConfigError, match=re.escape(key)):
             ms.solve(ms.load(cfg))
+
+
+def test_a_problem_reads_its_inputs_once(tmp_path):
+    """solve() and sample() reuse the inputs load() read: they work on a
+    problem whose bundle has since been removed, and give what a problem
+    loaded afresh gives."""
+    b = tmp_path / "bundle"
+    shutil.copytree(fixture(G2392), b)
+    p = ms.load(b, config=RIGHT_LEG + "[sampling]\nseed = 3\n")
+    fresh = ms.load(fixture(G2392), config=RIGHT_LEG + "[sampling]\nseed = 3\n")
+    shutil.rmtree(b)
+    r = ms.solve(p, frames=[0, 3])
+    np.testing.assert_array_equal(r["activation"], ms.solve(fresh, frames=[0, 3])["activation"])
+    x = ms.sample(p, [3], n=400, chains=2)
+    np.testing.assert_array_equal(x, ms.sample(fresh, [3], n=400, chains=2))
