@@ -56,35 +56,16 @@ pub fn merge_run(m: &Manifest, dir: &Path, i: usize) -> Result<Reduction> {
         .filter(|s| s.run == i)
         .map(|s| s.index)
         .collect();
-    let mut cfg: Option<ReduceConfig> = None;
-    let mut ctx: BTreeMap<usize, FrameContext> = BTreeMap::new();
+    let mut parts = crate::reducers::Parts::default();
     for &k in &shards {
         let d = l.shard(k);
         let c: ReduceConfig = serde_json::from_str(&read(&d.join("reduce_config.json"))?)?;
-        match &cfg {
-            None => cfg = Some(c),
-            Some(have) if *have != c => {
-                bail!("shard {k}: reduce settings differ from the run's first shard")
-            }
-            Some(_) => {}
-        }
         let cs: Vec<FrameContext> = serde_json::from_str(&read(&d.join("contexts.json"))?)?;
-        for c in cs {
-            match ctx.get(&c.frame_idx) {
-                Some(have) if *have != c => {
-                    bail!(
-                        "shard {k}: frame {} differs from another shard's",
-                        c.frame_idx
-                    )
-                }
-                Some(_) => {}
-                None => {
-                    ctx.insert(c.frame_idx, c);
-                }
-            }
-        }
+        parts
+            .add(&format!("shard {k}"), c, cs)
+            .map_err(crate::error::Error::msg)?;
     }
-    let Some(cfg) = cfg else {
+    let Some((cfg, ctx)) = parts.finish() else {
         bail!("run {}: no shards", m.runs[i].entry.id)
     };
     let contexts: Vec<FrameContext> = ctx.into_values().collect();

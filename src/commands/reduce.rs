@@ -171,11 +171,10 @@ fn shard_contexts(
             )
         })
     };
-    let cfg: ReduceConfig = serde_json::from_str(&extra(first, "reduce_config")?)?;
-    let mut contexts: std::collections::BTreeMap<usize, FrameContext> = Default::default();
+    let mut parts = crate::reducers::Parts::default();
     for r in readers {
         // Shards over the same frames must have sampled the same problem;
-        // shards over different frames are checked frame by frame below.
+        // shards over different frames are checked frame by frame.
         let same_frames = r.metadata().frame_indices == first.metadata().frame_indices;
         if same_frames && r.metadata().inputs_hash != first.metadata().inputs_hash {
             bail!(
@@ -188,30 +187,12 @@ fn shard_contexts(
         }
         same_run(first, r)?;
         let c: ReduceConfig = serde_json::from_str(&extra(r, "reduce_config")?)?;
-        if c != cfg {
-            bail!(
-                "{}: reduce settings differ from {}",
-                r.path().display(),
-                first.path().display()
-            );
-        }
         let ctx: Vec<FrameContext> = serde_json::from_str(&extra(r, "reduce_contexts")?)?;
-        for c in ctx {
-            match contexts.get(&c.frame_idx) {
-                Some(have) if *have != c => bail!(
-                    "{}: frame {} (t = {} s) differs from the same frame in {}",
-                    r.path().display(),
-                    c.frame_idx,
-                    c.time_s,
-                    first.path().display()
-                ),
-                Some(_) => {}
-                None => {
-                    contexts.insert(c.frame_idx, c);
-                }
-            }
-        }
+        parts
+            .add(&r.path().display().to_string(), c, ctx)
+            .map_err(crate::error::Error::msg)?;
     }
+    let (cfg, contexts) = parts.finish().expect("at least one sample file");
     Ok((cfg, contexts))
 }
 

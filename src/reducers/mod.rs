@@ -19,6 +19,7 @@
 //!
 //! [`SampleSink`]: musclespace_samplers::SampleSink
 
+mod agree;
 mod context;
 mod fit;
 mod frame;
@@ -29,6 +30,7 @@ mod summary;
 pub mod write;
 
 pub use crate::inputs::JointMap;
+pub use agree::Parts;
 pub use context::{
     default_reference_label, joint_force_kernel, DistanceBins, ForceBins, FrameContext,
     ReduceConfig, ReduceError,
