@@ -46,6 +46,8 @@ pub enum InputError {
         b_end: f64,
         time_s: f64,
     },
+    /// A selection by config keys (muscle patterns, coordinates, the frame
+    /// window) that selects nothing of the inputs: a config error (exit 2).
     #[error("{0}")]
     Selection(String),
     /// A malformed glob pattern in the config: a config error (exit 2).
@@ -115,7 +117,13 @@ pub enum Kind {
 impl Kind {
     /// The kind of a typed error (`Other` for types of no kind).
     fn of(e: &(dyn std::error::Error + 'static)) -> Kind {
-        if e.is::<ConfigError>() || matches!(e.downcast_ref(), Some(InputError::BadPattern(_))) {
+        // A selection the config's keys make (patterns, coordinates, the
+        // frame window) that the inputs cannot meet is the config's to fix.
+        let selection = matches!(
+            e.downcast_ref(),
+            Some(InputError::BadPattern(_) | InputError::Selection(_))
+        );
+        if e.is::<ConfigError>() || selection {
             Kind::Config
         } else if e.is::<StreamError>() {
             Kind::SampleFile

@@ -118,3 +118,56 @@ fn pipeline_key_errors_keep_their_kind_through_the_library() {
         );
     }
 }
+
+/// A selection the config's keys make that the inputs cannot meet (a
+/// frame window outside the trial, a pattern matching no muscle, an
+/// unknown coordinate) is the config's to fix: exit 2 naming the key.
+#[test]
+fn a_selection_that_selects_nothing_exits_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ex = "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n";
+    for (i, (key, text)) in [
+        ("frames.start_s", format!("{ex}[frames]\nstart_s = 50.0\n")),
+        (
+            "problem.muscles",
+            format!("{ex}[problem]\nmuscles = [\"deltoid*\"]\n"),
+        ),
+        (
+            "problem.coordinates[0]",
+            format!("{ex}[problem]\ncoordinates = [\"elbow_flexion\"]\n"),
+        ),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let cfg = tmp.path().join(format!("s{i}.toml"));
+        std::fs::write(&cfg, text).unwrap();
+        let o = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(Exit::Config as i32), "{key}: {err}");
+        assert!(err.contains(key), "{key}: {err}");
+    }
+}
+
+/// A run config given to `campaign plan` says that it is one (exit 2).
+#[test]
+fn a_run_config_given_to_campaign_plan_is_named_as_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("run.toml");
+    std::fs::write(&cfg, format!("{BASE}{SAMPLING}")).unwrap();
+    let out = tmp.path().join("c");
+    let o = bin()
+        .args(["campaign", "plan"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(Exit::Config as i32), "{err}");
+    assert!(
+        err.contains("looks like a run config") && err.contains("musclespace run"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
