@@ -122,6 +122,25 @@ fn invalid(path: &Path, msg: String) -> ConfigError {
     }
 }
 
+/// A run config (one [inputs] table) given where a campaign belongs.
+fn refuse_run_config(text: &str, path: &Path) -> Result<(), ConfigError> {
+    let doc: Option<toml::Table> = toml::from_str(text).ok();
+    if doc
+        .as_ref()
+        .is_some_and(|d| matches!(d.get("inputs"), Some(toml::Value::Table(_))))
+    {
+        return Err(ConfigError::Key {
+            path: path.to_path_buf(),
+            key: "inputs".into(),
+            msg: "is one table, as in a run config: this looks like a run config (give it to \
+                  `musclespace run`); a campaign file lists [[inputs]] entries and a [grid] \
+                  (docs/campaigns.md)"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
 impl CampaignFile {
     pub fn load(path: &Path) -> Result<CampaignFile, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
@@ -132,21 +151,7 @@ impl CampaignFile {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<CampaignFile, ConfigError> {
-        // A run config (one [inputs] table) given where a campaign belongs.
-        let doc: Option<toml::Table> = toml::from_str(text).ok();
-        if doc
-            .as_ref()
-            .is_some_and(|d| matches!(d.get("inputs"), Some(toml::Value::Table(_))))
-        {
-            return Err(ConfigError::Key {
-                path: path.to_path_buf(),
-                key: "inputs".into(),
-                msg: "is one table, as in a run config: this looks like a run config (give it to \
-                      `musclespace run`); a campaign file lists [[inputs]] entries and a [grid] \
-                      (docs/campaigns.md)"
-                    .into(),
-            });
-        }
+        refuse_run_config(text, path)?;
         let c: CampaignFile = crate::config::parse_toml(text, path)?;
         let key = |k: &str, msg: &str| ConfigError::Key {
             path: path.to_path_buf(),

@@ -4,56 +4,25 @@
 //! ([`RunTargets`]) in (frame, chain) order, so every output is identical
 //! for any thread count.
 
+pub use super::outcome::{FrameRun, RunOutcome};
 pub use super::prepare::{prepare, FrameCache, Prepared, SkipReason};
+use super::rounds::RoundFrame;
 pub use super::rounds::{chain_samples, StopKind, StopOutcome, STOP_MUSCLES_LISTED};
-use super::rounds::{HasDiagnostics, RoundFrame};
+pub use super::sinks::{DrawWriter, FrameTerms, RunSink, WhereSums};
 use super::solve::SolveOutcome;
 use super::spec::{RunSpec, SolveSpec};
+use super::warm::{check_whole_segments, keep_ends, warm_starts, waves, Carried};
+pub use super::warm::{ChainStart, StartUsed};
 use crate::bail;
 use crate::config::{LoadedConfig, SamplingConfig, WalkKind};
 use crate::error::Result;
 use crate::progress::{Progress, ProgressMode};
-use crate::reducers::{FrameReducer, Reduction};
-use crate::stream::{Precision, SampleWriter};
+use crate::reducers::Reduction;
+use crate::stream::Precision;
 use musclespace_samplers::{
-    run_tasks, run_tasks_ordered, ChainConfig, ChainEnd, ChainReport, DiagnosticsSink,
-    FrameDiagnostics, FrameProblem, SampleSink, StepSize, Task, Walk, STREAM_WIDTH,
+    run_tasks, run_tasks_ordered, ChainConfig, ChainEnd, DiagnosticsSink, FrameDiagnostics,
+    StepSize, Task, Walk, STREAM_WIDTH,
 };
-
-/// What happened to one frame's sampling.
-#[derive(Debug, Clone)]
-pub enum FrameRun {
-    Sampled {
-        diagnostics: FrameDiagnostics,
-        reports: Vec<ChainReport>,
-        /// The walk the chains ran (`auto` resolved for this frame's `dim`).
-        walk: WalkKind,
-        /// Why the frame stopped at its draw count.
-        stop: StopOutcome,
-        /// How each chain (of the run's chain range, in order) started.
-        starts: Vec<ChainStart>,
-        /// Mean over the draws of J (the static-optimization objective) and
-        /// of the muscles' distance to J_act: where the draws sit.
-        mean_j: f64,
-        mean_distance: f64,
-        /// Mean over the draws of each joint-load term's (‖F_j‖/BW)², per
-        /// joint of `sampling.tilt.joint_load` (empty without one).
-        mean_loads: Vec<(String, f64)>,
-        dim: usize,
-        rank: usize,
-        condition: f64,
-    },
-    /// Not sampled, and why.
-    Skipped(SkipReason),
-}
-
-pub struct RunOutcome {
-    pub solved: SolveOutcome,
-    pub frames: Vec<FrameRun>,
-    /// The joints of the tilt's joint-load terms (`sampling.tilt.joint_load`),
-    /// whose mean (‖F_j‖/BW)² each sampled frame reports.
-    pub load_joints: Vec<String>,
-}
 
 /// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
 pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
@@ -132,128 +101,6 @@ pub fn solve_frames_loaded(
         solutions,
         joint_load: None,
     })
-}
-
-/// Per-chain sink of a run: diagnostics and the online reducers. Stored
-/// draws go to the writer through the ordered stream, never buffered here.
-pub struct RunSink {
-    pub diag: DiagnosticsSink,
-    pub reducer: Option<FrameReducer>,
-    pub round_f32: bool,
-    /// Sums of J and of the distance to J_act over the chain's draws.
-    pub where_: WhereSums,
-}
-
-/// Where a chain's draws sit: running sums of J (the static-optimization
-/// objective) and of the muscles' distance to J_act (Eq 3.5).
-#[derive(Debug, Clone, Default)]
-pub struct WhereSums {
-    pub objective: Option<std::sync::Arc<FrameTerms>>,
-    pub n: u64,
-    pub sum_j: f64,
-    pub sum_distance: f64,
-    /// Σ (‖F_j‖/BW)² per joint-load term of the tilt.
-    pub sum_loads: Vec<f64>,
-}
-
-/// What a frame's draws are measured by: J, the distance to J_act, and the
-/// tilt's joint-load terms.
-#[derive(Debug)]
-pub struct FrameTerms {
-    pub objective: crate::static_opt::ObjectiveValue,
-    pub loads: Vec<super::tilt::LoadTerm>,
-}
-
-impl WhereSums {
-    fn add(&mut self, samples: &[f64], m: usize) {
-        let Some(o) = &self.objective else { return };
-        self.sum_loads.resize(o.loads.len(), 0.0);
-        for x in samples.chunks_exact(m) {
-            self.sum_j += o.objective.value(x);
-            self.sum_distance += o.objective.distance(x);
-            for (s, l) in self.sum_loads.iter_mut().zip(&o.loads) {
-                *s += l.value(x);
-            }
-            self.n += 1;
-        }
-    }
-
-    /// (mean J, mean distance, mean of each load term) over the chains'
-    /// draws, in chain order.
-    pub fn means<'a>(chains: impl Iterator<Item = &'a WhereSums>) -> (f64, f64, Vec<f64>) {
-        let (mut n, mut j, mut d) = (0u64, 0.0, 0.0);
-        let mut loads: Vec<f64> = Vec::new();
-        for c in chains {
-            n += c.n;
-            j += c.sum_j;
-            d += c.sum_distance;
-            loads.resize(loads.len().max(c.sum_loads.len()), 0.0);
-            for (a, b) in loads.iter_mut().zip(&c.sum_loads) {
-                *a += b;
-            }
-        }
-        if n == 0 {
-            (f64::NAN, f64::NAN, vec![f64::NAN; loads.len()])
-        } else {
-            let n = n as f64;
-            (j / n, d / n, loads.iter().map(|v| v / n).collect())
-        }
-    }
-}
-
-impl HasDiagnostics for RunSink {
-    fn diagnostics(&self) -> &DiagnosticsSink {
-        &self.diag
-    }
-}
-
-impl SampleSink for RunSink {
-    type Error = std::convert::Infallible;
-    fn batch(
-        &mut self,
-        f: usize,
-        c: usize,
-        first_step: u64,
-        samples: &[f64],
-    ) -> Result<bool, Self::Error> {
-        self.diag.batch(f, c, first_step, samples)?;
-        self.where_.add(samples, self.diag.mean().len());
-        if let Some(r) = &mut self.reducer {
-            if self.round_f32 {
-                let rounded: Vec<f64> = samples.iter().map(|&v| v as f32 as f64).collect();
-                r.batch(f, c, first_step, &rounded)?;
-            } else {
-                r.batch(f, c, first_step, samples)?;
-            }
-        }
-        Ok(true)
-    }
-}
-
-/// Where stored draws go, one batch at a time, in the stream's fixed order
-/// (a sample file, or a consumer in memory such as the Python iterator).
-pub trait DrawWriter {
-    /// `rows` is row-major, `rows.len() / n_actuators` draws of chain
-    /// `chain_idx` of frame `frame_idx`, from chain step `first_step` on.
-    fn write_batch(
-        &mut self,
-        frame_idx: usize,
-        chain_idx: usize,
-        first_step: u64,
-        rows: &[f64],
-    ) -> Result<()>;
-}
-
-impl DrawWriter for SampleWriter {
-    fn write_batch(
-        &mut self,
-        frame_idx: usize,
-        chain_idx: usize,
-        first_step: u64,
-        rows: &[f64],
-    ) -> Result<()> {
-        SampleWriter::write_batch(self, frame_idx, chain_idx, first_step, rows)
-    }
 }
 
 /// Where a run's samples go besides the diagnostics.
@@ -361,49 +208,6 @@ pub fn sample_chains(
     })
 }
 
-/// Frame indices `k` in the order they run: segments of `l` positions
-/// (position / l), `group` segments at a time, and within a group one wave
-/// per offset in the segment (the frames at that offset of every segment).
-/// With `l` = 1 a wave is `group` consecutive frames.
-fn waves(positions: &[usize], l: usize, group: usize) -> Vec<Vec<usize>> {
-    let mut segments: Vec<Vec<usize>> = Vec::new();
-    for (k, &p) in positions.iter().enumerate() {
-        match segments.last_mut() {
-            Some(seg) if positions[seg[0]] / l == p / l => seg.push(k),
-            _ => segments.push(vec![k]),
-        }
-    }
-    let mut out = Vec::new();
-    for g in segments.chunks(group) {
-        let longest = g.iter().map(Vec::len).max().unwrap_or(0);
-        for j in 0..longest {
-            out.push(g.iter().filter_map(|seg| seg.get(j).copied()).collect());
-        }
-    }
-    out
-}
-
-/// With warm starts, a frame inside a segment needs the frame before it in
-/// the same run: a shard or a frame selection must not cut a segment.
-fn check_whole_segments(solved: &SolveOutcome, s: &SamplingConfig) -> Result<(), String> {
-    let l = s.segment_frames();
-    let pos = &solved.positions;
-    for (k, &p) in pos.iter().enumerate() {
-        if p % l != 0 && (k == 0 || pos[k - 1] + 1 != p) {
-            let seg = p / l;
-            return Err(format!(
-                "frame position {p} is inside warm-start segment {seg} \
-                 (positions {}..{}, segment_frames = {l}) but frame position {} is not in this \
-                 run; select whole segments",
-                seg * l,
-                (seg + 1) * l,
-                p - 1
-            ));
-        }
-    }
-    Ok(())
-}
-
 /// Samples one wave (frames `wave`, chains `chains`): prepares the frames,
 /// starts warm frames from `carry`, runs the chains and stores their end
 /// points in `carry` for the next wave.
@@ -469,169 +273,6 @@ fn sample_wave(
             frame_run(pk, solved.spec.frames[k], s, &outputs, stop.clone(), st)
         })
         .collect())
-}
-
-/// Stores each chain's end of the wave's frames in `carry` (`None` when the
-/// chain failed or was stopped early: its next frame starts cold),
-/// and frees the frames before them.
-fn keep_ends(
-    solved: &SolveOutcome,
-    wave: &[usize],
-    outputs: &[musclespace_samplers::TaskOutput<RunSink>],
-    c0: u32,
-    carry: &mut [Option<Vec<Option<ChainEnd>>>],
-) {
-    for &k in wave {
-        if k > 0 {
-            carry[k - 1] = None;
-        }
-        let f = solved.spec.frames[k];
-        let mut ends: Vec<Option<ChainEnd>> = Vec::new();
-        for o in outputs.iter().filter(|o| o.frame_idx == f) {
-            let c = o.chain_idx - c0 as usize;
-            ends.resize(c + 1, None);
-            let early = o.report.as_ref().map_or(true, |r| r.stopped_early);
-            ends[c] = if early { None } else { o.end.clone() };
-        }
-        carry[k] = (!ends.is_empty()).then_some(ends);
-    }
-}
-
-/// How a chain of a frame started.
-#[derive(Debug, Clone, PartialEq)]
-pub enum StartUsed {
-    /// The config's start rule (`sampling.start`).
-    Cold,
-    /// From the chain's last draw in the frame before; `lambda` of
-    /// [`musclespace_samplers::WarmStart`].
-    Warm { lambda: f64 },
-    /// Cold although inside a segment, and why.
-    Fallback(String),
-}
-
-impl StartUsed {
-    /// The name in `starts.csv`.
-    pub fn name(&self) -> String {
-        match self {
-            StartUsed::Cold => "cold".into(),
-            StartUsed::Warm { .. } => "warm".into(),
-            StartUsed::Fallback(why) => format!("cold-fallback: {why}"),
-        }
-    }
-}
-
-/// A chain's start and the burn-in it ran.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ChainStart {
-    /// The chain's index in the frame.
-    pub chain: u32,
-    pub used: StartUsed,
-    pub burn_in: u64,
-}
-
-/// `x` of the frame before carried to this frame's bounds: each muscle
-/// keeps its relative place in its box, `lo + (x − lo_before)/(hi_before −
-/// lo_before)·(hi − lo)` (the identity for the same bounds; a radius box
-/// moves with J_act, and its draws with it). A box without width (below
-/// 1e-12 of its bounds' scale) keeps `x`.
-fn to_new_box(x: &[f64], lo_before: &[f64], hi_before: &[f64], p: &FrameProblem) -> Vec<f64> {
-    (0..x.len())
-        .map(|i| {
-            let w = hi_before[i] - lo_before[i];
-            let scale = lo_before[i].abs().max(hi_before[i].abs()).max(1.0);
-            if w > 1e-12 * scale {
-                p.lo[i] + (x[i] - lo_before[i]) / w * (p.hi[i] - p.lo[i])
-            } else {
-                x[i]
-            }
-        })
-        .collect()
-}
-
-/// What a warm chain carries into its kernel: the point for the
-/// billiard's first chords (the frame's centre; the chain's own start, a
-/// point of the frame before's distribution, sees shorter ones).
-#[derive(Default)]
-struct Carried {
-    chord_point: Option<std::sync::Arc<Vec<f64>>>,
-}
-
-/// Each chain's start in frame `pr` (chain order), with what it carries: a segment's first frame keeps its cold starts; a later one is
-/// warm-started from the frame before's chain ends (replacing
-/// `pr.starts`), or falls back to cold.
-fn warm_starts(
-    s: &SamplingConfig,
-    solved: &SolveOutcome,
-    pr: &mut Prepared,
-    carry: &[Option<Vec<Option<ChainEnd>>>],
-    chains: std::ops::Range<u32>,
-) -> Vec<(ChainStart, Carried)> {
-    let d = pr.basis.dim;
-    let cold = |chain, used| {
-        let st = ChainStart {
-            chain,
-            used,
-            burn_in: s.burn_in_for(d),
-        };
-        (st, Carried::default())
-    };
-    let l = s.segment_frames();
-    let k = pr.k;
-    if solved.positions[k] % l == 0 {
-        return chains.map(|c| cold(c, StartUsed::Cold)).collect();
-    }
-    let Some(ends) = &carry[k - 1] else {
-        let why = "the frame before was not sampled";
-        return chains
-            .map(|c| cold(c, StartUsed::Fallback(why.into())))
-            .collect();
-    };
-    let c0 = chains.start;
-    let centre = std::sync::Arc::new(pr.centre.clone());
-    chains
-        .map(|c| {
-            let Some(prev) = &ends[(c - c0) as usize] else {
-                return cold(
-                    c,
-                    StartUsed::Fallback(
-                        "the chain failed or stopped early in the frame before".into(),
-                    ),
-                );
-            };
-            let before = &solved.solutions[k - 1];
-            let x = to_new_box(&prev.x, &before.lo, &before.hi, &pr.problem);
-            let w = musclespace_samplers::warm_start(
-                &pr.problem,
-                &pr.basis,
-                &pr.centre,
-                &x,
-                s.warm_margin(),
-            );
-            match w {
-                Err(e) => cold(c, StartUsed::Fallback(e.to_string())),
-                Ok(w) if w.lambda_max < crate::config::WARM_FALLBACK_LAMBDA => cold(
-                    c,
-                    StartUsed::Fallback(format!(
-                        "the polytope moved (lambda_max {:.3} < {})",
-                        w.lambda_max,
-                        crate::config::WARM_FALLBACK_LAMBDA
-                    )),
-                ),
-                Ok(w) => {
-                    pr.starts[c as usize] = w.x;
-                    let st = ChainStart {
-                        chain: c,
-                        used: StartUsed::Warm { lambda: w.lambda },
-                        burn_in: s.warm_burn_in_for(d),
-                    };
-                    let carried = Carried {
-                        chord_point: Some(centre.clone()),
-                    };
-                    (st, carried)
-                }
-            }
-        })
-        .collect()
 }
 
 /// What the stop rule reads of each sampled frame (its LP ranges).
@@ -876,38 +517,4 @@ pub fn inputs_hash(solved: &SolveOutcome) -> String {
         }
     }
     format!("fnv1a64:{h:016x}")
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A radius box that moved carries each muscle to the same relative
-    /// place; unchanged bounds and boxes without width keep the point.
-    #[test]
-    fn points_keep_their_place_in_a_moved_box() {
-        let p = FrameProblem {
-            n_rows: 0,
-            n_cols: 3,
-            a: Vec::new(),
-            b: Vec::new(),
-            lo: vec![0.2, 0.0, 0.5],
-            hi: vec![0.4, 1.0, 0.5],
-        };
-        let x = to_new_box(&[0.15, 0.3, 0.7], &[0.1, 0.0, 0.7], &[0.3, 1.0, 0.7], &p);
-        let want = [0.25, 0.3, 0.7];
-        for (a, b) in x.iter().zip(want) {
-            assert!((a - b).abs() < 1e-15, "{x:?}");
-        }
-        // A width at round-off (1e-15) is no box: x is kept, not amplified
-        // to the middle of [0, 1].
-        let one = FrameProblem {
-            n_cols: 1,
-            lo: vec![0.0],
-            hi: vec![1.0],
-            ..p
-        };
-        let x = to_new_box(&[0.5 + 1e-15], &[0.5], &[0.5 + 1e-15], &one);
-        assert!((x[0] - 0.5).abs() < 1e-14, "{x:?}");
-    }
 }
