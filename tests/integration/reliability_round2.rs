@@ -712,7 +712,8 @@ fn probe_spreadsheet_csvs_read_and_an_empty_muscle_selection_names_its_keys() {
         "[problem]\nexclude = [\"*\"]\n[sampling]\nseed = 1\n",
     );
     let o = config_check(&cfg);
-    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    // The config's keys select nothing: a config error (exit 2).
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(
         text(&o).contains("problem.muscles") && text(&o).contains("problem.exclude"),
         "{}",
