@@ -28,6 +28,7 @@ pub mod plan;
 pub mod shard;
 pub mod slurm;
 pub mod spec;
+pub mod study;
 
 use std::path::{Path, PathBuf};
 
