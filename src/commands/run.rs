@@ -7,8 +7,7 @@
 
 use crate::config::LoadedConfig;
 use crate::error::{Context, Result};
-use crate::files::run::{diagnostics_csv, sample_into, starts_csv, Sampled};
-use crate::output::write_atomic;
+use crate::files::run::{sample_into, Sampled};
 use crate::pipeline::sample::{ChainStart, FrameRun, RunOutcome, StartUsed, StopKind};
 use crate::pipeline::verdict::{
     nan_max, nan_min, FrameVerdict, ESS_MIN, MIN_CHAIN_DRAWS, RHAT_MAX,
@@ -169,21 +168,8 @@ pub fn run_loaded_to_dir(
         lc.config.output.store_samples.then_some(samples.as_path()),
         progress,
     )?;
-    write_atomic(
-        &dir.join("diagnostics.csv"),
-        diagnostics_csv(&out).as_bytes(),
-    )?;
-    if let Some(st) = starts_csv(&out, spec.sampling.warm_start.is_some()) {
-        write_atomic(&dir.join("starts.csv"), st.as_bytes())?;
-    }
-    let all: Vec<(usize, f64)> = out
-        .solved
-        .spec
-        .frames
-        .iter()
-        .zip(&out.solved.solutions)
-        .map(|(&f, s)| (f, s.time_s))
-        .collect();
+    crate::files::run::write_diagnostics(&out, spec, dir)?;
+    let all = crate::files::run::frame_times(&out.solved);
     let all = crate::files::tables::RunFrames {
         frames: &all,
         muscle_names: &out.solved.spec.muscle_names,

@@ -299,14 +299,7 @@ pub fn compute_into(
     // Every frame the shard covers, sampled or not: the merge writes a
     // row for each, as a run does.
     let frames = ShardFrames {
-        frames: out
-            .solved
-            .spec
-            .frames
-            .iter()
-            .zip(&out.solved.solutions)
-            .map(|(&f, s)| (f, s.time_s))
-            .collect(),
+        frames: frame_times(&out.solved),
         muscle_names: out.solved.spec.muscle_names.clone(),
     };
     write_atomic(
@@ -321,12 +314,29 @@ pub fn compute_into(
         &tmp.join("reduce_config.json"),
         serde_json::to_string(&rcfg)?.as_bytes(),
     )?;
-    write_atomic(
-        &tmp.join("diagnostics.csv"),
-        diagnostics_csv(&out).as_bytes(),
-    )?;
-    if let Some(st) = starts_csv(&out, spec.sampling.warm_start.is_some()) {
-        write_atomic(&tmp.join("starts.csv"), st.as_bytes())?;
-    }
+    write_diagnostics(&out, spec, tmp)?;
     Ok(out)
+}
+
+/// `diagnostics.csv`, and `starts.csv` with warm starts, into `dir`.
+pub fn write_diagnostics(out: &RunOutcome, spec: &RunSpec, dir: &Path) -> Result<()> {
+    write_atomic(
+        &dir.join("diagnostics.csv"),
+        diagnostics_csv(out).as_bytes(),
+    )?;
+    if let Some(st) = starts_csv(out, spec.sampling.warm_start.is_some()) {
+        write_atomic(&dir.join("starts.csv"), st.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Every frame of a solve (index, time), sampled or not.
+pub fn frame_times(solved: &SolveOutcome) -> Vec<(usize, f64)> {
+    solved
+        .spec
+        .frames
+        .iter()
+        .zip(&solved.solutions)
+        .map(|(&f, s)| (f, s.time_s))
+        .collect()
 }
