@@ -35,7 +35,8 @@ fn load(label: &str) -> Option<Prepared> {
     );
     let lc = LoadedConfig::from_str(&text, Path::new("bench.toml"), Path::new(".")).ok()?;
     let solved = musclespace::commands::solve::solve(&lc, ProgressMode::None).ok()?;
-    prepare(&solved, lc.config.sampling.as_ref()?, 0).ok()
+    let plan = musclespace::pipeline::RunPlan::from_config(&lc, &Default::default()).ok()?;
+    prepare(&solved, plan.sampling(), 0).ok()
 }
 
 fn case(label: &str) -> &'static Prepared {

@@ -25,7 +25,7 @@
 use musclespace::config::LoadedConfig;
 use musclespace::error::Result;
 use musclespace::pipeline::sample::{sample, DrawWriter, FrameRun, RunTargets};
-use musclespace::pipeline::RunSpec;
+use musclespace::pipeline::RunPlan;
 use musclespace::progress::ProgressMode;
 use musclespace::stream::Precision;
 use std::collections::BTreeMap;
@@ -90,8 +90,8 @@ fn run(setup: &Setup, sampling: &str) -> (Moments, BTreeMap<usize, Vec<f64>>) {
         setup.base, setup.walk
     );
     let lc = LoadedConfig::from_str(&text, &setup.dir.join("bench.toml"), &setup.dir).unwrap();
-    let spec = RunSpec::new(&lc).unwrap();
-    let solved = musclespace::pipeline::solve(&spec.solve, ProgressMode::None).unwrap();
+    let spec = RunPlan::from_config(&lc, &Default::default()).unwrap();
+    let solved = musclespace::pipeline::solve(&spec.solve(), ProgressMode::None).unwrap();
     let mut mo = Moments {
         muscles: solved.spec.muscle_names.len(),
         cols: solved.spec.n_actuators(),
@@ -189,10 +189,9 @@ fn main() {
             &setup.dir,
         )
         .unwrap();
-        let spec = RunSpec::new(&lc).unwrap();
-        let solved = musclespace::pipeline::solve(&spec.solve, ProgressMode::None).unwrap();
-        let s = lc.config.sampling.clone().unwrap();
-        musclespace::pipeline::sample::prepare(&solved, &s, 0)
+        let spec = RunPlan::from_config(&lc, &Default::default()).unwrap();
+        let solved = musclespace::pipeline::solve(&spec.solve(), ProgressMode::None).unwrap();
+        musclespace::pipeline::sample::prepare(&solved, spec.sampling(), 0)
             .unwrap()
             .basis
             .dim as u64

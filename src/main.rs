@@ -323,7 +323,7 @@ fn run(cli: Cli) -> Result<Exit> {
             &cli::example_config()?,
             &out,
             cli.progress,
-            cli.threads.is_some(),
+            cli.threads,
             cli.force,
         ),
         Command::Run { config: None, out } => {
@@ -332,7 +332,7 @@ fn run(cli: Cli) -> Result<Exit> {
                 &cli::example_config()?,
                 &out,
                 cli.progress,
-                cli.threads.is_some(),
+                cli.threads,
                 cli.force,
             )
         }
@@ -342,7 +342,7 @@ fn run(cli: Cli) -> Result<Exit> {
         } => {
             let lc = LoadedConfig::load(&config)?;
             let out = out.unwrap_or_else(|| cli::default_out(&config));
-            cli::run(&lc, &out, cli.progress, cli.threads.is_some(), cli.force)
+            cli::run(&lc, &out, cli.progress, cli.threads, cli.force)
         }
     }
 }

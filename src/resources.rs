@@ -93,6 +93,18 @@ impl ProblemSize {
 }
 
 /// The plan of `run` (or `solve` when there is no `[sampling]`).
+/// The plan of a run of `cfg` on these inputs with `threads` workers
+/// (None: the current pool's).
+pub fn plan_of(
+    cfg: &Config,
+    inputs: &crate::inputs::Inputs,
+    spec: &crate::problem::ProblemSpec,
+    threads: Option<usize>,
+) -> Plan {
+    let threads = threads.unwrap_or_else(rayon::current_num_threads);
+    plan(cfg, ProblemSize::of(inputs, spec), threads)
+}
+
 pub fn plan(cfg: &Config, size: ProblemSize, threads: usize) -> Plan {
     let f = size.n_frames as f64;
     let (m, nm, nr, nj) = (

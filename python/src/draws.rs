@@ -6,7 +6,7 @@ use crate::solve::positions;
 use musclespace::config::LoadedConfig;
 use musclespace::error::Result;
 use musclespace::pipeline::sample::{self as ps, DrawWriter, FrameRun, RunTargets};
-use musclespace::pipeline::RunSpec;
+use musclespace::pipeline::RunPlan;
 use musclespace::progress::ProgressMode;
 use musclespace::stream::{Precision, SampleReader as Reader};
 use numpy::ndarray::{Array2, Array3};
@@ -101,15 +101,15 @@ fn run_into(
     pos: &[usize],
     writer: &mut dyn DrawWriter,
 ) -> Result<Vec<FrameRun>> {
-    let spec = RunSpec::new(lc)?;
-    let solved = ps::solve_frames_loaded(&spec.solve, loaded, pos)?;
+    let spec = RunPlan::from_config(lc, &Default::default())?;
+    let solved = ps::solve_frames_loaded(&spec.solve(), loaded, pos)?;
     let targets = RunTargets {
         frames: None,
         reduction: None,
         writer: Some(writer),
         precision: lc.config.output.precision,
     };
-    let c = spec.sampling.chains_per_frame;
+    let c = spec.sampling().chains();
     Ok(ps::sample_chains(&spec, solved, ProgressMode::None, targets, 0..c)?.frames)
 }
 
@@ -182,16 +182,18 @@ pub fn sample<'py>(
         radius,
     };
     let (lc, pos, pool) = args.setup(problem, frames, threads)?;
-    let s = lc.config.sampling.clone().expect("set above");
+    let plan = musclespace::pipeline::RunPlan::from_config(&lc, &Default::default())
+        .map_err(|e| crate::py_err(e.into()))?;
+    let s = plan.sampling();
     let na = problem.spec.n_actuators();
-    let n = s.samples_per_frame as usize;
+    let n = s.samples_per_frame() as usize;
     // Everything this call holds, reserved before sampling: a request past
     // the memory limit is a MemoryError, never an aborted interpreter.
     let mut sink = Collect {
         precision: lc.config.output.precision,
         chains: HashMap::new(),
     };
-    let chains = s.chains_per_frame as usize;
+    let chains = s.chains() as usize;
     let per_chain = n.div_ceil(chains.max(1)).saturating_mul(na);
     // A position outside the frames is refused by the run itself.
     for &f in pos.iter().filter_map(|&p| problem.spec.frames.get(p)) {
@@ -213,7 +215,7 @@ pub fn sample<'py>(
     for (i, &p) in pos.iter().enumerate() {
         let f = problem.spec.frames[p];
         let mut flat = Vec::with_capacity(n * na);
-        for c in 0..s.chains_per_frame as usize {
+        for c in 0..s.chains() as usize {
             flat.extend(sink.chains.remove(&(f, c)).unwrap_or_default());
         }
         if flat.len() == n * na {

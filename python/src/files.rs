@@ -1,4 +1,5 @@
-//! `run` and `reduce`: the CLI's commands, with its files and exit codes.
+//! `run` and `reduce`: the library's folder runs behind the CLI's
+//! commands, with the same files and exit codes (nothing on stdout).
 
 use crate::py_err;
 use musclespace::commands::reduce::MeasuredArg;
@@ -34,7 +35,10 @@ pub fn run(
             Some(c) => LoadedConfig::load(c)?,
             None => musclespace::cli::example_config()?,
         };
-        pool.install(|| musclespace::cli::run(&lc, &out_dir, mode, true, force))
+        pool.install(|| {
+            musclespace::commands::run::run_folder(&lc, &out_dir, mode, threads, force)
+                .map(|r| r.exit)
+        })
     })
     .map(|e| e as u8)
     .map_err(py_err)
@@ -73,7 +77,17 @@ pub fn reduce(
         joint,
         label: reference_label,
     });
-    py.detach(|| musclespace::cli::reduce(&files, &out_dir, m, &trajectories, force))
-        .map(|e| e as u8)
-        .map_err(py_err)
+    py.detach(|| {
+        musclespace::commands::reduce::reduce_folder(&files, &out_dir, m, &trajectories, force).map(
+            |r| {
+                // The notes make the exit code 4; they are the user's to read.
+                for n in &r.notes {
+                    eprintln!("warning: {n}");
+                }
+                r.exit
+            },
+        )
+    })
+    .map(|e| e as u8)
+    .map_err(py_err)
 }

@@ -7,7 +7,7 @@ use crate::bail;
 use crate::config::{LoadedConfig, Overrides};
 use crate::error::{Context, Result};
 use crate::pipeline::sample::chain_samples;
-use crate::pipeline::RunSpec;
+use crate::pipeline::RunPlan;
 use crate::progress::ProgressMode;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -238,18 +238,19 @@ fn planned_runs(
     for e in entries {
         let lc = LoadedConfig::from_str(&e.config_toml, campaign, base_dir)?;
         let (_, spec) = crate::load::problem(&lc).map_err(crate::error::Error::from)?;
-        let s = RunSpec::new(&lc)?.sampling;
+        let s = RunPlan::from_config(&lc, &Default::default())?;
+        let s = s.sampling();
         shape.push(RunShape {
             n_frames: spec.frames.len(),
-            chains: s.chains_per_frame,
-            split_chains: s.stop.is_none(),
+            chains: s.chains(),
+            split_chains: s.stop().is_none(),
             segment_frames: s.segment_frames(),
         });
         runs.push(PlannedRun {
             n_frames: spec.frames.len(),
-            chains_per_frame: s.chains_per_frame,
+            chains_per_frame: s.chains(),
             store_samples: lc.config.output.store_samples,
-            split_chains: s.stop.is_none(),
+            split_chains: s.stop().is_none(),
             entry: e,
         });
     }
@@ -333,8 +334,8 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
     let mut runs = Vec::new();
     for (i, r) in m.runs.iter().enumerate() {
         let lc = m.run_config(dir, i)?;
-        let spec = RunSpec::new(&lc)?;
-        let s = spec.sampling;
+        let spec = RunPlan::from_config(&lc, &Default::default())?;
+        let s = spec.sampling();
         let same = |c: &Calibration| {
             (&c.input, &c.walk, c.radius, c.tilt)
                 == (&r.entry.input, &r.entry.walk, r.entry.radius, r.entry.tilt)
@@ -355,7 +356,7 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
                 .iter()
                 .map(|sh| {
                     let draws: u64 = (sh.chains[0]..sh.chains[1])
-                        .map(|c| chain_samples(s.samples_per_frame, s.chains_per_frame, c))
+                        .map(|c| chain_samples(s.samples_per_frame(), s.chains(), c))
                         .sum();
                     model.shard_s(sh.frames[1] - sh.frames[0], draws)
                 })
@@ -398,7 +399,7 @@ pub fn estimate(m: &Manifest, dir: &Path) -> Result<Estimate> {
 /// Times [`crate::files::run::compute_into`] on frames around the middle of run
 /// `r` with `chains` chains: (1 frame, N1 draws), (1, 16·N1), (2, N1), each
 /// [`CALIBRATION_REPEATS`] times, N1 = max(10 per chain, samples_per_frame / 20).
-fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<Calibration> {
+fn calibrate(spec: &RunPlan, r: &PlannedRun, chains: u32, dir: &Path) -> Result<Calibration> {
     let chains = chains.max(1);
     // Timed frames may sit inside a warm-start segment; cold burn-in makes
     // the estimate an upper bound for a warm run.
@@ -406,7 +407,7 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
         .chains_per_frame(chains)
         .remove("sampling", "stop")
         .remove("sampling", "warm_start");
-    let n1 = (10 * chains as u64).max(spec.sampling.samples_per_frame / 20);
+    let n1 = (10 * chains as u64).max(spec.sampling().samples_per_frame() / 20);
     let k = r.n_frames / 2;
     let two = if k + 2 <= r.n_frames {
         k..k + 2
@@ -417,10 +418,7 @@ fn calibrate(spec: &RunSpec, r: &PlannedRun, chains: u32, dir: &Path) -> Result<
     let tmp = dir.join(format!(".calibration-{}", std::process::id()));
     let mut timed = Vec::new();
     for (frames, n) in points {
-        let lc = spec
-            .lc
-            .with_overrides(&timing.clone().samples_per_frame(n)?)?;
-        let short = RunSpec::new(&lc)?;
+        let short = RunPlan::from_config(spec.config(), &timing.clone().samples_per_frame(n)?)?;
         let mut secs = Vec::new();
         for _ in 0..CALIBRATION_REPEATS {
             let cpu0 = crate::resources::process_cpu_s();

@@ -14,7 +14,7 @@ use super::{Layout, FAIL_ENV, PAUSE_ENV};
 use crate::bail;
 use crate::error::{Context, Result};
 use crate::output::write_atomic;
-use crate::pipeline::RunSpec;
+use crate::pipeline::RunPlan;
 use crate::progress::ProgressMode;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -299,7 +299,7 @@ fn compute(
     let cpu0 = crate::resources::process_cpu_s();
     let run = &m.runs[sh.run];
     let lc = m.run_config(dir, sh.run)?;
-    let spec = RunSpec::new(&lc)?;
+    let spec = RunPlan::from_config(&lc, &Default::default())?;
     let samples = run.store_samples;
     let out = crate::files::run::compute_into(
         &spec,

@@ -148,7 +148,7 @@ pub fn simulate_reference(
     // leaves nothing.
     for c in configs {
         let lc = LoadedConfig::load(c)?;
-        crate::pipeline::RunSpec::new(&lc)?;
+        crate::pipeline::RunPlan::from_config(&lc, &Default::default())?;
         crate::pipeline::preflight::check(&lc, &crate::load::problem(&lc)?.0)?;
     }
     // Simulated references gather in one folder (one file per weights and
@@ -158,7 +158,8 @@ pub fn simulate_reference(
     crate::output::refuse_other_command(out, "calibrate --simulate", force)?;
     for c in configs {
         let lc = LoadedConfig::load(c)?;
-        let seed = seed.unwrap_or_else(|| lc.config.sampling.as_ref().map_or(0, |s| s.seed) + 1);
+        let plan = crate::pipeline::RunPlan::from_config(&lc, &Default::default())?;
+        let seed = seed.unwrap_or_else(|| plan.sampling().seed() + 1);
         let rows = cal::simulate_reference(c, args, (beta, gamma), seed)?;
         let stem = c.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
         let g = if gamma > 0.0 {
@@ -246,7 +247,7 @@ pub fn config_check(config: &Path, out: Option<PathBuf>, threads: Option<usize>)
     crate::pipeline::tilt::check_inputs(&lc, &inputs)?;
     crate::pipeline::preflight::check(&lc, &inputs)?;
     let out = out.unwrap_or_else(|| default_out(config));
-    let plan = resource_plan(&lc, &inputs, &spec, threads);
+    let plan = crate::resources::plan_of(&lc.config, &inputs, &spec, threads);
     println!(
         "{}: ok; {} frames ({}..{} s), {} muscles, {} coordinates ({}), {} reserves, {} root residuals ({})",
         config.display(),
@@ -301,77 +302,34 @@ pub fn run(
     lc: &LoadedConfig,
     out: &Path,
     progress: ProgressMode,
-    threads_set: bool,
+    threads: Option<usize>,
     force: bool,
 ) -> Result<Exit> {
     let started = std::time::Instant::now();
-    // Bad inputs are input errors (exit 3), and a plan that cannot fit a
-    // config error (exit 2), before the folder is created or touched.
-    let run_spec = crate::pipeline::RunSpec::new(lc)?;
-    let loaded = crate::load::problem(lc)?;
-    crate::pipeline::preflight::check(lc, &loaded.0)?;
-    // The config's thread count applies unless --threads was given.
-    let threads = run_spec.sampling.threads.filter(|_| !threads_set);
-    let plan = resource_plan(lc, &loaded.0, &loaded.1, threads);
-    crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
-    let _lock = crate::output::OutputLock::acquire(out)?;
-    let seed = Some(run_spec.sampling.seed);
-    crate::output::claim_output(out, "run", &lc.text, seed, force)?;
-    announce(out, progress);
-    if progress != ProgressMode::None {
-        for line in plan.lines() {
-            eprintln!("{line}");
-        }
-    }
-    let outcome = match threads {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()?
-            .install(|| {
-                crate::commands::run::run_loaded_to_dir(&run_spec, loaded, out, progress)
-            })?,
-        _ => crate::commands::run::run_loaded_to_dir(&run_spec, loaded, out, progress)?,
-    };
-    for line in crate::commands::run::frame_lines(&outcome) {
+    let done = crate::commands::run::run_folder(lc, out, progress, threads, force)?;
+    let outcome = &done.outcome;
+    for line in crate::commands::run::frame_lines(outcome) {
         println!("{line}");
     }
     print_notes_and_warnings(&outcome.solved);
-    let failed = outcome.solved.failed_checks();
-    let skipped = outcome
-        .frames
-        .iter()
-        .filter(|f| matches!(f, crate::pipeline::sample::FrameRun::Skipped(_)))
-        .count();
     println!(
         "sampled {} of {} frames ({} actuators) in {:.2} s; diagnostics in {}",
-        outcome.frames.len() - skipped,
+        outcome.frames.len() - done.skipped,
         outcome.frames.len(),
         outcome.solved.spec.n_actuators(),
         started.elapsed().as_secs_f64(),
         out.join("diagnostics.csv").display()
     );
-    // Draws beyond the equality tolerance make the run partial, like a skipped frame.
-    let drifted = outcome.frames.iter().any(|f| match f {
-        crate::pipeline::sample::FrameRun::Sampled {
-            diagnostics,
-            reports,
-            ..
-        } => crate::pipeline::verdict::FrameVerdict::of(diagnostics, reports).residual_failures > 0,
-        _ => false,
-    });
     if let Some(peak) = crate::resources::peak_rss() {
         eprintln!(
             "peak memory: {:.1} MiB (planned at most {:.1} MiB)",
             peak as f64 / 1048576.0,
-            plan.memory_bytes() as f64 / 1048576.0
+            done.plan.memory_bytes() as f64 / 1048576.0
         );
     }
-    println!("{}", crate::commands::run::convergence_line(&outcome));
-    say_failed_checks(&failed);
-    crate::output::finish_output(out, "run", &lc.text, seed, skipped == 0 && !drifted)?;
-    Ok(Exit::partial_unless(
-        skipped == 0 && !drifted && failed.is_empty(),
-    ))
+    println!("{}", crate::commands::run::convergence_line(outcome));
+    say_failed_checks(&outcome.solved.failed_checks());
+    Ok(done.exit)
 }
 
 /// The inputs' notes, the frames that are not optimal and the input checks
@@ -396,18 +354,6 @@ fn say_failed_checks(failed: &[&str]) {
             failed.join(", ")
         );
     }
-}
-
-/// The plan of a run of `lc` with `threads` (None: the global pool's).
-fn resource_plan(
-    lc: &LoadedConfig,
-    inputs: &crate::inputs::Inputs,
-    spec: &crate::problem::ProblemSpec,
-    threads: Option<usize>,
-) -> crate::resources::Plan {
-    let size = crate::resources::ProblemSize::of(inputs, spec);
-    let threads = threads.unwrap_or_else(rayon::current_num_threads);
-    crate::resources::plan(&lc.config, size, threads)
 }
 
 /// With progress on, says where the output goes (once its lock is held).

@@ -5,7 +5,7 @@ use crate::bail;
 use crate::error::Result;
 use crate::inputs::measured::Measured;
 use crate::reducers::{FrameContext, FrameReducer, ReduceConfig, Reduction, Tables};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Every frame (index, time) of the runs in `paths` and their muscle names,
 /// from the files' metadata (frames without samples included).
@@ -296,5 +296,73 @@ fn short_frames_note(
             "frames with fewer draws than samples_per_frame: {}",
             short.join(", ")
         )
+    })
+}
+
+/// A reduction into a folder it owns ([`reduce_folder`]).
+pub struct FolderReduce {
+    /// Frames in the tables.
+    pub frames: usize,
+    /// What the user should know: incomplete files, frames short of draws.
+    pub notes: Vec<String>,
+    /// 0, or 4 (partial) when there are notes.
+    pub exit: crate::exit::Exit,
+}
+
+/// `musclespace reduce` without the terminal: the files reduced, the
+/// folder (which must not hold an input) locked, claimed and replaced by
+/// the tables, plots and manifest, then marked finished.
+pub fn reduce_folder(
+    files: &[PathBuf],
+    out: &Path,
+    m: Option<MeasuredArg>,
+    trajectories: &[String],
+    force: bool,
+) -> Result<FolderReduce> {
+    let (tables, notes) = reduce_files(files, m.as_ref())?;
+    let mut supplied = Vec::new();
+    for t in trajectories {
+        let Some((name, file)) = t.split_once('=') else {
+            crate::bail!("--trajectory '{t}': expected NAME=FILE");
+        };
+        supplied.push(supplied_trajectory(&tables, name, Path::new(file))?);
+    }
+    let (frames, muscles) = run_frames_of(files)?;
+    // The folder is replaced whole, so it must not hold an input.
+    let out_abs = std::fs::canonicalize(out).ok();
+    if let Some(f) = files.iter().find(|f| {
+        let f = std::fs::canonicalize(f).unwrap_or_else(|_| f.to_path_buf());
+        out_abs.as_ref().is_some_and(|o| f.starts_with(o))
+    }) {
+        crate::bail!(
+            "--out {} holds the input {}; reduce into another folder",
+            out.display(),
+            f.display()
+        );
+    }
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    // What identifies "the same reduction" for the folder's run.json.
+    let what = format!(
+        "reduce {files:?} measured={:?} trajectories={trajectories:?}",
+        m.as_ref().map(|m| (&m.path, m.unit, &m.joint, &m.label))
+    );
+    crate::output::claim_output(out, "reduce", &what, None, force)?;
+    crate::files::tables::write_tables_with(
+        &tables,
+        out,
+        Some(crate::files::tables::RunFrames {
+            frames: &frames,
+            muscle_names: &muscles,
+        }),
+        &supplied,
+        true,
+    )?;
+    // An incomplete file or frames short of their draws: partial (exit 4).
+    let partial = !notes.is_empty();
+    crate::output::finish_output(out, "reduce", &what, None, !partial)?;
+    Ok(FolderReduce {
+        frames: tables.frames.len(),
+        notes,
+        exit: crate::exit::Exit::partial_unless(!partial),
     })
 }

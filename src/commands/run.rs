@@ -12,7 +12,7 @@ use crate::pipeline::sample::{ChainStart, FrameRun, RunOutcome, StartUsed, StopK
 use crate::pipeline::verdict::{
     nan_max, nan_min, FrameVerdict, ESS_MIN, MIN_CHAIN_DRAWS, RHAT_MAX,
 };
-use crate::pipeline::RunSpec;
+use crate::pipeline::RunPlan;
 use crate::progress::ProgressMode;
 use std::path::Path;
 
@@ -134,28 +134,111 @@ pub fn convergence_line(out: &RunOutcome) -> String {
     }
 }
 
+/// A run into a folder it owns ([`run_folder`]), and its verdict.
+pub struct FolderRun {
+    pub outcome: RunOutcome,
+    /// The memory and disk the run planned.
+    pub plan: crate::resources::Plan,
+    /// Frames not sampled (infeasible, unbounded, past the memory plan).
+    pub skipped: usize,
+    /// Some draw left the equality constraints beyond their tolerance.
+    pub drifted: bool,
+    /// 0, or 4 (partial) for skipped frames, drift or failed input checks.
+    pub exit: crate::exit::Exit,
+}
+
+/// `musclespace run` without the terminal: every check before the folder
+/// is touched (config, inputs, the resource plan), the folder locked and
+/// claimed, the run on `threads` workers (None: `sampling.threads`, else
+/// the current pool), and the folder marked finished.
+pub fn run_folder(
+    lc: &LoadedConfig,
+    out: &Path,
+    progress: ProgressMode,
+    threads: Option<usize>,
+    force: bool,
+) -> Result<FolderRun> {
+    let o = match threads {
+        Some(n) => crate::config::Overrides::new().threads(n)?,
+        None => crate::config::Overrides::new(),
+    };
+    let spec = RunPlan::from_config(lc, &o)?;
+    // Bad inputs are input errors (exit 3), and a plan that cannot fit a
+    // config error (exit 2), before the folder is created or touched.
+    let loaded = crate::load::problem(lc)?;
+    crate::pipeline::preflight::check(lc, &loaded.0)?;
+    let threads = spec.sampling().threads();
+    let plan = crate::resources::plan_of(&lc.config, &loaded.0, &loaded.1, threads);
+    crate::resources::check(&plan, lc.config.output.max_memory_mib, &lc.path, out)?;
+    let _lock = crate::output::OutputLock::acquire(out)?;
+    let seed = Some(spec.sampling().seed());
+    crate::output::claim_output(out, "run", &lc.text, seed, force)?;
+    if progress != ProgressMode::None {
+        eprintln!("writing into {} (locked)", out.display());
+        for line in plan.lines() {
+            eprintln!("{line}");
+        }
+    }
+    let outcome = match threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| crate::err!("cannot start {n} threads: {e}"))?
+            .install(|| run_loaded_to_dir(&spec, loaded, out, progress))?,
+        None => run_loaded_to_dir(&spec, loaded, out, progress)?,
+    };
+    let skipped = outcome
+        .frames
+        .iter()
+        .filter(|f| matches!(f, FrameRun::Skipped(_)))
+        .count();
+    let drifted = outcome.frames.iter().any(|f| match f {
+        FrameRun::Sampled {
+            diagnostics,
+            reports,
+            ..
+        } => FrameVerdict::of(diagnostics, reports).residual_failures > 0,
+        _ => false,
+    });
+    let complete = skipped == 0 && !drifted;
+    crate::output::finish_output(out, "run", &lc.text, seed, complete)?;
+    let exit =
+        crate::exit::Exit::partial_unless(complete && outcome.solved.failed_checks().is_empty());
+    Ok(FolderRun {
+        outcome,
+        plan,
+        skipped,
+        drifted,
+        exit,
+    })
+}
+
 /// `run` with everything a run directory holds: solve outputs, diagnostics,
 /// `samples.mcap` (unless `output.store_samples = false`) and the online
 /// reductions in `reduced/` (tables, plots, manifest).
 pub fn run_to_dir(lc: &LoadedConfig, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
-    run_spec_to_dir(&RunSpec::new(lc)?, dir, progress)
+    run_spec_to_dir(
+        &RunPlan::from_config(lc, &Default::default())?,
+        dir,
+        progress,
+    )
 }
 
 /// [`run_to_dir`] for a spec already built.
-pub fn run_spec_to_dir(spec: &RunSpec, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
-    let loaded = crate::load::problem(spec.lc)?;
+pub fn run_spec_to_dir(spec: &RunPlan, dir: &Path, progress: ProgressMode) -> Result<RunOutcome> {
+    let loaded = crate::load::problem(spec.config())?;
     run_loaded_to_dir(spec, loaded, dir, progress)
 }
 
 /// [`run_spec_to_dir`] on the config's inputs already loaded.
 pub fn run_loaded_to_dir(
-    spec: &RunSpec,
+    spec: &RunPlan,
     loaded: (crate::inputs::Inputs, crate::problem::ProblemSpec),
     dir: &Path,
     progress: ProgressMode,
 ) -> Result<RunOutcome> {
-    let lc = spec.lc;
-    let solved = crate::pipeline::solve_loaded(&spec.solve, loaded, ProgressMode::None)?;
+    let lc = spec.config();
+    let solved = crate::pipeline::solve_loaded(&spec.solve(), loaded, ProgressMode::None)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // The deterministic results go to disk before sampling starts, so a
     // killed run keeps them.
@@ -164,7 +247,7 @@ pub fn run_loaded_to_dir(
     let Sampled { out, reduction, .. } = sample_into(
         spec,
         solved,
-        0..spec.sampling.chains_per_frame,
+        0..spec.sampling().chains(),
         lc.config.output.store_samples.then_some(samples.as_path()),
         progress,
     )?;

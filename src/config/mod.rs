@@ -9,6 +9,7 @@ pub const TEMPLATE: &str = include_str!("../../configs/default.toml");
 pub const SCHEMA_VERSION: u32 = 1;
 
 mod policy;
+pub use policy::SamplingPlan;
 mod schema;
 mod validate;
 pub use schema::*;

@@ -2,14 +2,17 @@
 //! calibration's weights and draw count, a campaign plan's timing runs,
 //! the Python package's keyword arguments). Each edit is made on the
 //! config's TOML and the result parsed and validated as a file would be,
-//! so its errors name the key and the text always says what runs.
+//! so its errors name the key and the text always says what runs. The
+//! thread count (`--threads`) is the one setting that is not a TOML edit:
+//! it cannot change a draw, so the stored text stays the user's.
 
-use super::{ConfigError, LoadedConfig, TiltConfig};
+use super::{ConfigError, LoadedConfig, TiltConfig, MAX_THREADS};
 
 /// Edits of `[table] key`: a value, or the key removed (its default).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Overrides {
     edits: Vec<(String, String, Option<toml::Value>)>,
+    threads: Option<usize>,
 }
 
 /// A u64 as a TOML integer (values above i64::MAX are refused by the
@@ -38,8 +41,26 @@ impl Overrides {
         self.edits.push((table.into(), key.into(), None));
         self
     }
+    /// No TOML edit (a thread count may be set).
     pub fn is_empty(&self) -> bool {
         self.edits.is_empty()
+    }
+    /// Worker threads of the run, in place of `sampling.threads` (the
+    /// command line's `--threads`); refused outside 1..=[`MAX_THREADS`].
+    pub fn threads(mut self, n: usize) -> Result<Self, ConfigError> {
+        if n == 0 || n > MAX_THREADS {
+            return Err(ConfigError::Key {
+                path: "--threads".into(),
+                key: "threads".into(),
+                msg: format!("{n} is outside 1..={MAX_THREADS}"),
+            });
+        }
+        self.threads = Some(n);
+        Ok(self)
+    }
+    /// The thread count set by [`Self::threads`].
+    pub fn thread_count(&self) -> Option<usize> {
+        self.threads
     }
     /// `sampling.seed`.
     pub fn seed(self, seed: u64) -> Result<Self, ConfigError> {

@@ -156,7 +156,7 @@ impl LoadedConfig {
             if let Some(t) = &s.tilt {
                 self.validate_tilt(s, t)?;
             }
-            if s.walk == WalkKind::ExactHmc && !s.tilted() {
+            if s.walk == WalkKind::ExactHmc && !SamplingPlan::new(s).tilted() {
                 return Err(self.key_error(
                     "sampling.walk",
                     "\"exact-hmc\" samples a tilted target only: set sampling.tilt > 0, or another walk".into(),
@@ -203,7 +203,8 @@ impl LoadedConfig {
             s.walk,
             WalkKind::Auto | WalkKind::CoordinateHitAndRun | WalkKind::ExactHmc
         );
-        if s.tilted() && !exact {
+        let plan = SamplingPlan::new(s);
+        if plan.tilted() && !exact {
             return Err(self.key_error(
                 "sampling.tilt",
                 format!(
@@ -212,7 +213,7 @@ impl LoadedConfig {
                 ),
             ));
         }
-        if s.walk == WalkKind::ExactHmc && s.beta().is_none() && s.tilted() {
+        if s.walk == WalkKind::ExactHmc && plan.beta().is_none() && plan.tilted() {
             return Err(self.key_error(
                 effort_key,
                 "\"exact-hmc\" needs an effort weight > 0: a joint-load term alone is only semidefinite in the activations (set walk = \"coordinate-hit-and-run\" or \"auto\")".into(),
@@ -353,7 +354,7 @@ impl LoadedConfig {
                 return Err(key("reduce.measured", why.into()));
             }
             if let Some(s) = &c.sampling {
-                if !s.load_weights().is_empty() {
+                if s.tilt.as_ref().is_some_and(|t| !t.joint_load().is_empty()) {
                     return Err(key("sampling.tilt.joint_load", why.into()));
                 }
             }

@@ -8,7 +8,7 @@ use crate::pipeline::sample::{
     inputs_hash, sample_chains, FrameRun, RunOutcome, RunTargets, StartUsed,
 };
 use crate::pipeline::verdict::FrameVerdict;
-use crate::pipeline::{RunSpec, SolveOutcome};
+use crate::pipeline::{RunPlan, SolveOutcome};
 use crate::progress::ProgressMode;
 use crate::reducers::Reduction;
 use crate::static_opt::FrameStatus;
@@ -133,24 +133,25 @@ pub struct Sampled {
 /// `.partial` removed when sampling fails: a full disk gets its space
 /// back). The one sampling path of `run` and of campaign shards.
 pub fn sample_into(
-    spec: &RunSpec,
+    spec: &RunPlan,
     solved: SolveOutcome,
     chains: std::ops::Range<u32>,
     samples: Option<&Path>,
     progress: ProgressMode,
 ) -> Result<Sampled> {
-    let lc = spec.lc;
+    let lc = spec.config();
     let sampled: Vec<usize> = (0..solved.solutions.len())
         .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
         .collect();
-    let (contexts, met_joint) = crate::pipeline::reduce::contexts(&solved, &spec.reduce, &sampled)?;
+    let (contexts, met_joint) =
+        crate::pipeline::reduce::contexts(&solved, &spec.reduce(), &sampled)?;
     // n_chains is the run's chains per frame, not a shard's: checkpoint
     // prefixes (ceil(N / C) draws per chain) stay those of the whole run.
     let rcfg = crate::pipeline::reduce::reduce_config(
-        spec.reduce.reduce,
+        spec.reduce().reduce,
         met_joint,
-        spec.sampling.chains_per_frame as usize,
-        spec.sampling.samples_per_frame,
+        spec.sampling().chains() as usize,
+        spec.sampling().samples_per_frame(),
     );
     let mut reduction = Reduction::new(rcfg.clone(), contexts.clone())?;
     let mut writer = samples
@@ -187,19 +188,19 @@ pub fn sample_into(
 /// Creates `path` (a sample file) with the run's metadata and the frame
 /// references of `solved`'s frames.
 pub fn create_writer(
-    spec: &RunSpec,
+    spec: &RunPlan,
     solved: &SolveOutcome,
     contexts: &[crate::reducers::FrameContext],
     rcfg: &crate::reducers::ReduceConfig,
     path: &Path,
 ) -> Result<SampleWriter> {
-    let (lc, s) = (spec.lc, spec.sampling);
+    let (lc, s) = (spec.config(), spec.sampling());
     let precision = lc.config.output.precision;
     let spec = &solved.spec;
     let meta = RunMetadata {
         schema_version: crate::stream::SCHEMA_VERSION,
         config_toml: lc.text.clone(),
-        seed: s.seed,
+        seed: s.seed(),
         crate_versions: [
             (
                 "musclespace".to_string(),
@@ -273,7 +274,7 @@ pub struct ShardFrames {
 /// Everything a shard computes and writes, for frame positions `frames`
 /// and `chains` of `spec`, into `tmp` (also the cost calibration's run).
 pub fn compute_into(
-    spec: &RunSpec,
+    spec: &RunPlan,
     frames: std::ops::Range<usize>,
     chains: std::ops::Range<u32>,
     store_samples: bool,
@@ -281,7 +282,7 @@ pub fn compute_into(
     progress: ProgressMode,
 ) -> Result<crate::pipeline::sample::RunOutcome> {
     std::fs::create_dir_all(tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let solved = crate::pipeline::sample::solve_positions(&spec.solve, frames)?;
+    let solved = crate::pipeline::sample::solve_positions(&spec.solve(), frames)?;
     let samples = tmp.join("samples.mcap");
     let Sampled {
         out,
@@ -319,12 +320,12 @@ pub fn compute_into(
 }
 
 /// `diagnostics.csv`, and `starts.csv` with warm starts, into `dir`.
-pub fn write_diagnostics(out: &RunOutcome, spec: &RunSpec, dir: &Path) -> Result<()> {
+pub fn write_diagnostics(out: &RunOutcome, spec: &RunPlan, dir: &Path) -> Result<()> {
     write_atomic(
         &dir.join("diagnostics.csv"),
         diagnostics_csv(out).as_bytes(),
     )?;
-    if let Some(st) = starts_csv(out, spec.sampling.warm_start.is_some()) {
+    if let Some(st) = starts_csv(out, spec.sampling().warm_started()) {
         write_atomic(&dir.join("starts.csv"), st.as_bytes())?;
     }
     Ok(())

@@ -17,4 +17,4 @@ pub mod verdict;
 mod warm;
 
 pub use solve::{solve, solve_loaded, SolveOutcome};
-pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunSpec, SolveSpec};
+pub use spec::{JointLoadSpec, MeasuredSpec, ReduceSpec, RunPlan, SolveSpec};

@@ -3,7 +3,7 @@
 //! and [`FrameCache`], which keeps them for several runs of one solve.
 
 use super::solve::SolveOutcome;
-use crate::config::{SamplingConfig, StartKind};
+use crate::config::{SamplingPlan, StartKind};
 use crate::static_opt::FrameStatus;
 use musclespace_samplers::{
     chebyshev_centre, dispersed_start, resolve_start, start_stream, Basis, FrameProblem, Start,
@@ -56,11 +56,7 @@ pub struct Prepared {
 }
 
 /// Builds the polytope, basis and start point of frame `k`, or says why it is skipped.
-pub fn prepare(
-    solved: &SolveOutcome,
-    s: &SamplingConfig,
-    k: usize,
-) -> Result<Prepared, SkipReason> {
+pub fn prepare(solved: &SolveOutcome, s: &SamplingPlan, k: usize) -> Result<Prepared, SkipReason> {
     let sol = &solved.solutions[k];
     if sol.status != FrameStatus::Optimal {
         return Err(SkipReason::NotOptimal(sol.status.name().to_string()));
@@ -81,10 +77,10 @@ pub fn prepare(
     let (cheb, _r) =
         chebyshev_centre(&problem, &basis).map_err(|e| SkipReason::NoInterior(e.to_string()))?;
     let frame_idx = solved.spec.frames[k] as u64;
-    if s.start == StartKind::Dispersed {
-        let starts = (0..s.chains_per_frame as u64)
+    if s.start() == StartKind::Dispersed {
+        let starts = (0..s.chains() as u64)
             .map(|c| {
-                let mut rng = start_stream(s.seed, frame_idx, c);
+                let mut rng = start_stream(s.seed(), frame_idx, c);
                 dispersed_start(&problem, &basis, &cheb, &mut rng).map_err(|e| SkipReason::Start {
                     chain: Some(c),
                     why: e.to_string(),
@@ -99,16 +95,16 @@ pub fn prepare(
             centre: cheb,
         });
     }
-    let start = match s.start {
+    let start = match s.start() {
         StartKind::Dispersed => unreachable!("handled above"),
         StartKind::Chebyshev => Start::Chebyshev,
         StartKind::TowardChebyshev => Start::Toward {
             point: sol.activation.clone(),
-            fraction: s.start_fraction,
+            fraction: s.start_fraction(),
         },
         StartKind::Metabolica => Start::MetabolicaNudge {
             point: sol.activation.clone(),
-            nudge: s.start_nudge,
+            nudge: s.start_nudge(),
         },
     };
     let start = resolve_start(&problem, &basis, &cheb, &start).map_err(|e| SkipReason::Start {
@@ -119,7 +115,7 @@ pub fn prepare(
         k,
         problem,
         basis,
-        starts: vec![start; s.chains_per_frame as usize],
+        starts: vec![start; s.chains() as usize],
         centre: cheb,
     })
 }
@@ -136,13 +132,13 @@ struct PrepareKey {
 }
 
 impl PrepareKey {
-    fn of(s: &SamplingConfig) -> Self {
+    fn of(s: &SamplingPlan) -> Self {
         PrepareKey {
-            seed: s.seed,
-            chains: s.chains_per_frame,
-            start: s.start,
-            start_fraction: s.start_fraction,
-            start_nudge: s.start_nudge,
+            seed: s.seed(),
+            chains: s.chains(),
+            start: s.start(),
+            start_fraction: s.start_fraction(),
+            start_nudge: s.start_nudge(),
         }
     }
 }
@@ -162,7 +158,7 @@ impl FrameCache {
     pub fn prepare(
         &self,
         solved: &SolveOutcome,
-        s: &SamplingConfig,
+        s: &SamplingPlan,
         k: usize,
     ) -> Result<Prepared, SkipReason> {
         let key = PrepareKey::of(s);
@@ -191,20 +187,21 @@ mod tests {
     fn the_cache_gives_what_prepare_would_build() {
         let text = "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nstride = 25\n[sampling]\nseed = 1\n";
         let lc = LoadedConfig::from_str(text, Path::new("c.toml"), Path::new(".")).unwrap();
-        let spec = crate::pipeline::RunSpec::new(&lc).unwrap();
+        let spec = crate::pipeline::RunPlan::from_config(&lc, &Default::default()).unwrap();
         let solved =
-            crate::pipeline::solve(&spec.solve, crate::progress::ProgressMode::None).unwrap();
-        let mut other = spec.sampling.clone();
-        other.seed = 2;
+            crate::pipeline::solve(&spec.solve(), crate::progress::ProgressMode::None).unwrap();
+        let seed2 = crate::config::Overrides::new().seed(2).unwrap();
+        let other = crate::pipeline::RunPlan::from_config(&lc, &seed2).unwrap();
+        let other = other.sampling();
         let cache = FrameCache::default();
         let starts = |p: Result<Prepared, SkipReason>| p.ok().unwrap().starts;
         for k in 0..solved.solutions.len() {
-            let fresh = starts(prepare(&solved, spec.sampling, k));
-            assert_eq!(starts(cache.prepare(&solved, spec.sampling, k)), fresh);
-            assert_eq!(starts(cache.prepare(&solved, spec.sampling, k)), fresh);
-            let seed2 = starts(prepare(&solved, &other, k));
+            let fresh = starts(prepare(&solved, spec.sampling(), k));
+            assert_eq!(starts(cache.prepare(&solved, spec.sampling(), k)), fresh);
+            assert_eq!(starts(cache.prepare(&solved, spec.sampling(), k)), fresh);
+            let seed2 = starts(prepare(&solved, other, k));
             assert_ne!(seed2, fresh, "another seed starts elsewhere");
-            assert_eq!(starts(cache.prepare(&solved, &other, k)), seed2);
+            assert_eq!(starts(cache.prepare(&solved, other, k)), seed2);
         }
     }
 }

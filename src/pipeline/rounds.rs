@@ -7,7 +7,7 @@
 //! points do not depend on the thread count; a shard must hold every chain
 //! of its frames (R̂ and ESS are over all of them).
 
-use crate::config::{SamplingConfig, StopRule};
+use crate::config::{SamplingPlan, StopRule};
 use crate::error::Result;
 use crate::reducers::ratios;
 use musclespace_samplers::{
@@ -85,7 +85,7 @@ struct Miss {
 /// stop rule and returns their outputs in task order with each frame's
 /// outcome.
 pub fn run_group_rounds<S>(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     rule: &StopRule,
     tasks: &[Task],
     frames: &[RoundFrame],
@@ -95,8 +95,8 @@ pub fn run_group_rounds<S>(
 where
     S: SampleSink<Error = std::convert::Infallible> + HasDiagnostics + Send,
 {
-    let mut live = start_tasks(tasks, s.seed, make_sink);
-    let schedule = rule.schedule(s.samples_per_frame, s.chains_per_frame);
+    let mut live = start_tasks(tasks, s.seed(), make_sink);
+    let schedule = rule.schedule(s.samples_per_frame(), s.chains());
     let mut outcome: Vec<Option<StopOutcome>> = vec![None; frames.len()];
     let mut misses: Vec<Vec<Miss>> = (0..frames.len()).map(|_| Vec::new()).collect();
     let mut prev_r: Vec<Option<Vec<f64>>> = vec![None; frames.len()];
@@ -108,8 +108,7 @@ where
             .map(|t| match pos(t.frame_idx) {
                 Some(k) if outcome[k].is_none() => {
                     let c = t.chain_idx as u32;
-                    chain_samples(total, s.chains_per_frame, c)
-                        - chain_samples(before, s.chains_per_frame, c)
+                    chain_samples(total, s.chains(), c) - chain_samples(before, s.chains(), c)
                 }
                 _ => 0,
             })

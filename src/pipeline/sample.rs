@@ -10,11 +10,11 @@ use super::rounds::RoundFrame;
 pub use super::rounds::{chain_samples, StopKind, StopOutcome, STOP_MUSCLES_LISTED};
 pub use super::sinks::{DrawWriter, FrameTerms, RunSink, WhereSums};
 use super::solve::SolveOutcome;
-use super::spec::{RunSpec, SolveSpec};
+use super::spec::{RunPlan, SolveSpec};
 use super::warm::{check_whole_segments, keep_ends, warm_starts, waves, Carried};
 pub use super::warm::{ChainStart, StartUsed};
 use crate::bail;
-use crate::config::{LoadedConfig, SamplingConfig, WalkKind};
+use crate::config::{LoadedConfig, SamplingPlan, WalkKind};
 use crate::error::Result;
 use crate::progress::{Progress, ProgressMode};
 use crate::reducers::Reduction;
@@ -25,13 +25,13 @@ use musclespace_samplers::{
 };
 
 /// The kernel of `s.walk` at null-space dimension `d` (`auto` resolved).
-pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
+pub fn walk_of(s: &SamplingPlan, d: usize) -> Walk {
     match s.walk_at(d) {
         WalkKind::RandomWalk => Walk::RandomWalk {
-            step: match s.step_size {
+            step: match s.step_size() {
                 Some(v) => StepSize::Fixed(v),
                 None => StepSize::Tuned {
-                    target_acceptance: s.target_acceptance,
+                    target_acceptance: s.target_acceptance(),
                 },
             },
         },
@@ -40,7 +40,7 @@ pub fn walk_of(s: &SamplingConfig, d: usize) -> Walk {
         // see `sampling.rounding` in the README), so it stays off.
         WalkKind::HitAndRun => Walk::HitAndRun { rounding: false },
         WalkKind::CoordinateHitAndRun | WalkKind::Auto => Walk::CoordinateHitAndRun {
-            rounding: s.rounding,
+            rounding: s.rounding(),
         },
         WalkKind::ExactHmc => Walk::ExactHmc,
         WalkKind::Billiard => Walk::Billiard {
@@ -117,8 +117,8 @@ pub struct RunTargets<'a> {
 
 /// Runs the sampling with diagnostics only.
 pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
-    let spec = RunSpec::new(lc)?;
-    let solved = super::solve::solve(&spec.solve, ProgressMode::None)?;
+    let spec = RunPlan::from_config(lc, &Default::default())?;
+    let solved = super::solve::solve(&spec.solve(), ProgressMode::None)?;
     sample(
         &spec,
         solved,
@@ -134,12 +134,12 @@ pub fn run(lc: &LoadedConfig, progress: ProgressMode) -> Result<RunOutcome> {
 
 /// Samples every frame of a solved problem, feeding `targets` in (frame, chain) order.
 pub fn sample(
-    spec: &RunSpec,
+    spec: &RunPlan,
     solved: SolveOutcome,
     progress: ProgressMode,
     targets: RunTargets,
 ) -> Result<RunOutcome> {
-    let n_chains = spec.sampling.chains_per_frame;
+    let n_chains = spec.sampling().chains();
     sample_chains(spec, solved, progress, targets, 0..n_chains)
 }
 
@@ -148,27 +148,30 @@ pub fn sample(
 /// `chain_samples(samples_per_frame, chains_per_frame, c)`, so the chains of
 /// any split are those of the whole run. Diagnostics cover these chains only.
 pub fn sample_chains(
-    spec: &RunSpec,
+    spec: &RunPlan,
     solved: SolveOutcome,
     progress: ProgressMode,
     mut targets: RunTargets,
     chains: std::ops::Range<u32>,
 ) -> Result<RunOutcome> {
-    let s = spec.sampling;
-    let chains = chains.start.min(s.chains_per_frame)..chains.end.min(s.chains_per_frame);
-    if s.stop.is_some() && chains != (0..s.chains_per_frame) {
+    let s = spec.sampling();
+    let chains = chains.start.min(s.chains())..chains.end.min(s.chains());
+    if s.stop().is_some() && chains != (0..s.chains()) {
         return Err(crate::pipeline::spec::key_error(
-            &spec.lc.path,
+            &spec.config().path,
             "sampling.stop",
             format!(
                 "needs every chain of a frame in one run (R-hat and ESS are over all of them); \
                  chains {}..{} of {} were asked for",
-                chains.start, chains.end, s.chains_per_frame
+                chains.start,
+                chains.end,
+                s.chains()
             ),
         ));
     }
-    check_whole_segments(&solved, s)
-        .map_err(|m| crate::pipeline::spec::key_error(&spec.lc.path, "sampling.warm_start", m))?;
+    check_whole_segments(&solved, s).map_err(|m| {
+        crate::pipeline::spec::key_error(&spec.config().path, "sampling.warm_start", m)
+    })?;
     let n_frames = solved.solutions.len();
     let p = Progress::new(progress, "sample", n_frames as u64);
     let n_chains = (chains.end - chains.start).max(1) as usize;
@@ -212,7 +215,7 @@ pub fn sample_chains(
 /// starts warm frames from `carry`, runs the chains and stores their end
 /// points in `carry` for the next wave.
 fn sample_wave(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     solved: &SolveOutcome,
     targets: &mut RunTargets,
     chains: std::ops::Range<u32>,
@@ -289,7 +292,7 @@ fn round_frames<'a>(solved: &'a SolveOutcome, ok: &[&Prepared]) -> Vec<RoundFram
 /// Each sampled frame's J, J_act and the tilt's load terms, for the
 /// draws' [`WhereSums`].
 fn objectives_of(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     solved: &SolveOutcome,
     ok: &[&Prepared],
 ) -> Vec<(usize, std::sync::Arc<FrameTerms>)> {
@@ -310,7 +313,7 @@ fn objectives_of(
 /// One chain config per (frame, chain): thinning and burn-in follow the
 /// frame's dimension, the draw count the chain (remainder to the first).
 fn chain_configs(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     solved: &SolveOutcome,
     ok: &[&Prepared],
     chains: std::ops::Range<u32>,
@@ -321,7 +324,7 @@ fn chain_configs(
             let walk = walk_of(s, d);
             let tilt = super::tilt::tilt_of(s, solved, p.k);
             chains.clone().map(move |c| {
-                let n = chain_samples(s.samples_per_frame, s.chains_per_frame, c);
+                let n = chain_samples(s.samples_per_frame(), s.chains(), c);
                 ChainConfig {
                     tilt: tilt.clone(),
                     ..ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
@@ -358,7 +361,7 @@ fn group_tasks<'a>(
 /// STREAM_WIDTH chains in consecutive blocks of them). The reducers are
 /// merged into the run's in task order. Returns each sampled frame's stop.
 fn run_group(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     m: usize,
     tasks: &[Task],
     rounds: &[RoundFrame],
@@ -386,7 +389,7 @@ fn run_group(
         },
     };
     let writer = writer.as_deref_mut();
-    let (outputs, stops) = match &s.stop {
+    let (outputs, stops) = match s.stop() {
         Some(rule) => {
             let mut write = writer.map(|w| {
                 move |f: usize, c: usize, first: u64, rows: &[f64]| w.write_batch(f, c, first, rows)
@@ -417,7 +420,7 @@ fn run_group(
 
 /// The group's chains in one go each.
 fn run_group_fixed(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     tasks: &[Task],
     writer: Option<&mut (dyn DrawWriter + '_)>,
     make_sink: &(dyn Fn(usize, usize) -> RunSink + Sync),
@@ -429,7 +432,7 @@ fn run_group_fixed(
             for block in tasks.chunks(STREAM_WIDTH) {
                 outs.extend(run_tasks_ordered(
                     block,
-                    s.seed,
+                    s.seed(),
                     threads,
                     make_sink,
                     |t, first, rows| w.write_batch(t.frame_idx, t.chain_idx, first, rows),
@@ -437,7 +440,7 @@ fn run_group_fixed(
             }
             outs
         }
-        None => run_tasks(tasks, s.seed, make_sink),
+        None => run_tasks(tasks, s.seed(), make_sink),
     })
 }
 
@@ -446,7 +449,7 @@ fn run_group_fixed(
 fn frame_run(
     prepared: &Result<Prepared, SkipReason>,
     f: usize,
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     outputs: &[musclespace_samplers::TaskOutput<RunSink>],
     stop: Option<StopOutcome>,
     starts: Vec<ChainStart>,

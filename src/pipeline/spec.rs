@@ -2,7 +2,9 @@
 //! everything downstream reads these, never the raw config tables, so a
 //! missing table or an unpaired key is decided here and nowhere else.
 
-use crate::config::{ConfigError, JointLoadConfig, LoadedConfig, ReduceTomlConfig, SamplingConfig};
+use crate::config::{
+    ConfigError, JointLoadConfig, LoadedConfig, Overrides, ReduceTomlConfig, SamplingPlan,
+};
 use crate::inputs::measured::ForceUnit;
 use crate::static_opt::SolveOptions;
 use std::path::PathBuf;
@@ -109,32 +111,52 @@ impl<'a> ReduceSpec<'a> {
     }
 }
 
-/// A config that samples: built once per command, the one place a missing
-/// `[sampling]` table is an error; everything downstream takes it.
+/// A config that samples, resolved once: the config it was built from
+/// (with any [`Overrides`] applied and validated), its sampling plan, and
+/// the solve and reduce settings read from it. Owned and read-only; the
+/// sampling path takes nothing else. The one place a missing `[sampling]`
+/// table is an error.
 #[derive(Debug, Clone)]
-pub struct RunSpec<'a> {
-    pub lc: &'a LoadedConfig,
-    pub sampling: &'a SamplingConfig,
-    pub solve: SolveSpec<'a>,
-    pub reduce: ReduceSpec<'a>,
+pub struct RunPlan {
+    lc: LoadedConfig,
+    sampling: SamplingPlan,
 }
 
-impl<'a> RunSpec<'a> {
-    pub fn new(lc: &'a LoadedConfig) -> Result<Self, ConfigError> {
-        let Some(sampling) = &lc.config.sampling else {
+impl RunPlan {
+    /// The plan of `lc` with `o`'s edits (parsed and validated as a file's
+    /// would be; `Overrides::new()` for none).
+    pub fn from_config(lc: &LoadedConfig, o: &Overrides) -> Result<Self, ConfigError> {
+        let lc = if o.is_empty() {
+            lc.clone()
+        } else {
+            lc.with_overrides(o)?
+        };
+        let Some(s) = &lc.config.sampling else {
             return Err(ConfigError::Key {
                 path: lc.path.clone(),
                 key: "sampling".into(),
-                msg: "`run` needs a [sampling] table (see `musclespace config template`)".into(),
+                msg: "sampling (run, calibrate, a campaign) needs a [sampling] table (see `musclespace config template`)".into(),
             });
         };
-        let mut solve = SolveSpec::new(lc);
-        solve.sampling_radius = Some(sampling.radius);
-        Ok(RunSpec {
-            lc,
-            sampling,
-            solve,
-            reduce: ReduceSpec::new(lc),
-        })
+        let sampling = SamplingPlan::new(s).with_threads(o.thread_count());
+        Ok(RunPlan { lc, sampling })
+    }
+
+    /// The config the plan was resolved from (its text is what runs).
+    pub fn config(&self) -> &LoadedConfig {
+        &self.lc
+    }
+    pub fn sampling(&self) -> &SamplingPlan {
+        &self.sampling
+    }
+    /// The solve that feeds this run (frames the radius leaves unbounded
+    /// are refused before solving).
+    pub fn solve(&self) -> SolveSpec<'_> {
+        let mut solve = SolveSpec::new(&self.lc);
+        solve.sampling_radius = Some(self.sampling.radius());
+        solve
+    }
+    pub fn reduce(&self) -> ReduceSpec<'_> {
+        ReduceSpec::new(&self.lc)
     }
 }

@@ -4,7 +4,7 @@
 //! one quadratic tilt the samplers take ([`Tilt::with_norm_terms`]).
 
 use super::SolveOutcome;
-use crate::config::{ConfigError, LoadedConfig, SamplingConfig};
+use crate::config::{ConfigError, LoadedConfig, SamplingPlan};
 use crate::inputs::Inputs;
 use crate::joint_force::{joint_map, G_BW};
 use musclespace_samplers::{NormTerm, Tilt};
@@ -21,7 +21,7 @@ pub fn check_inputs(lc: &LoadedConfig, inputs: &Inputs) -> Result<(), ConfigErro
         key: format!("sampling.tilt.joint_load.{j}"),
         msg,
     };
-    for (j, _) in s.load_weights() {
+    for (j, _) in SamplingPlan::new(s).load_weights() {
         let Some(maps) = &inputs.joints else {
             return Err(key(
                 j,
@@ -75,15 +75,15 @@ impl LoadTerm {
 
 /// Frame `k`'s joint-load terms, every listed joint (weight 0 included:
 /// its mean is still reported). Inputs are checked by [`check_inputs`].
-pub fn load_terms(s: &SamplingConfig, solved: &SolveOutcome, k: usize) -> Vec<LoadTerm> {
+pub fn load_terms(s: &SamplingPlan, solved: &SolveOutcome, k: usize) -> Vec<LoadTerm> {
     let bw = solved.inputs.body_mass_kg.unwrap_or(f64::NAN) * G_BW;
     s.load_weights()
-        .into_iter()
+        .iter()
         .filter_map(|(j, weight)| {
             let map = joint_map(&solved.inputs, &solved.spec, k, j)?;
             Some(LoadTerm {
                 joint: j.to_string(),
-                weight,
+                weight: *weight,
                 m: map.g.iter().map(|v| v / bw).collect(),
                 f0: map.f0.map(|v| v / bw),
             })
@@ -94,7 +94,7 @@ pub fn load_terms(s: &SamplingConfig, solved: &SolveOutcome, k: usize) -> Vec<Lo
 /// Frame `k`'s tilted target, or none for the uniform one. Without a
 /// joint-load weight above 0 it is `exp(−β J)` exactly as the effort-only
 /// form builds it.
-pub fn tilt_of(s: &SamplingConfig, solved: &SolveOutcome, k: usize) -> Option<Tilt> {
+pub fn tilt_of(s: &SamplingPlan, solved: &SolveOutcome, k: usize) -> Option<Tilt> {
     if !s.tilted() {
         return None;
     }

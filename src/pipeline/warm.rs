@@ -5,7 +5,7 @@
 use super::prepare::Prepared;
 use super::sinks::RunSink;
 use super::solve::SolveOutcome;
-use crate::config::SamplingConfig;
+use crate::config::SamplingPlan;
 use crate::error::Result;
 use musclespace_samplers::{ChainEnd, FrameProblem};
 
@@ -33,10 +33,7 @@ pub(super) fn waves(positions: &[usize], l: usize, group: usize) -> Vec<Vec<usiz
 
 /// With warm starts, a frame inside a segment needs the frame before it in
 /// the same run: a shard or a frame selection must not cut a segment.
-pub(super) fn check_whole_segments(
-    solved: &SolveOutcome,
-    s: &SamplingConfig,
-) -> Result<(), String> {
+pub(super) fn check_whole_segments(solved: &SolveOutcome, s: &SamplingPlan) -> Result<(), String> {
     let l = s.segment_frames();
     let pos = &solved.positions;
     for (k, &p) in pos.iter().enumerate() {
@@ -149,7 +146,7 @@ pub(super) struct Carried {
 /// warm-started from the frame before's chain ends (replacing
 /// `pr.starts`), or falls back to cold.
 pub(super) fn warm_starts(
-    s: &SamplingConfig,
+    s: &SamplingPlan,
     solved: &SolveOutcome,
     pr: &mut Prepared,
     carry: &[Option<Vec<Option<ChainEnd>>>],

@@ -644,3 +644,48 @@ fn tests_reach_the_fixtures_only_through_the_helper() {
         bad.join("\n")
     );
 }
+
+/// The sampling path reads the resolved plan (`pipeline::RunPlan`,
+/// `config::SamplingPlan`), never the serde `[sampling]` table: each
+/// default and per-frame rule is decided in one place. Only the plan's
+/// constructor and the input check of the config's tilt read the table.
+#[test]
+fn the_sampling_path_reads_only_the_run_plan() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    for d in [
+        "src/pipeline",
+        "src/files",
+        "src/commands",
+        "src/campaign",
+        "src/cli",
+        "python/src",
+    ] {
+        rs_files(&root.join(d), &mut files);
+    }
+    assert!(files.len() > 30, "{} files", files.len());
+    // `c.sampling` as a whole name (`spec.sampling()` is the plan's).
+    let short = |code: &str| {
+        code.match_indices("c.sampling").any(|(i, _)| {
+            i == 0
+                || !code.as_bytes()[i - 1].is_ascii_alphanumeric() && code.as_bytes()[i - 1] != b'_'
+        })
+    };
+    let reads_table = |code: &str| {
+        code.contains("SamplingConfig") || code.contains("config.sampling") || short(code)
+    };
+    assert!(reads_table("let s = lc.config.sampling.as_ref();"));
+    assert!(reads_table("let r = c.sampling.radius;"));
+    assert!(!reads_table("let s = spec.sampling();"));
+    let allowed = ["src/pipeline/spec.rs", "src/pipeline/tilt.rs"];
+    let readers: Vec<String> = files
+        .iter()
+        .filter(|f| !allowed.iter().any(|a| f.ends_with(a)))
+        .filter(|f| reads_table(&code_of(&std::fs::read_to_string(f).unwrap())))
+        .map(|f| f.display().to_string())
+        .collect();
+    assert!(
+        readers.is_empty(),
+        "read the [sampling] table, not the plan: {readers:?}"
+    );
+}

@@ -34,11 +34,12 @@ fn real_frames_get_their_centre_from_the_interior_point_method() {
         let radius = full.replace("[sampling]\n", "[sampling]\nradius = 0.1\n");
         for (bounds, body) in [("full", full), ("r = 0.1", radius)] {
             let lc = LoadedConfig::from_str(&body, &dir.join(name), &dir).unwrap();
-            let spec = musclespace::pipeline::RunSpec::new(&lc).unwrap();
-            let solved = musclespace::pipeline::solve(&spec.solve, ProgressMode::None).unwrap();
+            let spec =
+                musclespace::pipeline::RunPlan::from_config(&lc, &Default::default()).unwrap();
+            let solved = musclespace::pipeline::solve(&spec.solve(), ProgressMode::None).unwrap();
             let (mut tight, mut loose, mut fallback) = (0, 0, Vec::new());
             for k in 0..solved.solutions.len() {
-                let Ok(p) = prepare(&solved, &spec.sampling, k) else {
+                let Ok(p) = prepare(&solved, &spec.sampling(), k) else {
                     continue;
                 };
                 match centre_solver(&p.problem, &p.basis) {

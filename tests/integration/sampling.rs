@@ -57,17 +57,18 @@ fn every_walk_agrees_on_a_real_gait2392_frame() {
                 "[frames]\nstart_s = 0.85\nend_s = 0.86\n[problem]\nmuscles = [\"*_r\"]\nexclude = [\"ercspn_r\", \"intobl_r\", \"extobl_r\"]\n[sampling]\nwalk = \"{walk}\"\nsamples_per_frame = 4\nseed = 7\nradius = 0.1\n"
             ),
         );
-        let s = lc.config.sampling.clone().unwrap();
+        let plan = musclespace::pipeline::RunPlan::from_config(&lc, &Default::default()).unwrap();
+        let s = plan.sampling();
         let solved = solve(&lc, ProgressMode::None).unwrap();
         assert_eq!(solved.solutions.len(), 1);
-        let p = prepare(&solved, &s, 0).expect("frame samples");
+        let p = prepare(&solved, s, 0).expect("frame samples");
         let m = p.problem.n_cols;
-        let (n, thin) = match s.walk {
+        let (n, thin) = match s.walk() {
             WalkKind::RandomWalk => (20_000, 200),
             WalkKind::Billiard => (20_000, 1),
             _ => (20_000, 20),
         };
-        let cfg = ChainConfig::new(walk_of(&s, p.basis.dim), n, thin, 20_000);
+        let cfg = ChainConfig::new(walk_of(s, p.basis.dim), n, thin, 20_000);
         let tasks: Vec<Task> = (0..4)
             .map(|c| Task {
                 frame_idx: 0,
@@ -78,7 +79,7 @@ fn every_walk_agrees_on_a_real_gait2392_frame() {
                 cfg: &cfg,
             })
             .collect();
-        let out = run_tasks(&tasks, s.seed, |_, _| CollectSink::default());
+        let out = run_tasks(&tasks, s.seed(), |_, _| CollectSink::default());
         let chains: Vec<Vec<f64>> = out.into_iter().map(|o| o.sink.samples).collect();
         for c in &chains {
             for x in c.chunks_exact(m) {

@@ -256,7 +256,7 @@ fn cutting_a_segment_is_refused() {
         &format!("{BASE}[frames]\nstride = 10\n{SAMPLING}warm_start = {{ segment_frames = 2 }}\n"),
         tmp.path(),
     );
-    let spec = musclespace::pipeline::RunSpec::new(&lc).unwrap();
+    let spec = musclespace::pipeline::RunPlan::from_config(&lc, &Default::default()).unwrap();
     let Err(err) = musclespace::files::run::compute_into(
         &spec,
         1..3,

@@ -22,7 +22,7 @@ use crate::config::{LoadedConfig, Overrides, TiltConfig, TiltTerms};
 use crate::error::{Context, Result};
 use crate::inputs::measured::ForceUnit;
 use crate::pipeline::sample::{DrawWriter, FrameRun, RunTargets};
-use crate::pipeline::spec::{MeasuredSpec, ReduceSpec, RunSpec};
+use crate::pipeline::spec::{MeasuredSpec, ReduceSpec, RunPlan};
 use crate::pipeline::SolveOutcome;
 use crate::progress::ProgressMode;
 use crate::reducers::{joint_force_kernel, FrameContext};
@@ -485,26 +485,22 @@ fn prepare_with(
     args: &CalibrateArgs,
 ) -> Result<Prepared> {
     let lc = LoadedConfig::load(config)?;
-    if lc.config.sampling.is_none() {
-        return Err(arg_error(format!(
-            "{}: calibrate needs a [sampling] table (see `musclespace config template`)",
-            config.display()
-        )));
-    }
+    // A config without [sampling] is refused before the overrides add one.
+    RunPlan::from_config(&lc, &Overrides::new())?;
     let mut o = Overrides::new();
     if let Some(n) = args.samples_per_frame {
         o = o.samples_per_frame(n)?;
     }
-    let lc = lc.with_overrides(&o)?;
-    validate_grid(&lc, args, config)?;
+    let spec = RunPlan::from_config(&lc, &o)?;
+    let lc = spec.config();
+    validate_grid(lc, args, config)?;
     let measured = measured
         .map(|m| std::path::absolute(m).with_context(|| format!("resolving {}", m.display())))
         .transpose()?;
     let mut rc = lc.config.reduce.clone();
     rc.joints = Some(vec![args.joint.clone()]);
     rc.met_joint = Some(args.joint.clone());
-    let spec = RunSpec::new(&lc)?;
-    let solved = crate::pipeline::solve(&spec.solve, ProgressMode::None)?;
+    let solved = crate::pipeline::solve(&spec.solve(), ProgressMode::None)?;
     let sampled: Vec<usize> = (0..solved.solutions.len())
         .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
         .collect();
@@ -546,7 +542,7 @@ fn prepare_with(
         )));
     }
     Ok(Prepared {
-        lc,
+        lc: lc.clone(),
         solved: Some(solved),
         frames: Default::default(),
         contexts,
@@ -661,8 +657,7 @@ fn sample_forces(
     if let Some(seed) = seed {
         o = o.seed(seed)?;
     }
-    let lc = t.lc.with_overrides(&o)?;
-    let spec = RunSpec::new(&lc)?;
+    let spec = RunPlan::from_config(&t.lc, &o)?;
     let solved = t
         .solved
         .take()
