@@ -2,7 +2,7 @@
 //! a base run config, and the shard size. [`CampaignFile::expand`] turns it
 //! into run configs (ordinary `musclespace run` configs, as TOML text).
 
-use crate::config::{ConfigError, LoadedConfig};
+use crate::config::{ConfigError, LoadedConfig, Overrides};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -231,11 +231,6 @@ impl CampaignFile {
         for input in &self.inputs {
             let inputs = input_table(input, base_dir);
             let base = self.run_table_for(input);
-            let base_sampling = base
-                .get("sampling")
-                .and_then(|v| v.as_table())
-                .cloned()
-                .unwrap_or_default();
             for walk in &axes.walks {
                 for (&radius, &tilt) in axes
                     .radii
@@ -253,7 +248,7 @@ impl CampaignFile {
                                 study,
                                 seed,
                             };
-                            let (t, run_seed) = run_table(&base, &base_sampling, &inputs, &point);
+                            let (t, run_seed) = run_table(&base, &inputs, &point, path)?;
                             let id = format!("r{:03}", runs.len());
                             let text = toml::to_string(&t).map_err(|e| {
                                 invalid(path, format!("run {id}: cannot render config: {e}"))
@@ -475,46 +470,38 @@ impl GridPoint<'_> {
 /// study runs get their own).
 fn run_table(
     base: &toml::Table,
-    base_sampling: &toml::Table,
     inputs: &toml::Table,
     p: &GridPoint,
-) -> (toml::Table, u64) {
+    path: &Path,
+) -> Result<(toml::Table, u64), ConfigError> {
     let (walk, radius, spf, checkpoints, study, seed) =
         (p.walk, p.radius, &p.spf, p.checkpoints, p.study, p.seed);
     let mut t = base.clone();
     t.insert("schema_version".into(), toml::Value::Integer(1));
     t.insert("inputs".into(), toml::Value::Table(inputs.clone()));
-    let mut s = base_sampling.clone();
-    s.insert("walk".into(), toml::Value::String(walk.to_string()));
-    match radius {
-        Some(r) => s.insert("radius".into(), toml::Value::Float(r)),
-        None => s.remove("radius"),
-    };
-    match p.tilt {
-        Some(b) => s.insert("tilt".into(), toml::Value::Float(b)),
-        None => s.remove("tilt"),
-    };
-    s.insert("samples_per_frame".into(), int(*spf));
     let run_seed = if study == "independent" {
         independent_seed(seed, *spf)
     } else {
         seed
     };
-    s.insert("seed".into(), int(run_seed));
-    t.insert("sampling".into(), toml::Value::Table(s));
+    // The grid point's settings are overrides of the base run, as any
+    // caller's are; the run's config is then validated as a file.
+    let opt = |o: Overrides, key: &str, v: Option<f64>| match v {
+        Some(x) => o.set("sampling", key, toml::Value::Float(x)),
+        None => o.remove("sampling", key),
+    };
+    let mut o = Overrides::new().set("sampling", "walk", toml::Value::String(walk.to_string()));
+    o = opt(o, "radius", radius);
+    o = opt(o, "tilt", p.tilt);
+    o = o
+        .set("sampling", "samples_per_frame", int(*spf))
+        .set("sampling", "seed", int(run_seed));
     if let Some(cp) = checkpoints {
-        let mut r = t
-            .get("reduce")
-            .and_then(|v| v.as_table())
-            .cloned()
-            .unwrap_or_default();
-        r.insert(
-            "checkpoints".into(),
-            toml::Value::Array(cp.iter().map(|&n| int(n)).collect()),
-        );
-        t.insert("reduce".into(), toml::Value::Table(r));
+        let cp = toml::Value::Array(cp.iter().map(|&n| int(n)).collect());
+        o = o.set("reduce", "checkpoints", cp);
     }
-    (t, run_seed)
+    o.apply_to(&mut t, path)?;
+    Ok((t, run_seed))
 }
 
 /// Seed of the independent run of `n` draws in a study with seed `seed`:

@@ -96,25 +96,21 @@ impl Overrides {
         };
         self.set("sampling", "tilt", v)
     }
-}
 
-impl LoadedConfig {
-    /// This config with `o`'s edits, parsed and validated as a file (the
-    /// same path, folder and messages); its text is the edited TOML.
-    pub fn with_overrides(&self, o: &Overrides) -> Result<LoadedConfig, ConfigError> {
-        let invalid = |msg: String| ConfigError::Invalid {
-            path: self.path.clone(),
-            msg,
-        };
-        let mut doc: toml::Table =
-            toml::from_str(&self.text).map_err(|e| invalid(e.to_string()))?;
-        for (table, key, value) in &o.edits {
+    /// The edits made on a config's TOML document, in order (`path`
+    /// names the document in errors).
+    pub fn apply_to(
+        &self,
+        doc: &mut toml::Table,
+        path: &std::path::Path,
+    ) -> Result<(), ConfigError> {
+        for (table, key, value) in &self.edits {
             let t = doc
                 .entry(table.clone())
                 .or_insert_with(|| toml::Value::Table(Default::default()));
             let toml::Value::Table(t) = t else {
                 return Err(ConfigError::Key {
-                    path: self.path.clone(),
+                    path: path.to_path_buf(),
                     key: table.clone(),
                     msg: "is not a table".into(),
                 });
@@ -128,6 +124,21 @@ impl LoadedConfig {
                 }
             }
         }
+        Ok(())
+    }
+}
+
+impl LoadedConfig {
+    /// This config with `o`'s edits, parsed and validated as a file (the
+    /// same path, folder and messages); its text is the edited TOML.
+    pub fn with_overrides(&self, o: &Overrides) -> Result<LoadedConfig, ConfigError> {
+        let invalid = |msg: String| ConfigError::Invalid {
+            path: self.path.clone(),
+            msg,
+        };
+        let mut doc: toml::Table =
+            toml::from_str(&self.text).map_err(|e| invalid(e.to_string()))?;
+        o.apply_to(&mut doc, &self.path)?;
         let text = toml::to_string(&doc).map_err(|e| invalid(e.to_string()))?;
         LoadedConfig::from_str(&text, &self.path, &self.base_dir)
     }

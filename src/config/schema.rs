@@ -36,31 +36,25 @@ fn schema_version() -> u32 {
 
 /// Reductions of the samples (online during `run`, or `musclespace reduce`).
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ReduceTomlConfig {
     /// Joints whose contact force is reduced (default: every joint of the
     /// inputs' reaction maps that a selected muscle crosses).
     pub joints: Option<Vec<String>>,
     /// Measured joint force for Met_close, J_met, RMSE/R².
     pub measured: Option<PathBuf>,
-    #[serde(default = "newton")]
     pub measured_unit: crate::inputs::measured::ForceUnit,
     /// Joint the measured force belongs to (default: the first reduced joint).
     pub met_joint: Option<String>,
-    #[serde(default = "met_tolerance")]
     pub met_tolerance: f64,
     /// Label of the reference force in tables and plots; "measured" only
     /// when it is measured data (default "reference").
-    #[serde(default = "crate::reducers::default_reference_label")]
     pub reference_label: String,
     /// Sample sizes N for the convergence table (prefixes of the run).
     pub checkpoints: Option<Vec<u64>>,
-    #[serde(default = "convergence_threshold")]
     pub convergence_threshold: f64,
     /// Joint-force histogram: upper edge (BW) and bins, fixed before sampling.
-    #[serde(default = "force_max_bw")]
     pub force_max_bw: f64,
-    #[serde(default = "force_bins")]
     pub force_bins: usize,
 }
 
@@ -71,44 +65,28 @@ impl Default for ReduceTomlConfig {
             measured: None,
             measured_unit: newton(),
             met_joint: None,
-            met_tolerance: met_tolerance(),
+            met_tolerance: 0.05,
             reference_label: crate::reducers::default_reference_label(),
             checkpoints: None,
-            convergence_threshold: convergence_threshold(),
-            force_max_bw: force_max_bw(),
-            force_bins: force_bins(),
+            convergence_threshold: 0.01,
+            force_max_bw: 10.0,
+            force_bins: 500,
         }
     }
 }
 
-fn met_tolerance() -> f64 {
-    0.05
-}
-fn convergence_threshold() -> f64 {
-    0.01
-}
-fn force_max_bw() -> f64 {
-    10.0
-}
-fn force_bins() -> usize {
-    500
-}
-
 /// What `run` stores.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct OutputConfig {
     /// Write `samples.mcap`; false: reductions only (online).
-    #[serde(default = "yes")]
     pub store_samples: bool,
-    #[serde(default)]
     pub precision: crate::stream::Precision,
     /// Memory a run may plan to use, MiB (default: what the machine has
     /// available); a run whose plan is larger is refused before it starts.
     pub max_memory_mib: Option<f64>,
     /// `run` renders the PNG plots of `reduced/` (false: tables only; the
     /// plots are most of a small run's fixed cost).
-    #[serde(default = "yes")]
     pub plots: bool,
 }
 
@@ -196,11 +174,10 @@ pub struct InputsConfig {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FramesConfig {
     pub start_s: Option<f64>,
     pub end_s: Option<f64>,
-    #[serde(default = "one")]
     pub stride: usize,
 }
 
@@ -214,38 +191,24 @@ impl Default for FramesConfig {
     }
 }
 
-fn one() -> usize {
-    1
-}
-
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ProblemConfig {
-    #[serde(default = "all_glob")]
     pub muscles: Vec<String>,
-    #[serde(default)]
     pub exclude: Vec<String>,
     pub coordinates: Option<Vec<String>>,
-    #[serde(default = "crossing")]
     pub crossing_threshold_m: f64,
 }
 
 impl Default for ProblemConfig {
     fn default() -> Self {
         ProblemConfig {
-            muscles: all_glob(),
+            muscles: vec!["*".into()],
             exclude: Vec::new(),
             coordinates: None,
-            crossing_threshold_m: crossing(),
+            crossing_threshold_m: 1e-5,
         }
     }
-}
-
-fn all_glob() -> Vec<String> {
-    vec!["*".into()]
-}
-fn crossing() -> f64 {
-    1e-5
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -256,14 +219,13 @@ pub enum ReserveMode {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ActuatorsConfig {
-    #[serde(default, deserialize_with = "optional_pair")]
+    #[serde(deserialize_with = "optional_pair")]
     pub muscle_bounds: Option<[f64; 2]>,
-    #[serde(default = "reserve_model")]
     pub reserves: ReserveMode,
     pub reserve_optimal_force: Option<f64>,
-    #[serde(default = "reserve_bounds", deserialize_with = "pair")]
+    #[serde(deserialize_with = "pair")]
     pub reserve_control_bounds: [f64; 2],
 }
 
@@ -286,18 +248,11 @@ impl Default for ActuatorsConfig {
     fn default() -> Self {
         ActuatorsConfig {
             muscle_bounds: None,
-            reserves: reserve_model(),
+            reserves: ReserveMode::Model,
             reserve_optimal_force: None,
-            reserve_control_bounds: reserve_bounds(),
+            reserve_control_bounds: [-1.0, 1.0],
         }
     }
-}
-
-fn reserve_model() -> ReserveMode {
-    ReserveMode::Model
-}
-fn reserve_bounds() -> [f64; 2] {
-    [-1.0, 1.0]
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -307,28 +262,19 @@ pub struct ResidualsConfig {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct SolverConfig {
-    #[serde(default = "tol")]
     pub tolerance: f64,
-    #[serde(default = "max_iter")]
     pub max_iterations: u32,
 }
 
 impl Default for SolverConfig {
     fn default() -> Self {
         SolverConfig {
-            tolerance: tol(),
-            max_iterations: max_iter(),
+            tolerance: 1e-10,
+            max_iterations: 200,
         }
     }
-}
-
-fn tol() -> f64 {
-    1e-10
-}
-fn max_iter() -> u32 {
-    200
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
