@@ -123,7 +123,7 @@ impl FrameContext {
     }
 
     /// `G ∘ Fmax` (each row scaled by the muscles' Fmax), `3 × n_muscles`.
-    pub(crate) fn scaled_g(&self, j: usize) -> Vec<f64> {
+    pub fn scaled_g(&self, j: usize) -> Vec<f64> {
         let m = self.n_muscles;
         self.joints[j]
             .g

@@ -182,30 +182,6 @@ fn truncated_storage_file_is_named() {
 }
 
 #[test]
-fn misspelt_config_key_names_the_key_path() {
-    let tmp = tempfile::tempdir().unwrap();
-    let err = musclespace::config::LoadedConfig::from_str(
-        "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[problem]\nmusles = [\"*\"]\n",
-        &tmp.path().join("c.toml"),
-        tmp.path(),
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(
-        err.contains("c.toml") && err.contains("problem") && err.contains("musles"),
-        "{err}"
-    );
-    let err = musclespace::config::LoadedConfig::from_str(
-        "schema_version = 1\n[inputs]\nbuiltin = \"x\"\n[sampling]\nwalk = \"hit-and-runn\"\nsamples_per_frame = 1\nseed = 1\n",
-        &tmp.path().join("c.toml"),
-        tmp.path(),
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(err.contains("sampling.walk"), "{err}");
-}
-
-#[test]
 fn infeasible_frame_is_reported_and_the_run_continues() {
     let tmp = tempfile::tempdir().unwrap();
     // Max moment 0.05·1000 + 0.04·1000 = 90 N·m; the middle frame asks 150.

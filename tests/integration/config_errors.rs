@@ -1,5 +1,7 @@
-//! A config key error exits 2 from every command, wherever it is found:
-//! in validation, in the checks before a run, or deep in the pipeline
+//! Config validation, in one file: every key out of range, unknown,
+//! misspelt or unpaired is refused naming the file and the key, and a
+//! config key error exits 2 from every command, wherever it is found: in
+//! validation, in the checks before a run, or deep in the pipeline
 //! (through the library, whose errors carry their kind).
 
 use musclespace::config::LoadedConfig;
@@ -170,4 +172,258 @@ fn a_run_config_given_to_campaign_plan_is_named_as_one() {
         "{err}"
     );
     assert!(!out.exists());
+}
+
+/// Exit code and stderr of `config check` on `cfg`.
+fn config_check(cfg: &Path) -> (Option<i32>, String) {
+    let o = bin().args(["config", "check"]).arg(cfg).output().unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// The built-in example's first 0.3 s with `tilt` as a `[sampling]` line.
+fn tilt_config(dir: &Path, name: &str, tilt: &str) -> std::path::PathBuf {
+    let p = dir.join(name);
+    std::fs::write(
+        &p,
+        format!(
+            "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.92\n\
+             [sampling]\nseed = 7\nsamples_per_frame = 600\n{tilt}\n"
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn misspelt_config_key_names_the_key_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    let err = musclespace::config::LoadedConfig::from_str(
+        "schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[problem]\nmusles = [\"*\"]\n",
+        &tmp.path().join("c.toml"),
+        tmp.path(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("c.toml") && err.contains("problem") && err.contains("musles"),
+        "{err}"
+    );
+    let err = musclespace::config::LoadedConfig::from_str(
+        "schema_version = 1\n[inputs]\nbuiltin = \"x\"\n[sampling]\nwalk = \"hit-and-runn\"\nsamples_per_frame = 1\nseed = 1\n",
+        &tmp.path().join("c.toml"),
+        tmp.path(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("sampling.walk"), "{err}");
+}
+
+/// Every numeric key with a bad value is a config error up front (exit 2),
+/// naming the key and its valid range; `config check` says so too.
+#[test]
+fn every_bad_numeric_value_is_a_config_error_naming_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: &[(&str, &str, &str)] = &[
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = 0.0\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = -0.1\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\nwalk = \"random-walk\"\nstep_size = nan\n",
+            "",
+            "sampling.step_size",
+        ),
+        (
+            "[sampling]\nseed = 1\ntarget_acceptance = 2.0\n",
+            "",
+            "sampling.target_acceptance",
+        ),
+        (
+            "[sampling]\nseed = 1\nstart_nudge = -1.0\n",
+            "",
+            "sampling.start_nudge",
+        ),
+        (
+            "[sampling]\nseed = 1\nchains_per_frame = 100000000\nsamples_per_frame = 100000000\n",
+            "",
+            "sampling.chains_per_frame",
+        ),
+        (
+            "[problem]\ncrossing_threshold_m = -1.0\n",
+            "",
+            "problem.crossing_threshold_m",
+        ),
+        (
+            "[actuators]\nreserve_optimal_force = -1.0\n",
+            "",
+            "actuators.reserve_optimal_force",
+        ),
+        (
+            "[actuators]\nreserve_control_bounds = [0.0, 0.0]\n",
+            "",
+            "actuators.reserve_control_bounds",
+        ),
+        ("[solver]\ntolerance = -1.0\n", "", "solver.tolerance"),
+        (
+            "[solver]\nmax_iterations = 0\n",
+            "",
+            "solver.max_iterations",
+        ),
+        (
+            "[residuals]\noptimal_force = 0.0\n",
+            "",
+            "residuals.optimal_force",
+        ),
+        ("[reduce]\nforce_bins = 0\n", "", "reduce.force_bins"),
+        ("[reduce]\nforce_max_bw = -1.0\n", "", "reduce.force_max_bw"),
+        ("[reduce]\ncheckpoints = [0]\n", "", "reduce.checkpoints"),
+        (
+            "[reduce]\nmet_tolerance = -0.5\n",
+            "",
+            "reduce.met_tolerance",
+        ),
+        ("", "body_mass_kg = 0.0\n", "inputs.body_mass_kg"),
+        ("", "body_mass_kg = -70.0\n", "inputs.body_mass_kg"),
+    ];
+    for (k, (tables, input_keys, key)) in cases.iter().enumerate() {
+        let p = tmp.path().join(format!("c{k}.toml"));
+        std::fs::write(
+            &p,
+            format!("[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n{input_keys}{tables}"),
+        )
+        .unwrap();
+        let out = bin().args(["config", "check"]).arg(&p).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "case {k} ({key}) exit {:?}: {err}",
+            out.status.code()
+        );
+        assert!(
+            err.contains(key),
+            "case {k}: the message does not name {key}: {err}"
+        );
+        assert!(!err.contains("panicked"), "case {k}: {err}");
+    }
+}
+
+#[test]
+fn bad_tilt_weights_are_refused_naming_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "tilt = { effort = 30, joint_load = { knee_r = -1 } }",
+            "sampling.tilt.joint_load.knee_r",
+        ),
+        (
+            "tilt = { effort = 30, joint_load = { knee_r = nan } }",
+            "sampling.tilt.joint_load.knee_r",
+        ),
+        (
+            "tilt = { effort = -2, joint_load = { knee_r = 1 } }",
+            "sampling.tilt.effort",
+        ),
+        (
+            "tilt = { effort = 30, joints = { knee_r = 1 } }",
+            "sampling.tilt.joints",
+        ),
+        (
+            "tilt = { effort = 30, joint_load = { knee_x = 1 } }",
+            "sampling.tilt.joint_load.knee_x",
+        ),
+        ("tilt = \"strong\"", "sampling.tilt"),
+        (
+            "tilt = { joint_load = { knee_r = 1 } }\nwalk = \"exact-hmc\"",
+            "sampling.tilt.effort",
+        ),
+        (
+            "tilt = { effort = 1, joint_load = { knee_r = 1 } }\nwalk = \"billiard\"",
+            "sampling.tilt",
+        ),
+    ];
+    for (k, (tilt, key)) in cases.iter().enumerate() {
+        let cfg = tilt_config(tmp.path(), &format!("c{k}.toml"), tilt);
+        let (code, err) = config_check(&cfg);
+        assert_eq!(code, Some(2), "{tilt}: {err}");
+        assert!(err.contains(&format!("'{key}'")), "{tilt}: {err}");
+    }
+    // The joint's name is listed among those the inputs have.
+    let cfg = tilt_config(tmp.path(), "x.toml", cases[4].0);
+    assert!(config_check(&cfg).1.contains("knee_r, hip_r"));
+}
+
+#[test]
+fn bad_warm_start_keys_are_refused_with_the_key() {
+    for (extra, key, want) in [
+        (
+            "warm_start = { segment_frames = 0 }",
+            "sampling.warm_start.segment_frames",
+            "at least 1",
+        ),
+        (
+            "warm_start = { margin = 0.0 }",
+            "sampling.warm_start.margin",
+            "0 < margin < 1",
+        ),
+        (
+            "warm_start = { margin = 1.5 }",
+            "sampling.warm_start.margin",
+            "0 < margin < 1",
+        ),
+        (
+            "burn_in = 100\nwarm_start = { burn_in = 200 }",
+            "sampling.warm_start.burn_in",
+            "at most sampling.burn_in (100)",
+        ),
+        (
+            "start = \"metabolica\"\nwarm_start = {}",
+            "sampling.warm_start",
+            "metabolica",
+        ),
+        ("warm_start = { segments = 3 }", "segments", "unknown field"),
+    ] {
+        let text = format!("schema_version = 1\n[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[sampling]\nwalk = \"coordinate-hit-and-run\"\nsamples_per_frame = 2000\nchains_per_frame = 3\nseed = 21\n{extra}\n");
+        let err = LoadedConfig::from_str(&text, Path::new("w.toml"), Path::new("."))
+            .and_then(|lc| lc.validate().map(|_| lc))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(key) && err.contains(want), "{extra}: {err}");
+        assert!(err.contains("w.toml"), "{extra}: names the file: {err}");
+    }
+}
+
+/// The OpenSim-files input has no joint-reaction maps: `config check`
+/// refuses what needs them (exit 2, naming the key and the way out).
+#[test]
+fn opensim_files_input_refuses_joint_load_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (extra, key) in [
+        ("[joint_load]\njoints = [\"knee_r\"]\n", "joint_load"),
+        ("[reduce]\njoints = [\"knee_r\"]\n", "reduce.joints"),
+    ] {
+        let cfg = tmp.path().join("c.toml");
+        std::fs::write(
+            &cfg,
+            format!("schema_version = 1\n[inputs]\nmodel = \"m.osim\"\ninverse_dynamics = \"id.sto\"\nmoment_arms = \"ma\"\n{extra}"),
+        )
+        .unwrap();
+        let r = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(&format!("key '{key}'")) && err.contains("inputs.bundle"),
+            "{err}"
+        );
+    }
 }

@@ -258,28 +258,3 @@ fn recorded_checks_are_reported_and_type_checked() {
         "{text}"
     );
 }
-
-/// The OpenSim-files input has no joint-reaction maps: `config check`
-/// refuses what needs them (exit 2, naming the key and the way out).
-#[test]
-fn opensim_files_input_refuses_joint_load_keys() {
-    let tmp = tempfile::tempdir().unwrap();
-    for (extra, key) in [
-        ("[joint_load]\njoints = [\"knee_r\"]\n", "joint_load"),
-        ("[reduce]\njoints = [\"knee_r\"]\n", "reduce.joints"),
-    ] {
-        let cfg = tmp.path().join("c.toml");
-        std::fs::write(
-            &cfg,
-            format!("schema_version = 1\n[inputs]\nmodel = \"m.osim\"\ninverse_dynamics = \"id.sto\"\nmoment_arms = \"ma\"\n{extra}"),
-        )
-        .unwrap();
-        let r = bin().args(["config", "check"]).arg(&cfg).output().unwrap();
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert_eq!(r.status.code(), Some(2), "{err}");
-        assert!(
-            err.contains(&format!("key '{key}'")) && err.contains("inputs.bundle"),
-            "{err}"
-        );
-    }
-}

@@ -149,51 +149,6 @@ fn check(cfg: &Path) -> (Option<i32>, String) {
     )
 }
 
-#[test]
-fn bad_tilt_weights_are_refused_naming_the_key() {
-    let tmp = tempfile::tempdir().unwrap();
-    let cases = [
-        (
-            "tilt = { effort = 30, joint_load = { knee_r = -1 } }",
-            "sampling.tilt.joint_load.knee_r",
-        ),
-        (
-            "tilt = { effort = 30, joint_load = { knee_r = nan } }",
-            "sampling.tilt.joint_load.knee_r",
-        ),
-        (
-            "tilt = { effort = -2, joint_load = { knee_r = 1 } }",
-            "sampling.tilt.effort",
-        ),
-        (
-            "tilt = { effort = 30, joints = { knee_r = 1 } }",
-            "sampling.tilt.joints",
-        ),
-        (
-            "tilt = { effort = 30, joint_load = { knee_x = 1 } }",
-            "sampling.tilt.joint_load.knee_x",
-        ),
-        ("tilt = \"strong\"", "sampling.tilt"),
-        (
-            "tilt = { joint_load = { knee_r = 1 } }\nwalk = \"exact-hmc\"",
-            "sampling.tilt.effort",
-        ),
-        (
-            "tilt = { effort = 1, joint_load = { knee_r = 1 } }\nwalk = \"billiard\"",
-            "sampling.tilt",
-        ),
-    ];
-    for (k, (tilt, key)) in cases.iter().enumerate() {
-        let cfg = config(tmp.path(), &format!("c{k}.toml"), tilt);
-        let (code, err) = check(&cfg);
-        assert_eq!(code, Some(2), "{tilt}: {err}");
-        assert!(err.contains(&format!("'{key}'")), "{tilt}: {err}");
-    }
-    // The joint's name is listed among those the inputs have.
-    let cfg = config(tmp.path(), "x.toml", cases[4].0);
-    assert!(check(&cfg).1.contains("knee_r, hip_r"));
-}
-
 /// A copy of the built-in example's bundle with `edit` applied, and a
 /// config tilting its knee.
 fn edited_bundle(dir: &Path, edit: impl Fn(&Path)) -> PathBuf {

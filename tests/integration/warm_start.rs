@@ -5,7 +5,6 @@
 //! error, and clear refusals.
 
 use crate::fixtures::{config, run_on_threads};
-use musclespace::config::LoadedConfig;
 use musclespace::files::run::diagnostics_csv;
 use musclespace::pipeline::sample::run;
 use musclespace::progress::ProgressMode;
@@ -284,45 +283,4 @@ fn cutting_a_segment_is_refused() {
         ProgressMode::None,
     );
     assert!(ok.is_ok(), "whole segments run");
-}
-
-#[test]
-fn bad_warm_start_keys_are_refused_with_the_key() {
-    for (extra, key, want) in [
-        (
-            "warm_start = { segment_frames = 0 }",
-            "sampling.warm_start.segment_frames",
-            "at least 1",
-        ),
-        (
-            "warm_start = { margin = 0.0 }",
-            "sampling.warm_start.margin",
-            "0 < margin < 1",
-        ),
-        (
-            "warm_start = { margin = 1.5 }",
-            "sampling.warm_start.margin",
-            "0 < margin < 1",
-        ),
-        (
-            "burn_in = 100\nwarm_start = { burn_in = 200 }",
-            "sampling.warm_start.burn_in",
-            "at most sampling.burn_in (100)",
-        ),
-        (
-            "start = \"metabolica\"\nwarm_start = {}",
-            "sampling.warm_start",
-            "metabolica",
-        ),
-        ("warm_start = { segments = 3 }", "segments", "unknown field"),
-    ] {
-        let text = format!("{BASE}{SAMPLING}{extra}\n");
-        let err = LoadedConfig::from_str(&text, Path::new("w.toml"), Path::new("."))
-            .and_then(|lc| lc.validate().map(|_| lc))
-            .map(|_| ())
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains(key) && err.contains(want), "{extra}: {err}");
-        assert!(err.contains("w.toml"), "{extra}: names the file: {err}");
-    }
 }

@@ -14,22 +14,19 @@
 //! grid of (β, γ) is refined around its best point by bisection, in log β
 //! at the best γ and in log γ at the best β.
 
+mod search;
+mod trial;
 mod write;
+
+use search::{axis_of, best_of, neighbours, refinement};
+pub use trial::simulate_reference;
+use trial::{evaluate, prepare, Prepared};
 
 pub use write::{replot, write};
 
-use crate::config::{LoadedConfig, Overrides, TiltConfig, TiltTerms};
-use crate::error::{Context, Result};
+use crate::error::Result;
 use crate::inputs::measured::ForceUnit;
-use crate::pipeline::sample::{DrawWriter, FrameRun, RunTargets};
-use crate::pipeline::spec::{MeasuredSpec, ReduceSpec, RunPlan};
-use crate::pipeline::SolveOutcome;
-use crate::progress::ProgressMode;
-use crate::reducers::{joint_force_kernel, FrameContext};
-use crate::static_opt::FrameStatus;
-use crate::stream::Precision;
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// The β grid when `--betas` is not given.
 pub const DEFAULT_BETAS: &[f64] = &[0.0, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0];
@@ -37,9 +34,6 @@ pub const DEFAULT_BETAS: &[f64] = &[0.0, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 100
 pub const DEFAULT_GAMMAS: &[f64] = &[0.0];
 /// Bisection steps after the grid when `--refine` is not given.
 pub const DEFAULT_REFINE: usize = 3;
-/// A bracket narrower than this ratio (upper / lower weight) is not split again.
-const MIN_BRACKET_RATIO: f64 = 1.05;
-
 /// One trial: a run config and the force measured on that trial.
 #[derive(Debug, Clone)]
 pub struct Trial {
@@ -228,17 +222,6 @@ pub fn crps(sorted: &[f64], y: f64) -> f64 {
     abs / n - pair / (n * n)
 }
 
-/// A trial, solved once and reused for every weight pair.
-struct Prepared {
-    lc: LoadedConfig,
-    solved: Option<SolveOutcome>,
-    /// Its frames' polytopes, bases and starts, prepared once for every
-    /// weight pair (they do not depend on the tilt).
-    frames: crate::pipeline::prepare::FrameCache,
-    /// The scored frames' contexts and roles.
-    contexts: BTreeMap<usize, (FrameContext, Role)>,
-}
-
 /// Runs the calibration; `log` gets one line per evaluation.
 pub fn calibrate(args: &CalibrateArgs, log: &mut dyn FnMut(String)) -> Result<Calibration> {
     validate(args)?;
@@ -278,55 +261,6 @@ pub fn calibrate(args: &CalibrateArgs, log: &mut dyn FnMut(String)) -> Result<Ca
         evaluations: evals,
         best,
     })
-}
-
-/// Every evaluated β (`by_beta`) or γ, ascending, once each.
-fn axis_of(evals: &[Evaluation], by_beta: bool) -> Vec<f64> {
-    let mut v: Vec<f64> = evals
-        .iter()
-        .map(|e| if by_beta { e.beta } else { e.gamma })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v.dedup();
-    v
-}
-
-/// The values of `axis` on either side of `v` (`v` itself at an end).
-fn neighbours(axis: &[f64], v: f64) -> (f64, f64) {
-    let i = axis.iter().position(|&x| x == v).unwrap_or(0);
-    (axis[i.saturating_sub(1)], axis[(i + 1).min(axis.len() - 1)])
-}
-
-/// The next weight pairs to evaluate: the midpoints between the best and
-/// its neighbours among every evaluated β (at the best γ), then among every
-/// evaluated γ (at the best β); pairs already evaluated are skipped.
-fn refinement(evals: &[Evaluation]) -> Vec<(f64, f64)> {
-    let e = &evals[best_of(evals)];
-    let mut next: Vec<(f64, f64)> = Vec::new();
-    for by_beta in [true, false] {
-        let axis = axis_of(evals, by_beta);
-        let (fixed, v) = if by_beta {
-            (e.gamma, e.beta)
-        } else {
-            (e.beta, e.gamma)
-        };
-        let i = axis.iter().position(|&x| x == v).unwrap_or(0);
-        let mut mids = Vec::new();
-        if i > 0 {
-            mids.extend(midpoint(axis[i - 1], axis[i]));
-        }
-        if i + 1 < axis.len() {
-            mids.extend(midpoint(axis[i], axis[i + 1]));
-        }
-        for m in mids {
-            let w = if by_beta { (m, fixed) } else { (fixed, m) };
-            let seen = evals.iter().any(|x| (x.beta, x.gamma) == w);
-            if !seen && !next.contains(&w) {
-                next.push(w);
-            }
-        }
-    }
-    next
 }
 
 /// A bad command-line value: a config error (exit 2), as for a bad key.
@@ -407,27 +341,6 @@ fn require_roles(trials: &[Prepared], args: &CalibrateArgs) -> Result<()> {
     Ok(())
 }
 
-/// The split point of `[lo, hi]` in log scale (arithmetic when `lo` is 0),
-/// or none when the bracket is already narrow.
-fn midpoint(lo: f64, hi: f64) -> Option<f64> {
-    if lo <= 0.0 {
-        return Some(0.5 * hi).filter(|&m| m > 0.0 && m < hi);
-    }
-    (hi / lo > MIN_BRACKET_RATIO).then(|| (lo * hi).sqrt())
-}
-
-/// Index of the lowest fit score (the first on ties; NaN never wins).
-fn best_of(evals: &[Evaluation]) -> usize {
-    let mut best = 0;
-    for (i, e) in evals.iter().enumerate() {
-        let b = evals[best].fit.crps_bw;
-        if e.fit.crps_bw < b || (b.is_nan() && !e.fit.crps_bw.is_nan()) {
-            best = i;
-        }
-    }
-    best
-}
-
 /// "beta=B" or "beta=B gamma=G" (γ shown when the grid has a load term).
 pub fn weights_label(beta: f64, gamma: f64, with_gamma: bool) -> String {
     if with_gamma {
@@ -455,320 +368,4 @@ fn eval_line(e: &Evaluation) -> String {
         e.stage,
         e.fit.crps_bw
     )
-}
-
-/// `sampling.tilt` at (β, γ): the effort-only form at γ = 0 (the same
-/// draws as `tilt = β`), else both terms with γ on `joint`.
-fn tilt_at(joint: &str, beta: f64, gamma: f64) -> TiltConfig {
-    if gamma > 0.0 {
-        TiltConfig::Terms(TiltTerms {
-            effort: beta,
-            joint_load: [(joint.to_string(), gamma)].into_iter().collect(),
-        })
-    } else {
-        TiltConfig::Effort(beta)
-    }
-}
-
-/// Loads a trial with the calibration's overrides (joint, measured force,
-/// draw count), solves it and builds its scored frames' joint maps.
-fn prepare(t: &Trial, args: &CalibrateArgs) -> Result<Prepared> {
-    prepare_with(&t.config, Some(&t.measured), t.held_out, args)
-}
-
-/// [`prepare`] with the measured force optional (without it, every sampled
-/// frame is kept: a simulated reference).
-fn prepare_with(
-    config: &Path,
-    measured: Option<&Path>,
-    held_out: bool,
-    args: &CalibrateArgs,
-) -> Result<Prepared> {
-    let lc = LoadedConfig::load(config)?;
-    // A config without [sampling] is refused before the overrides add one.
-    RunPlan::from_config(&lc, &Overrides::new())?;
-    let mut o = Overrides::new();
-    if let Some(n) = args.samples_per_frame {
-        o = o.samples_per_frame(n)?;
-    }
-    let spec = RunPlan::from_config(&lc, &o)?;
-    let lc = spec.config();
-    validate_grid(lc, args, config)?;
-    let measured = measured
-        .map(|m| std::path::absolute(m).with_context(|| format!("resolving {}", m.display())))
-        .transpose()?;
-    let mut rc = lc.config.reduce.clone();
-    rc.joints = Some(vec![args.joint.clone()]);
-    rc.met_joint = Some(args.joint.clone());
-    let solved = crate::pipeline::solve(&spec.solve(), ProgressMode::None)?;
-    let sampled: Vec<usize> = (0..solved.solutions.len())
-        .filter(|&k| solved.solutions[k].status == FrameStatus::Optimal)
-        .collect();
-    let rs = ReduceSpec {
-        config: lc.path.clone(),
-        reduce: &rc,
-        measured: measured.as_ref().map(|m| MeasuredSpec {
-            file: m.clone(),
-            unit: args.unit,
-            joint: Some(args.joint.clone()),
-        }),
-    };
-    let (ctx, _) = crate::pipeline::reduce::contexts(&solved, &rs, &sampled)
-        .with_context(|| format!("{}", config.display()))?;
-    let contexts: BTreeMap<usize, (FrameContext, Role)> = ctx
-        .into_iter()
-        .filter(|c| measured.is_none() || c.measured_force_n.is_some())
-        .filter_map(|c| {
-            let role = if measured.is_none() {
-                Role::Fit
-            } else {
-                role_of(args, held_out, c.time_s)?
-            };
-            Some((c.frame_idx, (c, role)))
-        })
-        .collect();
-    if contexts.is_empty() && measured.is_some() {
-        return Err(arg_error(format!(
-            "{}: no sampled frame lies in the time range of {}{}",
-            config.display(),
-            measured
-                .as_ref()
-                .map_or(String::new(), |m| m.display().to_string()),
-            if args.fit_window.is_some() || args.test_window.is_some() {
-                " and in the windows"
-            } else {
-                ""
-            }
-        )));
-    }
-    Ok(Prepared {
-        lc: lc.clone(),
-        solved: Some(solved),
-        frames: Default::default(),
-        contexts,
-    })
-}
-
-/// Every corner of the grid must be a valid tilt for this config (its walk).
-fn validate_grid(lc: &LoadedConfig, args: &CalibrateArgs, config: &Path) -> Result<()> {
-    for &g in [args.gammas.first(), args.gammas.last()].iter().flatten() {
-        for &b in [args.betas.first(), args.betas.last()].iter().flatten() {
-            let tilt = Overrides::new().tilt(&tilt_at(&args.joint, *b, *g));
-            lc.with_overrides(&tilt).with_context(|| {
-                format!(
-                    "{}: cannot sample the tilted target at beta = {b}, gamma = {g} (calibrate sets sampling.tilt)",
-                    config.display()
-                )
-            })?;
-        }
-    }
-    Ok(())
-}
-
-/// Every trial sampled at `w` = (β, γ), scored.
-fn evaluate(
-    trials: &mut [Prepared],
-    args: &CalibrateArgs,
-    w: (f64, f64),
-    stage: &'static str,
-) -> Result<Evaluation> {
-    let scores = trials
-        .iter_mut()
-        .map(|t| score_trial(t, args, w))
-        .collect::<Result<Vec<_>>>()?;
-    let pooled = |role: Role| pool(trials, &scores, role);
-    Ok(Evaluation {
-        beta: w.0,
-        gamma: w.1,
-        stage,
-        fit: pooled(Role::Fit),
-        held_out: pooled(Role::HeldOut),
-        trials: scores,
-    })
-}
-
-/// The scores of `role`'s frames over every trial.
-fn pool(trials: &[Prepared], scores: &[TrialScore], role: Role) -> SetScore {
-    let (mut sum, mut n, mut inside, mut within) = (0.0, 0usize, 0usize, 0usize);
-    for (t, s) in trials.iter().zip(scores) {
-        for f in s.frames.iter().filter(|f| f.role == role) {
-            sum += f.crps_n / t.contexts[&f.frame_idx].0.body_weight_n;
-            n += 1;
-            inside += usize::from(f.q05_n <= f.measured_n && f.measured_n <= f.q95_n);
-            within += usize::from(f.min_n <= f.measured_n && f.measured_n <= f.max_n);
-        }
-    }
-    let share = |k: usize| {
-        if n == 0 {
-            f64::NAN
-        } else {
-            k as f64 / n as f64
-        }
-    };
-    SetScore {
-        frames: n,
-        crps_bw: if n == 0 { f64::NAN } else { sum / n as f64 },
-        inside_q05_q95: share(inside),
-        inside_min_max: share(within),
-    }
-}
-
-/// Samples one trial at `w` and scores its frames.
-fn score_trial(t: &mut Prepared, args: &CalibrateArgs, w: (f64, f64)) -> Result<TrialScore> {
-    let (forces, mut score) = sample_forces(t, &args.joint, w, None)?;
-    let mut sum_bw = 0.0;
-    for (f, mut x) in forces {
-        let (c, role) = &t.contexts[&f];
-        let y = c
-            .measured_force_n
-            .expect("only frames with a measured force");
-        x.sort_by(f64::total_cmp);
-        let q = |p: f64| x[((x.len() - 1) as f64 * p).round() as usize];
-        let fs = FrameScore {
-            frame_idx: f,
-            time_s: c.time_s,
-            role: *role,
-            measured_n: y,
-            crps_n: crps(&x, y),
-            min_n: x[0],
-            q05_n: q(0.05),
-            median_n: q(0.5),
-            q95_n: q(0.95),
-            max_n: x[x.len() - 1],
-            body_weight_n: c.body_weight_n,
-        };
-        sum_bw += fs.crps_n / c.body_weight_n;
-        score.frames.push(fs);
-    }
-    score.crps_bw = sum_bw / score.frames.len().max(1) as f64;
-    Ok(score)
-}
-
-/// Samples a prepared trial at `w` = (β, γ) (with `seed` instead of the
-/// config's, if given): the joint force of every draw per scored frame
-/// index, in stream order, and the diagnostics part of the trial's score.
-fn sample_forces(
-    t: &mut Prepared,
-    joint: &str,
-    w: (f64, f64),
-    seed: Option<u64>,
-) -> Result<(BTreeMap<usize, Vec<f64>>, TrialScore)> {
-    let mut o = Overrides::new().tilt(&tilt_at(joint, w.0, w.1));
-    if let Some(seed) = seed {
-        o = o.seed(seed)?;
-    }
-    let spec = RunPlan::from_config(&t.lc, &o)?;
-    let solved = t
-        .solved
-        .take()
-        .expect("a trial's solve is returned after each weight pair");
-    let mut forces = ForceCollector {
-        contexts: &t.contexts,
-        forces: BTreeMap::new(),
-    };
-    let out = crate::pipeline::sample::sample(
-        &spec,
-        solved,
-        ProgressMode::None,
-        RunTargets {
-            frames: Some(&t.frames),
-            reduction: None,
-            writer: Some(&mut forces),
-            precision: Precision::F64,
-        },
-    )
-    .with_context(|| format!("{} at beta = {}, gamma = {}", t.lc.path.display(), w.0, w.1))?;
-    let score = trial_score(&out.frames);
-    t.solved = Some(out.solved);
-    Ok((forces.forces, score))
-}
-
-/// A simulated reference: per sampled frame, the joint force of one draw
-/// (the last of the frame's last chain) from the target at `w` = (β, γ)
-/// of `config`, sampled with `seed`. Its rows are `(time s, force N)`.
-pub fn simulate_reference(
-    config: &Path,
-    args: &CalibrateArgs,
-    w: (f64, f64),
-    seed: u64,
-) -> Result<Vec<(f64, f64)>> {
-    let mut t = prepare_with(config, None, false, args)?;
-    let (forces, _) = sample_forces(&mut t, &args.joint, w, Some(seed))?;
-    Ok(forces
-        .iter()
-        .filter_map(|(f, x)| Some((t.contexts[f].0.time_s, *x.last()?)))
-        .collect())
-}
-
-/// The diagnostics part of a trial's score (frames filled in by the caller).
-fn trial_score(frames: &[FrameRun]) -> TrialScore {
-    let mut s = TrialScore {
-        crps_bw: f64::NAN,
-        frames: Vec::new(),
-        frames_converged: 0,
-        frames_sampled: 0,
-        max_rhat: f64::NAN,
-        min_ess_bulk: f64::NAN,
-        mean_j: 0.0,
-        mean_load_sq_bw2: 0.0,
-        mean_distance_j_act: 0.0,
-    };
-    let mut load_terms = 0usize;
-    for fr in frames {
-        if let FrameRun::Sampled {
-            diagnostics,
-            reports,
-            mean_j,
-            mean_distance,
-            mean_loads,
-            ..
-        } = fr
-        {
-            let v = crate::pipeline::verdict::FrameVerdict::of(diagnostics, reports);
-            s.frames_sampled += 1;
-            s.frames_converged += usize::from(v.converged());
-            s.max_rhat = s.max_rhat.max(v.max_rhat);
-            s.min_ess_bulk = s.min_ess_bulk.min(v.min_ess_bulk);
-            s.mean_j += mean_j;
-            s.mean_distance_j_act += mean_distance;
-            if let Some((_, l)) = mean_loads.first() {
-                s.mean_load_sq_bw2 += l;
-                load_terms += 1;
-            }
-        }
-    }
-    let n = s.frames_sampled.max(1) as f64;
-    s.mean_j /= n;
-    s.mean_distance_j_act /= n;
-    s.mean_load_sq_bw2 = if load_terms == 0 {
-        f64::NAN
-    } else {
-        s.mean_load_sq_bw2 / load_terms as f64
-    };
-    s
-}
-
-/// Keeps the chosen joint's force magnitude of every draw, per scored frame.
-struct ForceCollector<'a> {
-    contexts: &'a BTreeMap<usize, (FrameContext, Role)>,
-    forces: BTreeMap<usize, Vec<f64>>,
-}
-
-impl DrawWriter for ForceCollector<'_> {
-    fn write_batch(&mut self, frame_idx: usize, _: usize, _: u64, rows: &[f64]) -> Result<()> {
-        let Some((c, _)) = self.contexts.get(&frame_idx) else {
-            return Ok(());
-        };
-        let (m, j) = (c.n_muscles, &c.joints[0]);
-        let gs: Vec<f64> =
-            j.g.chunks_exact(m)
-                .flat_map(|row| row.iter().zip(&c.max_force_n).map(|(g, f)| g * f))
-                .collect();
-        let out = self.forces.entry(frame_idx).or_default();
-        for row in rows.chunks_exact(c.n_cols) {
-            let f = joint_force_kernel(&j.f0, &gs, &row[..m]);
-            out.push((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt());
-        }
-        Ok(())
-    }
 }
