@@ -183,20 +183,6 @@ fn config_check(cfg: &Path) -> (Option<i32>, String) {
     )
 }
 
-/// The built-in example's first 0.3 s with `tilt` as a `[sampling]` line.
-fn tilt_config(dir: &Path, name: &str, tilt: &str) -> std::path::PathBuf {
-    let p = dir.join(name);
-    std::fs::write(
-        &p,
-        format!(
-            "[inputs]\nbuiltin = \"gait10dof18musc_walk\"\n[frames]\nend_s = 0.92\n\
-             [sampling]\nseed = 7\nsamples_per_frame = 600\n{tilt}\n"
-        ),
-    )
-    .unwrap();
-    p
-}
-
 #[test]
 fn misspelt_config_key_names_the_key_path() {
     let tmp = tempfile::tempdir().unwrap();
@@ -352,13 +338,13 @@ fn bad_tilt_weights_are_refused_naming_the_key() {
         ),
     ];
     for (k, (tilt, key)) in cases.iter().enumerate() {
-        let cfg = tilt_config(tmp.path(), &format!("c{k}.toml"), tilt);
+        let cfg = crate::two_term_tilt::config(tmp.path(), &format!("c{k}.toml"), tilt);
         let (code, err) = config_check(&cfg);
         assert_eq!(code, Some(2), "{tilt}: {err}");
         assert!(err.contains(&format!("'{key}'")), "{tilt}: {err}");
     }
     // The joint's name is listed among those the inputs have.
-    let cfg = tilt_config(tmp.path(), "x.toml", cases[4].0);
+    let cfg = crate::two_term_tilt::config(tmp.path(), "x.toml", cases[4].0);
     assert!(config_check(&cfg).1.contains("knee_r, hip_r"));
 }
 

@@ -13,7 +13,7 @@ fn bin() -> Command {
 
 /// The built-in example over its first 0.3 s, 600 draws per frame, with
 /// `tilt` as the `[sampling]` line.
-fn config(dir: &Path, name: &str, tilt: &str) -> PathBuf {
+pub(crate) fn config(dir: &Path, name: &str, tilt: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(
         &p,
