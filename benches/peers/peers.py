@@ -43,6 +43,9 @@ import shared_fixtures  # noqa: E402  (the one fixture lookup)
 SIZES = {"5x43": (5, 43), "13x92": (13, 92), "30x300": (30, 300)}
 WALKS = ["coordinate-hit-and-run", "hit-and-run", "random-walk", "billiard", "auto"]
 HOPSY = ["chrr", "billiard"]
+# hopsy's samplers of a Gaussian on a polytope, run against the engine's
+# tilted walks at each --tilts beta (synthetic instances: J = sum a^2).
+HOPSY_TILTED = ["truncated-gaussian", "gaussian-chrr"]
 # The walks with an exact kernel for the tilted target exp(-beta J) (sampling.tilt).
 TILTED_WALKS = ["exact-hmc", "coordinate-hit-and-run"]
 CHAINS = 4
@@ -311,20 +314,28 @@ def hopsy_reduce(A, b, lo, hi):
     return p, note, failed
 
 
-def hopsy_prepare(A, b, lo, hi, round_max_d):
-    """hopsy_reduce, PolyRound rounding when d <= round_max_d, start at the
-    Chebyshev centre. Returns (problem, start, counted CPU s, note)."""
+def hopsy_prepare(A, b, lo, hi):
+    """hopsy_reduce, start at the Chebyshev centre. Returns (problem, start,
+    counted CPU s, note)."""
     import hopsy
     t0 = time.process_time()
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")  # and PolyRound's "resetting lp" prints
         p, note, failed = hopsy_reduce(A, b, lo, hi)
-        if p.A.shape[1] <= round_max_d:
-            p = hopsy.round(p)
-        else:
-            note = "; ".join(x for x in (note, f"not rounded (d > {round_max_d})") if x)
         x0 = hopsy.compute_chebyshev_center(p)
     return p, x0, time.process_time() - t0 - failed, note
+
+
+def hopsy_rounded(problem):
+    """PolyRound's rounding of a prepared problem and its Chebyshev centre.
+    Returns (problem, start, CPU s): set-up a user pays once per polytope."""
+    import hopsy
+    t0 = time.process_time()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        p = hopsy.round(problem)
+        x0 = hopsy.compute_chebyshev_center(p)
+    return p, x0, time.process_time() - t0
 
 
 def chord_diameter(A, b, x0, n_dirs, seed):
@@ -346,7 +357,8 @@ def hopsy_run(problem, x0, kind, draws, seed):
     """4 chains one after another in this process (n_procs=1) from the
     Chebyshev centre. chrr: thin d, burn-in 1000 d steps; billiard: thin 1,
     burn-in 20 d trajectories, 50 d reflections at most (the engine's
-    defaults). CPU = burn-in + sampling (+ the chord estimate)."""
+    defaults). `cpu_s` is the sampling CPU a user's draws cost; the burn-in
+    and the chord estimate are set-up (`burn_cpu_s`)."""
     import hopsy
     d, per_chain = problem.A.shape[1], draws // CHAINS
     t0 = time.process_time()
@@ -359,16 +371,58 @@ def hopsy_run(problem, x0, kind, draws, seed):
         tau = 2.0 * chord_diameter(problem.A, problem.b, x0, 20 * d, seed)
         proposal = lambda: hopsy.BilliardWalkProposal(  # noqa: E731
             problem, x0, stepsize=tau, max_reflections=50 * d)
-    xs, acc = [], []
+    xs, acc, sampling = [], [], 0.0
     for c in range(CHAINS):
         chain = hopsy.MarkovChain(problem, proposal())
         rng = hopsy.RandomNumberGenerator(seed, c)
         chain.draw(rng, burn)  # burn-in: `burn` steps, state discarded
+        t1 = time.process_time()
         a, states = hopsy.sample(chain, rng, n_samples=per_chain, thinning=thin, n_procs=1)
+        sampling += time.process_time() - t1
         xs.append(states[0])
         acc.append(float(np.mean(a)))
-    return {"ok": True, "x": np.stack(xs), "cpu_s": time.process_time() - t0, "d": d,
-            "steps": CHAINS * (burn + per_chain * thin), "acceptance": float(np.mean(acc))}
+    return {"ok": True, "x": np.stack(xs), "cpu_s": sampling,
+            "burn_cpu_s": time.process_time() - t0 - sampling, "d": d,
+            "steps": CHAINS * per_chain * thin, "acceptance": float(np.mean(acc))}
+
+
+def hopsy_tilted_run(A, b, lo, hi, beta, kind, draws, seed):
+    """hopsy on the tilted target exp(-beta J), J = sum a^2 (the synthetic
+    instances' static-optimization objective: P = 2I, q = 0), as a Gaussian
+    model on the polytope in null-space coordinates z (a = a_p + N z, N
+    orthonormal): mean -N^T a_p, covariance I / (2 beta). `truncated-gaussian`
+    is hopsy's Gibbs sampler for constrained Gaussians (thin 1, burn-in
+    100 d steps); `gaussian-chrr` its Gaussian coordinate hit-and-run with
+    Metropolis acceptance (thin d, burn-in 1000 d steps). 4 chains from the
+    Chebyshev centre; `cpu_s` the sampling CPU, set-up and burn-in apart."""
+    import hopsy
+    t0 = time.process_time()
+    rank = np.linalg.matrix_rank(A)
+    N = np.linalg.svd(A)[2][rank:].T
+    ap = np.linalg.lstsq(A, b, rcond=None)[0]
+    d = N.shape[1]
+    model = hopsy.Gaussian(-N.T @ ap, np.eye(d) / (2.0 * beta))
+    problem = hopsy.Problem(np.vstack([N, -N]), np.concatenate([hi - ap, ap - lo]), model)
+    x0 = hopsy.compute_chebyshev_center(problem)
+    prep = time.process_time() - t0
+    if kind == "truncated-gaussian":
+        thin, burn, proposal = 1, 100 * d, hopsy.TruncatedGaussianProposal
+    else:
+        thin, burn, proposal = d, 1000 * d, hopsy.GaussianCoordinateHitAndRunProposal
+    xs, acc, sampling, per_chain = [], [], 0.0, draws // CHAINS
+    t1 = time.process_time()
+    for c in range(CHAINS):
+        chain = hopsy.MarkovChain(problem, proposal(problem, x0))
+        rng = hopsy.RandomNumberGenerator(seed, c)
+        chain.draw(rng, burn)
+        t2 = time.process_time()
+        a, states = hopsy.sample(chain, rng, n_samples=per_chain, thinning=thin, n_procs=1)
+        sampling += time.process_time() - t2
+        xs.append(ap + states[0] @ N.T)
+        acc.append(float(np.mean(a)))
+    return {"ok": True, "x": np.stack(xs), "cpu_s": sampling, "prep_cpu_s": prep,
+            "burn_cpu_s": time.process_time() - t1 - sampling, "d": d,
+            "steps": CHAINS * per_chain * thin, "acceptance": float(np.mean(acc))}
 
 
 def real_equilibrium(args, conf, folder):
@@ -425,6 +479,13 @@ def ess_of(x):
     return M * N / tau
 
 
+def ess_geyer(x):
+    """Per-chain ESS of raw draws x (M, N): each chain's own Geyer ESS (no
+    split, no ranks), summed over the chains: the estimator of most
+    samplers' own reports, beside the pooled rank-normalised bulk ESS."""
+    return float(sum(ess_of(x[m:m + 1]) for m in range(x.shape[0])))
+
+
 def rhat_of(x):
     """Split-R-hat of (already split) chains x (M, N)."""
     M, N = x.shape
@@ -453,6 +514,10 @@ def selftest_ess(seed=3):
     expect = ar.size * (1 - phi) / (1 + phi)
     e, _ = ess_bulk_rhat(ar)
     assert 0.75 * expect < e < 1.25 * expect, (e, expect)
+    e = ess_geyer(iid)
+    assert 0.85 * iid.size < e < 1.15 * iid.size, e
+    e = ess_geyer(ar)
+    assert 0.75 * expect < e < 1.25 * expect, (e, expect)
 
 
 def feasibility(x, A, b, lo, hi):
@@ -468,16 +533,22 @@ def metrics(r, n_muscles, lo, hi):
     width (hi - lo < 1e-9) are skipped."""
     x = r["x"]
     draws = x.shape[0] * x.shape[1]
-    ess, rh = [], []
+    ess, geyer, rh = [], [], []
     for i in range(n_muscles):
         if hi[i] - lo[i] >= 1e-9:
             e, h = ess_bulk_rhat(x[:, :, i])
             ess.append(e)
             rh.append(h)
-    cpu = r["cpu_s"] + r.get("prep_cpu_s", 0.0)
+            geyer.append(ess_geyer(x[:, :, i]))
+    # The rate's CPU: the engine's whole run (its set-up and burn-in
+    # included), hopsy's sampling only (set-up and burn-in in total_cpu_s).
+    cpu = r["cpu_s"]
+    total = cpu + r.get("prep_cpu_s", 0.0) + r.get("burn_cpu_s", 0.0)
     return {"draws": draws, "min_ess_bulk": min(ess), "min_ess_per_cpu_s": min(ess) / cpu,
+            "min_ess_geyer": min(geyer), "min_ess_geyer_per_cpu_s": min(geyer) / cpu,
+            "min_ess_per_total_cpu_s": min(ess) / total,
             "ess_per_draw": min(ess) / draws, "max_rhat": max(rh),
-            "ns_per_step": r["cpu_s"] / r["steps"] * 1e9, "total_cpu_s": cpu}
+            "ns_per_step": r["cpu_s"] / r["steps"] * 1e9, "total_cpu_s": total}
 
 
 # ------------------------------------------------------------------- driver
@@ -485,7 +556,7 @@ def metrics(r, n_muscles, lo, hi):
 def finish_row(label, sampler, r, A, b, lo, hi):
     """One CSV row: the run's metrics, feasibility against (A, b, lo, hi)."""
     row = {"instance": label, "sampler": sampler, "ok": r["ok"], "note": r.get("note", "")}
-    for key in ("d", "cpu_s", "prep_cpu_s", "solve_cpu_s", "steps", "acceptance",
+    for key in ("d", "cpu_s", "prep_cpu_s", "burn_cpu_s", "solve_cpu_s", "steps", "acceptance",
                 "engine_min_ess_bulk", "engine_max_rhat", "engine_status",
                 "engine_max_residual", "engine_max_bound_violation", "load"):
         if key in r:
@@ -520,7 +591,7 @@ def engine_rows(args, label, cfg, folder, A, b):
     --tilts beta (sampling.tilt), and at each --load-gammas gamma the
     two-term target (the joint-load term on LOAD_JOINT); returns (rows,
     first good result)."""
-    rows, first = [], None
+    rows, first, tilted_draws = [], None, {}
     runs = [(walk, None, None) for walk in args.walks]
     runs += [(walk, beta, None) for beta in args.tilts for walk in args.tilted_walks]
     if A is not None:  # synthetic instances carry the load map
@@ -538,34 +609,76 @@ def engine_rows(args, label, cfg, folder, A, b):
             name, sub = f"{name} load {gamma:g}", f"{sub}-load{gamma:g}"
         r = engine_run(args, conf, folder / sub)
         r["load"] = f"{load0:.2f}-{os.getloadavg()[0]:.2f}"
+        if r["ok"] and walk == "exact-hmc" and beta is not None and gamma is None:
+            tilted_draws[beta] = r["x"]
         if r["ok"]:
             r["note"] = check_radius_box(r, cfg)
             first = first or r
         lo, hi = (r["lo"], r["hi"]) if r["ok"] else (None, None)
         rows.append(finish_row(label, f"engine {name}", r, A, b, lo, hi))
         print(f"  engine {name}: {short(rows[-1])}", flush=True)
-    return rows, first
+    return rows, first, tilted_draws
 
 
 def hopsy_rows(args, label, A, b, box):
-    """hopsy's samplers on (A, b) and the engine's box (lo, hi)."""
+    """hopsy's samplers on (A, b) and the engine's box (lo, hi): each as a
+    user runs it, unrounded and (d <= --hopsy-round-max-d) after PolyRound's
+    rounding, the rounding counted as set-up."""
     lo, hi = box
     try:
-        problem, x0, prep, note = hopsy_prepare(A, b, lo, hi, args.hopsy_round_max_d)
+        problem, x0, prep, note = hopsy_prepare(A, b, lo, hi)
     except Exception as e:  # PolyRound/LP failures: a failed row, not a crash
         return [{"instance": label, "sampler": f"hopsy {k}", "ok": False,
                  "note": f"preparation: {e}"} for k in args.hopsy]
-    rows = []
-    for kind in args.hopsy:
-        load0 = os.getloadavg()[0]
+    variants = [("", problem, x0, prep, note)]
+    if problem.A.shape[1] <= args.hopsy_round_max_d:
         try:
-            r = hopsy_run(problem, x0, kind, args.hopsy_draws or args.draws, args.seed)
+            rp, rx0, rcpu = hopsy_rounded(problem)
+            variants.append((" rounded", rp, rx0, prep + rcpu, note))
         except Exception as e:
-            r = {"ok": False, "note": f"sampling: {e}"}
-        r.update(prep_cpu_s=prep, load=f"{load0:.2f}-{os.getloadavg()[0]:.2f}",
-                 note="; ".join(x for x in (note, r.get("note", "")) if x))
-        rows.append(finish_row(label, f"hopsy {kind}", r, A, b, lo, hi))
-        print(f"  hopsy {kind}: {short(rows[-1])}", flush=True)
+            variants.append((" rounded", None, None, prep, f"rounding: {e}"))
+    rows = []
+    for suffix, p, start, setup, why in variants:
+        for kind in args.hopsy:
+            load0 = os.getloadavg()[0]
+            try:
+                if p is None:
+                    raise RuntimeError(why)
+                r = hopsy_run(p, start, kind, args.hopsy_draws or args.draws, args.seed)
+            except Exception as e:
+                r = {"ok": False, "note": f"sampling: {e}"}
+            r.update(prep_cpu_s=setup, load=f"{load0:.2f}-{os.getloadavg()[0]:.2f}",
+                     note="; ".join(x for x in (why, r.get("note", "")) if x))
+            name = f"hopsy {kind}{suffix}"
+            rows.append(finish_row(label, name, r, A, b, lo, hi))
+            print(f"  {name}: {short(rows[-1])}", flush=True)
+    return rows
+
+
+def hopsy_tilted_rows(args, label, A, b, box, engine):
+    """hopsy's Gaussian samplers at each --tilts beta on the engine's box;
+    each row notes the largest difference of a muscle's mean from the
+    engine's exact HMC draws of the same target, in that muscle's sd."""
+    lo, hi = box
+    rows = []
+    for beta in args.tilts:
+        for kind in args.hopsy_tilted:
+            load0 = os.getloadavg()[0]
+            try:
+                r = hopsy_tilted_run(A, b, lo, hi, beta, kind, args.hopsy_draws or args.draws,
+                                     args.seed)
+                ref = engine.get(beta)
+                if ref is not None:
+                    x, y = r["x"].reshape(-1, A.shape[1]), ref.reshape(-1, A.shape[1])
+                    sd = np.maximum(y.std(axis=0), 1e-12)
+                    r["note"] = (f"max |mean - engine exact-hmc mean| = "
+                                 f"{np.max(np.abs(x.mean(0) - y.mean(0)) / sd):.3f} sd")
+            except Exception as e:
+                r = {"ok": False, "note": f"sampling: {e}"}
+            r["load"] = f"{load0:.2f}-{os.getloadavg()[0]:.2f}"
+            name = f"hopsy {kind} tilt {beta:g}"
+            rows.append(finish_row(label, name, r, A, b, lo, hi))
+            print(f"  {name}: {short(rows[-1])}", flush=True)
     return rows
 
 
@@ -608,14 +721,19 @@ def run_instance(args, label, cfg, folder, A, b):
         conf = folder / "equilibrium.toml"
         conf.write_text(toml_dumps(engine_config(cfg, "auto", args.draws, args.seed)))
         A, b, names = real_equilibrium(args, conf, folder) or (None, None, None)
-    rows, first = engine_rows(args, label, cfg, folder, A, b)
-    if not args.hopsy:
+    rows, first, tilted = engine_rows(args, label, cfg, folder, A, b)
+    if not args.hopsy and not args.hopsy_tilted:
         return rows
     why = hopsy_blocker(first, A, names)
     if why:
         return rows + [{"instance": label, "sampler": f"hopsy {k}", "ok": False, "note": why}
                        for k in args.hopsy]
-    return rows + hopsy_rows(args, label, A, b, (first["lo"], first["hi"]))
+    box = (first["lo"], first["hi"])
+    if args.hopsy:
+        rows += hopsy_rows(args, label, A, b, box)
+    if args.hopsy_tilted and args.tilts and names is None:  # synthetic: J = sum a^2, no reserves
+        rows += hopsy_tilted_rows(args, label, A, b, box, tilted)
+    return rows
 
 
 def hopsy_blocker(first, A, names):
@@ -632,14 +750,18 @@ def hopsy_blocker(first, A, names):
 # ------------------------------------------------------------------- report
 
 COLUMNS = ["instance", "sampler", "ok", "d", "draws", "min_ess_bulk", "min_ess_per_cpu_s",
+           "min_ess_geyer", "min_ess_geyer_per_cpu_s", "min_ess_per_total_cpu_s",
            "ess_per_draw", "ns_per_step", "max_rhat", "steps", "total_cpu_s", "cpu_s",
-           "prep_cpu_s", "solve_cpu_s", "acceptance", "max_rel_residual",
+           "prep_cpu_s", "burn_cpu_s", "solve_cpu_s", "acceptance", "max_rel_residual",
            "max_bound_violation", "engine_min_ess_bulk", "engine_max_rhat", "engine_status",
            "engine_max_residual", "engine_max_bound_violation", "load", "note"]
-TABLES = [("min bulk ESS per CPU-second", "min_ess_per_cpu_s"),
-          ("min bulk ESS", "min_ess_bulk"), ("ESS per draw", "ess_per_draw"),
+TABLES = [("min bulk ESS per CPU-second (hopsy: its sampling CPU)", "min_ess_per_cpu_s"),
+          ("min per-chain Geyer ESS per CPU-second (same CPU)", "min_ess_geyer_per_cpu_s"),
+          ("min bulk ESS per CPU-second, set-up and burn-in counted", "min_ess_per_total_cpu_s"),
+          ("min bulk ESS", "min_ess_bulk"), ("min per-chain Geyer ESS", "min_ess_geyer"),
+          ("ESS per draw", "ess_per_draw"),
           ("ns per chain step (billiard: per trajectory)", "ns_per_step"), ("max split-R-hat", "max_rhat"),
-          ("CPU seconds (min-ESS/CPU-s denominator)", "total_cpu_s")]
+          ("CPU seconds, set-up and burn-in counted", "total_cpu_s")]
 
 
 def fmt(v):
@@ -700,7 +822,7 @@ def write_report(args, rows, loads, started):
         f"- machine load (1/5/15 min) at start {loads[0]}, at end {loads[1]}",
         f"- {v['cpu']}; versions: " + ", ".join(f"{k} {v[k]}" for k in v if k != "cpu"),
         f"- {args.draws} draws (hopsy: {args.hopsy_draws or args.draws}) over {CHAINS} "
-        "chains, one core; hopsy rounding "
+        "chains, one core; hopsy unrounded, and rounded "
         f"at d <= {args.hopsy_round_max_d}; see benches/peers/README.md "
         "for what is timed; every row is in peers.csv", ""]
     for title, key in TABLES:
@@ -742,6 +864,9 @@ def parse_args():
     p.add_argument("--load-gammas", help="comma list of gamma > 0: at each --tilts beta, the "
                    "tilted walks also run the two-term target exp(-beta J - gamma "
                    "(|F|/BW)^2) of a synthetic joint map, or 'none' (none; --quick: 1)")
+    p.add_argument("--hopsy-tilted", default=",".join(HOPSY_TILTED),
+                   help="comma list of hopsy's Gaussian samplers run at each --tilts beta on "
+                        "the synthetic instances (" + ",".join(HOPSY_TILTED) + "), or 'none'")
     p.add_argument("--tilted-walks", default=",".join(TILTED_WALKS),
                    help="comma list of the tilted walks that --tilts and --load-gammas run "
                         "(" + ",".join(TILTED_WALKS) + ")")
@@ -751,9 +876,9 @@ def parse_args():
     p.add_argument("--real", action=argparse.BooleanOptionalAction,
                    help="also one real frame per fixture (on)")
     p.add_argument("--hopsy-round-max-d", type=int,
-                   help="PolyRound rounding before hopsy sampling up to this polytope "
+                   help="hopsy also runs after PolyRound's rounding up to this polytope "
                         "dimension (100: not at 30x300, where it takes > 15 CPU-min; "
-                        "--quick: 0, off)")
+                        "--quick: 0, unrounded only)")
     p.add_argument("--out", type=Path, help="report .md; the .csv goes beside it")
     p.add_argument("--work", type=Path, default=REPO / "target" / "peers")
     p.add_argument("--binary", type=Path, default=REPO / "target" / "release" / "musclespace")
@@ -772,6 +897,7 @@ def parse_args():
     args.sizes = [s for s in args.sizes.split(",") if s]
     args.walks = [w for w in args.walks.split(",") if w]
     args.hopsy = [h for h in args.hopsy.split(",") if h and h != "none"]
+    args.hopsy_tilted = [h for h in args.hopsy_tilted.split(",") if h and h != "none"]
     args.tilted_walks = [w for w in args.tilted_walks.split(",") if w and w != "none"]
     try:
         args.tilts = [float(b) for b in args.tilts.split(",") if b and b != "none"]
@@ -789,6 +915,7 @@ def parse_args():
         p.error("--tilts: every beta must be > 0 (beta = 0 is the uniform target of --walks)")
     for name, got, known in (("size", args.sizes, SIZES), ("walk", args.walks, WALKS),
                              ("hopsy sampler", args.hopsy, HOPSY),
+                             ("hopsy tilted sampler", args.hopsy_tilted, HOPSY_TILTED),
                              ("tilted walk", args.tilted_walks, TILTED_WALKS)):
         if set(got) - set(known):
             p.error(f"unknown {name}: {', '.join(sorted(set(got) - set(known)))}")
