@@ -19,9 +19,11 @@ Cases:
   the same run with `output.plots = false`, as shares of the default run's
   wall time at 1 thread.
 
-Run from the repository root after `cargo build --release --bin musclespace`:
+Run from the repository root after `cargo build --release --bin musclespace`,
+with the peers bench's interpreter (it reuses its synthetic instances:
+benches/peers/README.md sets it up):
 
-    python3 benches/scaling/scaling.py [--reps 3] [--draws 200000] [--out results/bench/scaling.md]
+    target/peersvenv/bin/python benches/scaling/scaling.py [--reps 3] [--draws 200000] [--out results/bench/scaling.md]
 """
 
 import argparse
@@ -97,21 +99,33 @@ def synthetic(args, work):
     return conf
 
 
+def cpu(cmd):
+    """CPU seconds (user + sys) of cmd, which must succeed (0 or 4)."""
+    secs, p = peers.cpu_run(cmd)
+    if p.returncode not in (0, 4):
+        raise SystemExit(f"{' '.join(cmd)}: exit {p.returncode}\n{p.stderr}")
+    return secs
+
+
 def fixed_cost(args, work, example):
-    """Median wall of solve, and of the example run without plots, at 1 thread."""
+    """CPU seconds of solve, of the example run, and of the run without
+    plots, at 1 thread, interleaved (--reps times): (median, min) of each.
+    CPU, not wall: on a shared machine it is the steadier measure of work."""
     noplots = work / "example_noplots.toml"
     noplots.write_text(example.read_text() + "[output]\nplots = false\n")
     base = [str(args.binary), "--threads", "1", "--progress", "none", "--force"]
-    solve, plain = [], []
+    walls = {"solve": [], "run": [], "noplots": []}
     for _ in range(args.reps):
-        solve.append(timed(base + ["solve", str(example), "--out", str(work / "solve")]))
-        plain.append(timed(base + ["run", str(noplots), "--out", str(work / "noplots")]))
-    return statistics.median(solve), statistics.median(plain)
+        walls["solve"].append(cpu(base + ["solve", str(example), "--out", str(work / "s")]))
+        walls["run"].append(cpu(base + ["run", str(example), "--out", str(work / "r")]))
+        walls["noplots"].append(cpu(base + ["run", str(noplots), "--out", str(work / "n")]))
+    with open(work / "r" / "diagnostics.csv") as f:
+        frames = len({r["frame"] for r in csv.DictReader(f)})
+    return {k: (statistics.median(v), min(v)) for k, v in walls.items()}, frames
 
 
 def report(args, rows, fixed, started):
-    solve, noplots = fixed
-    ex = next(r for r in rows if r["case"].startswith("many"))
+    walls, n_frames = fixed
     lines = ["# Thread scaling and fixed cost of `musclespace run`", "",
              f"- command: `{' '.join([Path(sys.argv[0]).name] + sys.argv[1:])}`",
              f"- date: {started:%Y-%m-%d %H:%M} (took {time.time() - started.timestamp():.0f} s); "
@@ -124,17 +138,22 @@ def report(args, rows, fixed, started):
         ess = r["sum_frame_min_ess"] if r["case"].startswith("many") else r["min_ess"]
         lines.append(f"| {r['case']} | {r['wall_1']:.3f} | {r['wall_2']:.3f} | {ess:.0f} | "
                      f"{ess / r['wall_1']:.4g} | {ess / r['wall_2']:.4g} | {r['speedup']:.2f}x |")
+    (run, run_min), (solve, solve_min) = walls["run"], walls["solve"]
+    (plain, plain_min) = walls["noplots"]
+    parts = [("`solve` alone (inputs, static optimization, LP ranges)", solve, solve_min),
+             ("plots (run minus run with `output.plots = false`)", run - plain, run_min - plain_min),
+             ("sampling, diagnostics, tables (run without plots minus solve)", plain - solve,
+              plain_min - solve_min)]
     lines += ["", "(many small frames: ESS is the sum over frames of each frame's min bulk ESS.)",
-              "", "## Fixed cost of the default example run (1 thread)", "",
-              "| part | wall (s) | share of the run |", "|---|---:|---:|",
-              f"| whole run (plots on) | {ex['wall_1']:.3f} | 100% |",
-              f"| `solve` alone (inputs, static optimization, LP ranges) | {solve:.3f} | "
-              f"{100 * solve / ex['wall_1']:.1f}% |",
-              f"| plots (run - run with `output.plots = false`) | {ex['wall_1'] - noplots:.3f} | "
-              f"{100 * (ex['wall_1'] - noplots) / ex['wall_1']:.1f}% |",
-              f"| sampling, diagnostics, tables (the rest) | {noplots - solve:.3f} | "
-              f"{100 * (noplots - solve) / ex['wall_1']:.1f}% |", "",
-              "Raw walls (s): " + "; ".join(f"{r['case']}: {r['walls']}" for r in rows)]
+              "", f"## Fixed cost of the default example run ({n_frames} frames, 1 thread)", "",
+              f"Interleaved, {args.reps} times each; median (min) CPU seconds (user + sys).", "",
+              "| part | CPU (s) | per frame (ms) | share of the run |", "|---|---:|---:|---:|",
+              f"| whole run (plots on) | {run:.3f} ({run_min:.3f}) | {1e3 * run / n_frames:.1f} | 100% |"]
+    for name, med, lo in parts:
+        lines.append(f"| {name} | {med:.3f} ({lo:.3f}) | {1e3 * med / n_frames:.1f} | "
+                     f"{100 * med / run:.1f}% |")
+    lines += ["", "Raw walls (s): " + "; ".join(f"{r['case']}: {r['walls']}" for r in rows)
+              + f"; fixed cost: {walls}"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
