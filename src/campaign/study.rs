@@ -62,18 +62,8 @@ pub(super) fn band_rows(m: &Manifest, runs: &[(String, Tables)]) -> BandRows {
     let mut rows = BandRows::new();
     for (pr, (_, t)) in m.runs.iter().zip(runs) {
         let e = &pr.entry;
-        let (radius, tilt) = (radius_label(e), tilt_label(e));
         let mut put = |joint: &str, n: u64, w: (f64, f64), prefix: bool| {
-            let key = (
-                e.input.clone(),
-                e.walk.clone(),
-                radius.clone(),
-                tilt.clone(),
-                e.base_seed,
-                joint.to_string(),
-                n,
-            );
-            let v = rows.entry(key).or_insert([f64::NAN; 4]);
+            let v = rows.entry(study_key(e, joint, n)).or_insert([f64::NAN; 4]);
             let at = if prefix { 0 } else { 2 };
             v[at] = w.0;
             v[at + 1] = w.1;
@@ -196,24 +186,29 @@ fn mean_ratio(
 /// (input, walk, radius, tilt, seed, muscle, N) of a sample-size study row.
 pub type StudyKey = (String, String, String, String, u64, String, u64);
 
+/// The key of run `e`'s row for `what` (a muscle or a joint) at `n` draws.
+fn study_key(e: &super::spec::RunEntry, what: &str, n: u64) -> StudyKey {
+    (
+        e.input.clone(),
+        e.walk.clone(),
+        radius_label(e),
+        tilt_label(e),
+        e.base_seed,
+        what.to_string(),
+        n,
+    )
+}
+
 /// The rows of [`convergence_csv`]: (prefix, independent) mean r_LP.
 pub fn convergence_rows(m: &Manifest, runs: &[(String, Tables)]) -> BTreeMap<StudyKey, (f64, f64)> {
     let mut rows: BTreeMap<StudyKey, (f64, f64)> = BTreeMap::new();
     for (pr, (_, t)) in m.runs.iter().zip(runs) {
         let e = &pr.entry;
-        let (radius, tilt) = (radius_label(e), tilt_label(e));
         let mut put = |n: u64, r: Vec<f64>, prefix: bool| {
             for (i, name) in t.muscle_names.iter().enumerate() {
-                let key = (
-                    e.input.clone(),
-                    e.walk.clone(),
-                    radius.clone(),
-                    tilt.clone(),
-                    e.base_seed,
-                    name.clone(),
-                    n,
-                );
-                let v = rows.entry(key).or_insert((f64::NAN, f64::NAN));
+                let v = rows
+                    .entry(study_key(e, name, n))
+                    .or_insert((f64::NAN, f64::NAN));
                 if prefix {
                     v.0 = r[i];
                 } else {
