@@ -2,8 +2,14 @@
 //! 2014): the density `∝ exp(−β J)` restricted to the polytope's affine hull
 //! is a Gaussian, so in whitened null-space coordinates `w ~ N(0, I)` the
 //! Hamiltonian flow is exact: `w(t) = w₀ cos t + v sin t`, a fresh velocity
-//! `v ~ N(0, I_d)` per step, travel time `T = π/2` (for the untruncated
-//! Gaussian `w(T) = v`, an independent draw). At a bound the velocity
+//! `v ~ N(0, I_d)` per step, travel time `T` (π/2 for the untruncated
+//! Gaussian gives `w(T) = v`, an independent draw). Where the truncation
+//! makes trajectories reflect many times a shorter `T` mixes more per unit
+//! of work, so the first half of burn-in tries `T = π/2, π/4, π/8, π/16` in
+//! turn and the rest of the chain keeps the one with the largest squared
+//! jump per unit of work in its worst coordinate ([`TravelTune`]); any
+//! fixed `T` in (0, π) leaves the target stationary, so the chain stays
+//! exact. At a bound the velocity
 //! reflects specularly. The flow preserves volume and the Hamiltonian, and
 //! the reflections keep it reversible, so the truncated Gaussian is exactly
 //! stationary; no step size, no rejection (but past `max_reflections`, where
@@ -29,6 +35,73 @@ use std::f64::consts::{FRAC_PI_2, TAU};
 /// reflection itself, not a new hit.
 const SAME_BOUND_DT: f64 = 1e-10;
 
+/// Travel times tried in burn-in, longest first (ties keep the longest).
+const TRAVEL: [f64; 4] = [FRAC_PI_2, FRAC_PI_2 / 2.0, FRAC_PI_2 / 4.0, FRAC_PI_2 / 8.0];
+
+/// Work of a reflection against a step's velocity draw (`d` units: one
+/// O(m·d) product): a hit search and an update, each O(m).
+const REFLECTION_WORK: f64 = 2.0;
+
+/// Burn-in statistics of each travel time in [`TRAVEL`]: per coordinate,
+/// the summed squared jumps; the summed work; and the coordinates'
+/// variances over the tuning steps (Welford).
+struct TravelTune {
+    jump: Vec<f64>,
+    work: [f64; TRAVEL.len()],
+    n: u64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl TravelTune {
+    fn new(m: usize) -> Self {
+        TravelTune {
+            jump: vec![0.0; TRAVEL.len() * m],
+            work: [0.0; TRAVEL.len()],
+            n: 0,
+            mean: vec![0.0; m],
+            m2: vec![0.0; m],
+        }
+    }
+
+    /// A step with travel time `TRAVEL[j]` from `x0` to `x` and `r`
+    /// reflections, in dimension `d`.
+    fn record(&mut self, j: usize, x0: &[f64], x: &[f64], r: u64, d: usize) {
+        let m = x.len();
+        for (i, (a, b)) in x0.iter().zip(x).enumerate() {
+            self.jump[j * m + i] += (b - a) * (b - a);
+        }
+        self.work[j] += d as f64 + REFLECTION_WORK * r as f64;
+        self.n += 1;
+        let n = self.n as f64;
+        for ((mu, s), v) in self.mean.iter_mut().zip(self.m2.iter_mut()).zip(x) {
+            let delta = v - *mu;
+            *mu += delta / n;
+            *s += delta * (v - *mu);
+        }
+    }
+
+    /// The index of the travel time with the largest squared jump per unit
+    /// of work in its worst free coordinate (relative to its variance).
+    fn best(&self, free: &[usize]) -> usize {
+        let m = self.mean.len();
+        let score = |j: usize| {
+            free.iter()
+                .filter(|&&i| self.m2[i] > 0.0)
+                .map(|&i| self.jump[j * m + i] / self.m2[i])
+                .fold(f64::INFINITY, f64::min)
+                / self.work[j]
+        };
+        let mut best = 0;
+        for j in 1..TRAVEL.len() {
+            if score(j) > score(best) {
+                best = j;
+            }
+        }
+        best
+    }
+}
+
 pub(crate) struct HmcKernel<'a> {
     geo: Geometry<'a>,
     null: &'a [f64],
@@ -44,6 +117,11 @@ pub(crate) struct HmcKernel<'a> {
     z: Vec<f64>,
     x0: Vec<f64>,
     max_reflections: usize,
+    /// Index into [`TRAVEL`] of the travel time of the next step.
+    travel: usize,
+    /// Reflections of the last step.
+    reflections: u64,
+    tune: Option<TravelTune>,
 }
 
 /// Why the exact HMC kernel cannot be built.
@@ -107,6 +185,9 @@ impl<'a> HmcKernel<'a> {
             v: vec![0.0; d],
             z: vec![0.0; d],
             x0: vec![0.0; m],
+            travel: 0,
+            reflections: 0,
+            tune: Some(TravelTune::new(m)),
         })
     }
 
@@ -199,8 +280,9 @@ impl Kernel for HmcKernel<'_> {
             *pi = xi - ci;
         }
         self.x0.copy_from_slice(x);
-        let (mut left, mut last) = (FRAC_PI_2, usize::MAX);
+        let (mut left, mut last) = (TRAVEL[self.travel], usize::MAX);
         for r in 0..=self.max_reflections {
+            self.reflections = r as u64;
             let (t, i) = self.first_hit(last, left);
             if left <= t {
                 self.advance(x, left);
@@ -227,6 +309,26 @@ impl Kernel for HmcKernel<'_> {
         }
         x.copy_from_slice(&self.x0);
         false
+    }
+
+    fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool, x: &[f64]) {
+        // Each travel time is tried at least twice in the first half of
+        // burn-in, in turn; shorter burn-ins keep π/2.
+        let half = burn_in / 2;
+        let Some(tune) = self.tune.as_mut() else {
+            return;
+        };
+        if half < 2 * TRAVEL.len() as u64 {
+            self.tune = None;
+            return;
+        }
+        tune.record(self.travel, &self.x0, x, self.reflections, self.geo.d.max(1));
+        if k + 1 < half {
+            self.travel = ((k + 1) % TRAVEL.len() as u64) as usize;
+        } else {
+            self.travel = tune.best(&self.geo.free);
+            self.tune = None;
+        }
     }
 
     fn refresh(&mut self, x: &mut [f64]) {
