@@ -38,17 +38,10 @@ pub struct ActuatorMap {
 }
 
 impl ActuatorMap {
+    /// `f0 + g·x`, summed as the reducers sum it (one kernel, so a solve's
+    /// force and a draw's force at the same point round alike).
     pub fn force(&self, x: &[f64]) -> [f64; 3] {
-        let k = x.len();
-        let mut f = self.f0;
-        for (r, fr) in f.iter_mut().enumerate() {
-            *fr += self.g[r * k..(r + 1) * k]
-                .iter()
-                .zip(x)
-                .map(|(g, x)| g * x)
-                .sum::<f64>();
-        }
-        f
+        crate::reducers::joint_force_kernel(&self.f0, &self.g, x)
     }
     pub fn magnitude(&self, x: &[f64]) -> f64 {
         norm3(self.force(x))

@@ -113,6 +113,8 @@ pub struct ChainReport {
     /// Billiard walk: the mean trajectory length τ (activation units),
     /// frozen at the end of burn-in.
     pub trajectory_length: Option<f64>,
+    /// Exact HMC: the travel time per step, chosen in burn-in.
+    pub travel_time: Option<f64>,
     /// Largest `‖A x − b‖∞` over the emitted draws (each one is checked).
     pub max_emitted_residual: f64,
     /// Largest bound violation `max(lo − x, x − hi, 0)` over the emitted draws.
@@ -433,6 +435,7 @@ impl<'a, K: Kernel> Driver<'a, K> {
             step_size: self.kernel.step_size(),
             rounded: self.kernel.rounded(),
             trajectory_length: self.kernel.trajectory_length(),
+            travel_time: self.kernel.travel_time(),
             ..self.rep.clone()
         }
     }

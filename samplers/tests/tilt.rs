@@ -445,3 +445,45 @@ fn zero_load_weight_is_the_effort_tilt_draw_for_draw() {
         assert!(a.iter().zip(&c).any(|(x, y)| x.to_bits() != y.to_bits()));
     }
 }
+
+/// `tn_cdf` from the upper tail (for a mean many sd below `lo`, where the
+/// lower-tail CDF rounds to 1 over the whole box).
+fn tn_cdf_far_below(mu: f64, sd: f64, lo: f64, hi: f64) -> impl Fn(f64) -> f64 {
+    let z = Normal::new(mu, sd).unwrap();
+    let (sa, sb) = (z.sf(lo), z.sf(hi));
+    move |x| (sa - z.sf(x)) / (sa - sb)
+}
+
+/// A target piled against a face: on the box slice {x1 + x2 = 0.8} with
+/// J = ½‖x − (−3, 3.8, −3)‖² at β = 50, x1 ~ N(−3, 1/100) on [0, 0.8]
+/// and x3 ~ N(−3, 1/50) on [0, 1] (30 and 21 sd below the box). A π/2
+/// trajectory there bounces off the face many times, so exact HMC's
+/// burn-in must pick a shorter travel time, and the draws it then makes
+/// must still have these marginals.
+#[test]
+fn exact_hmc_keeps_the_target_at_a_short_travel_time() {
+    let p = box_slice(0.8);
+    let cfg = ChainConfig {
+        tilt: Some(around(&[-3.0, 3.8, -3.0], 50.0)),
+        ..ChainConfig::new(Walk::ExactHmc, 2000, 1, 200)
+    };
+    let (draws, reps) = sample(&p, &cfg, 4, 31);
+    for r in &reps {
+        let t = r.travel_time.expect("exact HMC reports its travel time");
+        assert!(t < 0.5 * std::f64::consts::FRAC_PI_2, "travel time {t}");
+    }
+    let n = draws.len() / 3;
+    assert!(draws.chunks_exact(3).all(|x| p.is_feasible(x)));
+    let mut x1: Vec<f64> = draws.chunks_exact(3).map(|x| x[0]).collect();
+    let mut x3: Vec<f64> = draws.chunks_exact(3).map(|x| x[2]).collect();
+    let d1 = ks_stat(&mut x1, tn_cdf_far_below(-3.0, 0.1, 0.0, 0.8));
+    let d3 = ks_stat(
+        &mut x3,
+        tn_cdf_far_below(-3.0, (1.0f64 / 50.0).sqrt(), 0.0, 1.0),
+    );
+    assert!(d1 < ks_crit(n), "x1: KS {d1:.4}");
+    assert!(d3 < ks_crit(n), "x3: KS {d3:.4}");
+    // Not the marginal at half the precision (the test can tell them apart).
+    let wider = tn_cdf_far_below(-3.0, 0.1 * 2f64.sqrt(), 0.0, 0.8);
+    assert!(ks_stat(&mut x1, wider) > 5.0 * ks_crit(n));
+}

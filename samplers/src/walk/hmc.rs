@@ -5,8 +5,8 @@
 //! `v ~ N(0, I_d)` per step, travel time `T` (π/2 for the untruncated
 //! Gaussian gives `w(T) = v`, an independent draw). Where the truncation
 //! makes trajectories reflect many times a shorter `T` mixes more per unit
-//! of work, so the first half of burn-in tries `T = π/2, π/4, π/8, π/16` in
-//! turn and the rest of the chain keeps the one with the largest squared
+//! of work, so the second quarter of burn-in tries `T = π/2, π/4, π/8, π/16`
+//! in turn and the rest of the chain keeps the one with the largest squared
 //! jump per unit of work in its worst coordinate ([`TravelTune`]); any
 //! fixed `T` in (0, π) leaves the target stationary, so the chain stays
 //! exact. At a bound the velocity
@@ -312,23 +312,40 @@ impl Kernel for HmcKernel<'_> {
     }
 
     fn adapt(&mut self, k: u64, burn_in: u64, _moved: bool, x: &[f64]) {
-        // Each travel time is tried at least twice in the first half of
-        // burn-in, in turn; shorter burn-ins keep π/2.
-        let half = burn_in / 2;
+        // The second quarter of burn-in tries each travel time in turn, at
+        // least twice; the first, at π/2, carries the chain from its start
+        // to the target, whose jumps would swamp the comparison. Shorter
+        // burn-ins keep π/2.
+        let (from, to) = (burn_in / 4, burn_in / 2);
         let Some(tune) = self.tune.as_mut() else {
             return;
         };
-        if half < 2 * TRAVEL.len() as u64 {
+        if to - from < 2 * TRAVEL.len() as u64 {
             self.tune = None;
             return;
         }
-        tune.record(self.travel, &self.x0, x, self.reflections, self.geo.d.max(1));
-        if k + 1 < half {
-            self.travel = ((k + 1) % TRAVEL.len() as u64) as usize;
+        if k >= from {
+            tune.record(
+                self.travel,
+                &self.x0,
+                x,
+                self.reflections,
+                self.geo.d.max(1),
+            );
+        }
+        if k + 1 < from {
+            return;
+        }
+        if k + 1 < to {
+            self.travel = ((k + 1 - from) % TRAVEL.len() as u64) as usize;
         } else {
             self.travel = tune.best(&self.geo.free);
             self.tune = None;
         }
+    }
+
+    fn travel_time(&self) -> Option<f64> {
+        Some(TRAVEL[self.travel])
     }
 
     fn refresh(&mut self, x: &mut [f64]) {

@@ -132,6 +132,10 @@ pub(crate) trait Kernel {
     fn trajectory_length(&self) -> Option<f64> {
         None
     }
+    /// Travel time per step (exact HMC only).
+    fn travel_time(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// Shared read-only geometry of one frame.
