@@ -1,5 +1,8 @@
 //! Coordinate hit-and-run: direction = column `j` of the direction matrix
-//! (initially `N`), `j ~ U{0..d}` each step (random scan); exact chord from
+//! (initially `N`), `j = 0, 1, …, d − 1` in turn (a cyclic scan: each
+//! sweep of `d` steps moves along every direction once, where a random
+//! scan leaves about a third of them out; each step leaves the target
+//! invariant, so their fixed sequence does too); exact chord from
 //! precomputed reciprocals `1/N_ij` of the nonzero entries of free rows;
 //! `x += t N_j` and `z_j += t`, O(m) per step.
 //!
@@ -16,8 +19,9 @@
 //! along direction `u_j` the target restricted to the chord is the normal
 //! `exp(−β (s_j t + ½ G_jj t²))`, `s = Dᵀ(P x + q)`, `G = Dᵀ P D` (`D` the
 //! directions), drawn exactly ([`crate::truncnorm`]); `s += t G_{:,j}` keeps
-//! it in O(d) per step and the refresh recomputes it from `x`. The random
-//! scan of exact conditional draws is a Gibbs sampler of the tilted target.
+//! it in O(d) per step and the refresh recomputes it from `x`. The cyclic
+//! scan of exact conditional draws is a systematic-scan Gibbs sampler of
+//! the tilted target.
 
 use super::rounding::Snapshots;
 use super::{Geometry, Kernel};
@@ -40,6 +44,8 @@ pub(crate) struct CoordinateKernel<'a> {
     snapshots: Option<Snapshots>,
     rounded: bool,
     tilt: Option<TiltState>,
+    /// The direction of the next step (a cyclic scan).
+    next: usize,
 }
 
 /// The tilt in the kernel's directions: `G = Dᵀ P D` (`d × d`) and the
@@ -113,6 +119,7 @@ impl<'a> CoordinateKernel<'a> {
             snapshots: rounding.then(|| Snapshots::new(d)),
             rounded: false,
             tilt: None,
+            next: 0,
         };
         k.build_lists();
         if let Some(t) = tilt {
@@ -269,7 +276,8 @@ impl Kernel for CoordinateKernel<'_> {
     #[inline]
     fn step(&mut self, x: &mut [f64], rng: &mut Xoshiro256PlusPlus) -> bool {
         let m = self.geo.m;
-        let j = rng.random_range(0..self.geo.d);
+        let j = self.next;
+        self.next = if j + 1 < self.geo.d { j + 1 } else { 0 };
         let (a, b) = (self.off[j], self.off[j + 1]);
         let (lo, hi) = (self.geo.lo, self.geo.hi);
         let (t_lo, t_hi) = if self.dense[j] {
