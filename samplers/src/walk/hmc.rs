@@ -192,13 +192,15 @@ impl<'a> HmcKernel<'a> {
     }
 
     /// The earliest time in `(0, 2π)` at which `c + p cos t + q sin t`
-    /// leaves the box through a bound of a free muscle, and that muscle;
-    /// `last` is the muscle just reflected at. Muscles that cannot reach a
-    /// bound within the time `left` (≤ π/2) left in the step are skipped
-    /// without trigonometry, so the result decides the step exactly as the
-    /// full search would: a hit after `left` is never used.
+    /// leaves the box through a bound of a free muscle, and that muscle,
+    /// when that time is below `left` (≤ π/2, the time left in the step);
+    /// otherwise some time ≥ `left` (or ∞), which the step never uses.
+    /// `last` is the muscle just reflected at.
     fn first_hit(&self, last: usize, left: f64) -> (f64, usize) {
-        let (sl, cl) = left.sin_cos();
+        // The window shrinks to the earliest hit found so far: a bound not
+        // reachable within it cannot come first, so its trigonometry is
+        // skipped (the result is the full search's wherever it is < left).
+        let (mut win, (mut sl, mut cl)) = (left, left.sin_cos());
         let (mut t_min, mut at) = (f64::INFINITY, usize::MAX);
         for &i in &self.geo.free {
             let (pi, qi) = (self.p[i], self.q[i]);
@@ -211,7 +213,7 @@ impl<'a> HmcKernel<'a> {
             let up = self.geo.hi[i] - self.c[i];
             // Leaving through lo: moving down there, t − φ = +acos(k).
             let down = self.geo.lo[i] - self.c[i];
-            // The deviation's range over [0, left]: its end values, or ±r
+            // The deviation's range over [0, win]: its end values, or ±r
             // where its derivative changes sign inside (once at most on an
             // interval shorter than π; the tests lean to ±r, and a slack far
             // above round-off keeps every reachable bound in the search).
@@ -227,21 +229,34 @@ impl<'a> HmcKernel<'a> {
                 pi.min(end)
             };
             let slack = 1e-9 * r + 1e-12;
-            if top < up - slack && bottom > down + slack {
+            let (reach_up, reach_down) = (top >= up - slack, bottom <= down + slack);
+            if !reach_up && !reach_down {
                 continue;
             }
             let phi = qi.atan2(pi);
-            for (b, sign) in [(up, -1.0), (down, 1.0)] {
-                if b * b >= r2 {
+            for (b, sign, reach) in [(up, -1.0, reach_up), (down, 1.0, reach_down)] {
+                if !reach || b * b >= r2 {
                     continue;
                 }
-                let t = (phi + sign * (b / r).acos()).rem_euclid(TAU);
+                // φ ± acos lies in [−2π, 2π]: its remainder mod 2π, exactly.
+                let v = phi + sign * (b / r).acos();
+                let t = if v < 0.0 {
+                    v + TAU
+                } else if v >= TAU {
+                    v - TAU
+                } else {
+                    v
+                };
                 if i == last && t < SAME_BOUND_DT {
                     continue;
                 }
                 if t < t_min {
                     (t_min, at) = (t, i);
                 }
+            }
+            if t_min < win {
+                win = t_min;
+                (sl, cl) = win.sin_cos();
             }
         }
         (t_min, at)
