@@ -107,6 +107,9 @@ pub(crate) struct HmcKernel<'a> {
     null: &'a [f64],
     /// `c`: the unconstrained Gaussian's mean in activation space.
     c: Vec<f64>,
+    /// `hi − c` and `lo − c`: the bounds relative to the centre.
+    up: Vec<f64>,
+    down: Vec<f64>,
     /// `M = N L⁻ᵀ`, column-major m × d.
     mdirs: Vec<f64>,
     /// Columns `K_{:,i}` of `M Mᵀ` for free `i` (m × m).
@@ -173,8 +176,12 @@ impl<'a> HmcKernel<'a> {
                 col.iter_mut().zip(mj).for_each(|(kk, &v)| *kk += mij * v);
             }
         }
+        let up = geo.hi.iter().zip(&c).map(|(h, ci)| h - ci).collect();
+        let down = geo.lo.iter().zip(&c).map(|(l, ci)| l - ci).collect();
         Ok(HmcKernel {
             max_reflections: REFLECTIONS_PER_DIM * d.max(1),
+            up,
+            down,
             geo,
             null,
             c,
@@ -208,31 +215,32 @@ impl<'a> HmcKernel<'a> {
             if !(r2 > 0.0) {
                 continue;
             }
-            let r = r2.sqrt();
             // Leaving through hi: moving up there, t − φ = −acos(k).
-            let up = self.geo.hi[i] - self.c[i];
+            let up = self.up[i];
             // Leaving through lo: moving down there, t − φ = +acos(k).
-            let down = self.geo.lo[i] - self.c[i];
+            let down = self.down[i];
             // The deviation's range over [0, win]: its end values, or ±r
             // where its derivative changes sign inside (once at most on an
-            // interval shorter than π; the tests lean to ±r, and a slack far
-            // above round-off keeps every reachable bound in the search).
+            // interval shorter than π; the tests lean to ±r, compared
+            // squared, and a slack far above round-off, from |p| + |q| ≥ r,
+            // keeps every reachable bound in the search).
             let (end, vel_end) = (pi * cl + qi * sl, qi * cl - pi * sl);
-            let top = if qi >= 0.0 && vel_end <= 0.0 {
-                r
+            let slack = 1e-9 * (pi.abs() + qi.abs()) + 1e-12;
+            let (u, l) = (up - slack, down + slack);
+            let reach_up = if qi >= 0.0 && vel_end <= 0.0 {
+                u <= 0.0 || u * u <= r2
             } else {
-                pi.max(end)
+                pi.max(end) >= u
             };
-            let bottom = if qi <= 0.0 && vel_end >= 0.0 {
-                -r
+            let reach_down = if qi <= 0.0 && vel_end >= 0.0 {
+                l >= 0.0 || l * l <= r2
             } else {
-                pi.min(end)
+                pi.min(end) <= l
             };
-            let slack = 1e-9 * r + 1e-12;
-            let (reach_up, reach_down) = (top >= up - slack, bottom <= down + slack);
             if !reach_up && !reach_down {
                 continue;
             }
+            let r = r2.sqrt();
             let phi = qi.atan2(pi);
             for (b, sign, reach) in [(up, -1.0, reach_up), (down, 1.0, reach_down)] {
                 if !reach || b * b >= r2 {
