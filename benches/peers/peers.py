@@ -50,14 +50,15 @@ HOPSY_TILTED = ["truncated-gaussian", "gaussian-chrr"]
 TILTED_WALKS = ["exact-hmc", "coordinate-hit-and-run"]
 CHAINS = 4
 TOL = 1e-9  # feasibility: |A x - b|_inf / max(1, |b|_inf) and bound violation
-# Real frames: (label, committed config, fixture folder). gait10dof18musc has
-# no committed fixture config: configs/example.toml (the built-in copy of that
-# fixture) with its [inputs] pointed at the fixture bundle.
+# Real frames: (label, committed config, fixture folder, the knee joint of
+# the two-term rows). gait10dof18musc has no committed fixture config:
+# configs/example.toml (the built-in copy of that fixture) with its [inputs]
+# pointed at the fixture bundle.
 REAL = [
-    ("gait10dof18musc", "example.toml", "gait10dof18musc_walk"),
-    ("gait2392 right leg r=0.1", "gait2392_right_leg_sampling.toml", "gait2392_walk"),
+    ("gait10dof18musc", "example.toml", "gait10dof18musc_walk", "knee_r"),
+    ("gait2392 right leg r=0.1", "gait2392_right_leg_sampling.toml", "gait2392_walk", "knee_r"),
     ("rajagopal2016 right leg r=0.1", "rajagopal2016_right_leg.toml",
-     "rajagopal2016_gait2392motion"),
+     "rajagopal2016_gait2392motion", "walker_knee_r"),
 ]
 
 
@@ -586,17 +587,16 @@ def check_radius_box(r, cfg):
     return f"box differs from clip(J_act +- {radius}) on {bad} muscles" if bad else ""
 
 
-def engine_rows(args, label, cfg, folder, A, b):
+def engine_rows(args, label, cfg, folder, A, b, load_joint):
     """Every engine walk on one instance, then the tilted walks at each
     --tilts beta (sampling.tilt), and at each --load-gammas gamma the
-    two-term target (the joint-load term on LOAD_JOINT); returns (rows,
-    first good result)."""
+    two-term target (the joint-load term on `load_joint`, the synthetic
+    map's or a real frame's knee); returns (rows, first good result)."""
     rows, first, tilted_draws = [], None, {}
     runs = [(walk, None, None) for walk in args.walks]
     runs += [(walk, beta, None) for beta in args.tilts for walk in args.tilted_walks]
-    if A is not None:  # synthetic instances carry the load map
-        runs += [(walk, beta, g) for beta in args.tilts for g in args.load_gammas
-                 for walk in args.tilted_walks]
+    runs += [(walk, beta, g) for beta in args.tilts for g in args.load_gammas
+             for walk in args.tilted_walks]
     for walk, beta, gamma in runs:
         load0 = os.getloadavg()[0]
         conf = engine_config(cfg, walk, args.draws, args.seed)
@@ -605,7 +605,7 @@ def engine_rows(args, label, cfg, folder, A, b):
             conf["sampling"]["tilt"] = beta
             name, sub = f"{walk} tilt {beta:g}", f"{walk}-tilt{beta:g}"
         if gamma is not None:
-            conf["sampling"]["tilt"] = {"effort": beta, "joint_load": {LOAD_JOINT: gamma}}
+            conf["sampling"]["tilt"] = {"effort": beta, "joint_load": {load_joint: gamma}}
             name, sub = f"{name} load {gamma:g}", f"{sub}-load{gamma:g}"
         r = engine_run(args, conf, folder / sub)
         r["load"] = f"{load0:.2f}-{os.getloadavg()[0]:.2f}"
@@ -692,8 +692,9 @@ def short(row):
 
 
 def instances(args):
-    """(label, base config, folder, A, b) of every instance to run; A and b
-    are None for real frames (read from the Python package later)."""
+    """(label, base config, folder, A, b, load joint) of every instance to
+    run; A and b are None for real frames (read from the Python package
+    later)."""
     for size in args.sizes:
         n, m = SIZES[size]
         for regime in ("full", "radius"):
@@ -701,18 +702,18 @@ def instances(args):
             inst = instance(n, m, regime == "radius", 42 + m)  # ess.rs's seeds
             write_bundle(folder / "bundle", inst, load_map=bool(args.load_gammas))
             cfg = synthetic_config(folder / "bundle", regime == "radius")
-            yield f"{n}×{m} {regime}", cfg, folder, inst["A"], inst["b"]
+            yield f"{n}×{m} {regime}", cfg, folder, inst["A"], inst["b"], LOAD_JOINT
     if not args.real:
         return
     if not args.fixtures.is_dir():
         print(f"note: no fixtures at {args.fixtures}: real frames skipped")
         return
-    for label, config_name, fixture in REAL:
+    for label, config_name, fixture, knee in REAL:
         cfg, t = real_config(config_name, args.fixtures, fixture)
-        yield f"{label} t={t:.4f} s", cfg, args.work / "real" / fixture, None, None
+        yield f"{label} t={t:.4f} s", cfg, args.work / "real" / fixture, None, None, knee
 
 
-def run_instance(args, label, cfg, folder, A, b):
+def run_instance(args, label, cfg, folder, A, b, load_joint):
     """Engine walks, then hopsy on the engine's box; the rows of one instance."""
     print(label, flush=True)
     names = None
@@ -721,7 +722,7 @@ def run_instance(args, label, cfg, folder, A, b):
         conf = folder / "equilibrium.toml"
         conf.write_text(toml_dumps(engine_config(cfg, "auto", args.draws, args.seed)))
         A, b, names = real_equilibrium(args, conf, folder) or (None, None, None)
-    rows, first, tilted = engine_rows(args, label, cfg, folder, A, b)
+    rows, first, tilted = engine_rows(args, label, cfg, folder, A, b, load_joint)
     if not args.hopsy and not args.hopsy_tilted:
         return rows
     why = hopsy_blocker(first, A, names)
@@ -929,8 +930,8 @@ def main():
     selftest_ess()  # the ESS code on known answers, before it is trusted
     started, load0 = datetime.datetime.now(), os.getloadavg()
     rows = []
-    for label, cfg, folder, A, b in instances(args):
-        rows += run_instance(args, label, cfg, folder, A, b)
+    for label, cfg, folder, A, b, knee in instances(args):
+        rows += run_instance(args, label, cfg, folder, A, b, knee)
     loads = [" / ".join(f"{x:.2f}" for x in load) for load in (load0, os.getloadavg())]
     write_report(args, rows, loads, started)
     failed = [r for r in rows if not r["ok"]]
