@@ -434,3 +434,97 @@ fn backward_t(l: &[f64], d: usize, b: &[f64]) -> Vec<f64> {
     }
     y
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::basis::Basis;
+    use crate::problem::FrameProblem;
+    use rand::SeedableRng;
+
+    /// The hit search without pruning: every bound's crossing, the earliest.
+    fn brute(k: &HmcKernel, last: usize) -> (f64, usize) {
+        let (mut t_min, mut at) = (f64::INFINITY, usize::MAX);
+        for &i in &k.geo.free {
+            let (pi, qi) = (k.p[i], k.q[i]);
+            let r2 = pi * pi + qi * qi;
+            if !(r2 > 0.0) {
+                continue;
+            }
+            let (r, phi) = (r2.sqrt(), qi.atan2(pi));
+            for (b, sign) in [(k.up[i], -1.0), (k.down[i], 1.0)] {
+                if b * b >= r2 {
+                    continue;
+                }
+                let t = (phi + sign * (b / r).acos()).rem_euclid(TAU);
+                if !(i == last && t < SAME_BOUND_DT) && t < t_min {
+                    (t_min, at) = (t, i);
+                }
+            }
+        }
+        (t_min, at)
+    }
+
+    /// Wherever the earliest hit comes before the time left, the pruned
+    /// search returns it, to the bit; otherwise a time no earlier than the
+    /// time left. States from the box, velocities at three scales, a
+    /// Gaussian centred inside and far outside the box.
+    #[test]
+    fn the_pruned_hit_search_finds_the_full_search_hit() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let (n, m) = (3, 12);
+        let a: Vec<f64> = (0..n * m)
+            .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+            .collect();
+        let x0: Vec<f64> = (0..m).map(|_| 0.2 + 0.6 * rng.random::<f64>()).collect();
+        let b = a
+            .chunks_exact(m)
+            .map(|row| row.iter().zip(&x0).map(|(a, x)| a * x).sum())
+            .collect();
+        let problem = FrameProblem {
+            n_rows: n,
+            n_cols: m,
+            a,
+            b,
+            lo: vec![0.0; m],
+            hi: vec![1.0; m],
+        };
+        let basis = Basis::new(&problem).expect("basis");
+        let mut identity = vec![0.0; m * m];
+        (0..m).for_each(|i| identity[i * m + i] = 1.0);
+        let (mut checked, mut before_left) = (0, 0);
+        for centre in [0.5, -3.0] {
+            let tilt = Tilt {
+                beta: 20.0,
+                p: identity.clone(),
+                q: vec![-centre; m],
+            };
+            let geo = Geometry::new(&problem, &basis);
+            let mut k = HmcKernel::new(geo, &basis.null, &tilt).expect("definite");
+            for trial in 0..3000 {
+                let scale = [0.01, 0.3, 3.0][trial % 3];
+                for i in 0..m {
+                    k.p[i] = rng.random::<f64>() - k.c[i];
+                    k.q[i] = scale * rng.sample::<f64, _>(StandardNormal);
+                }
+                let last = if trial % 2 == 0 {
+                    usize::MAX
+                } else {
+                    trial % m
+                };
+                let left = FRAC_PI_2 * (1.0 - rng.random::<f64>());
+                let (t, i) = k.first_hit(last, left);
+                let (tb, ib) = brute(&k, last);
+                if tb < left {
+                    assert_eq!((t.to_bits(), i), (tb.to_bits(), ib), "trial {trial}");
+                    before_left += 1;
+                } else {
+                    assert!(t >= left, "trial {trial}: {t} before {left}, brute {tb}");
+                }
+                checked += 1;
+            }
+        }
+        // Both outcomes occur often enough to be tested.
+        assert!(before_left > checked / 10 && before_left < checked * 9 / 10);
+    }
+}
