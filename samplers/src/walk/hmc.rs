@@ -472,14 +472,12 @@ mod tests {
     #[test]
     fn the_pruned_hit_search_finds_the_full_search_hit() {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        // Three dense rows through the box's centre (a = 0.5 solves them).
         let (n, m) = (3, 12);
-        let a: Vec<f64> = (0..n * m)
-            .map(|_| rng.random::<f64>() * 2.0 - 1.0)
-            .collect();
-        let x0: Vec<f64> = (0..m).map(|_| 0.2 + 0.6 * rng.random::<f64>()).collect();
+        let a: Vec<f64> = (0..n * m).map(|k| ((k * 7 + 3) as f64).sin()).collect();
         let b = a
             .chunks_exact(m)
-            .map(|row| row.iter().zip(&x0).map(|(a, x)| a * x).sum())
+            .map(|row| 0.5 * row.iter().sum::<f64>())
             .collect();
         let problem = FrameProblem {
             n_rows: n,
