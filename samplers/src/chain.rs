@@ -294,6 +294,37 @@ impl<'a> Chain<'a> {
         on_driver!(&mut self.driven, d => d.emit(n, frame_idx, chain_idx, sink))
     }
 
+    /// Emits the first batch of the `left` draws still wanted (at most
+    /// `batch` of them; returns how many it asked for): the same draws,
+    /// batches and report as one `emit(left)` up to there.
+    pub fn emit_batch<S: SampleSink>(
+        &mut self,
+        left: u64,
+        frame_idx: usize,
+        chain_idx: usize,
+        sink: &mut S,
+    ) -> Result<u64, ChainError<S::Error>> {
+        on_driver!(&mut self.driven, d => {
+            let n = left.min(d.batch as u64);
+            d.emit(n, frame_idx, chain_idx, sink)?;
+            // Stopped by the sink before all `left` draws: early, as in one emit.
+            if d.stopped && n < left {
+                d.rep.stopped_early = true;
+            }
+            Ok(n)
+        })
+    }
+
+    /// Whether a sink asked the chain to stop (later emits do nothing).
+    pub fn is_stopped(&self) -> bool {
+        on_driver!(&self.driven, d => d.stopped)
+    }
+
+    /// Draws per batch handed to a sink.
+    pub fn batch(&self) -> usize {
+        on_driver!(&self.driven, d => d.batch)
+    }
+
     /// The report so far.
     pub fn report(&self) -> ChainReport {
         on_driver!(&self.driven, d => d.report())

@@ -175,26 +175,29 @@ impl FrameDiagnostics {
             .map(|c| c.kept.len() / m.max(1))
             .min()
             .unwrap_or(0);
-        let (mut rh, mut ess) = (Vec::with_capacity(m), Vec::with_capacity(m));
-        let (mut tail, mut mcse) = (Vec::with_capacity(m), Vec::with_capacity(m));
-        for i in 0..m {
-            let cols: Vec<Vec<f64>> = chains
-                .iter()
-                .map(|c| {
-                    c.kept
-                        .chunks_exact(m)
-                        .take(per_chain)
-                        .map(|x| x[i])
-                        .collect()
-                })
-                .collect();
-            let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
-            let (r, e, t) = rhat_ess_bulk_tail(&refs);
-            rh.push(r);
-            ess.push(e);
-            tail.push(t);
-            mcse.push(mcse_mean(&refs));
-        }
+        // Muscles in parallel: a frame's diagnostics are a serial step between
+        // waves otherwise. Each muscle's figures depend on its column only.
+        use rayon::prelude::*;
+        let per_muscle: Vec<[f64; 4]> = (0..m)
+            .into_par_iter()
+            .map(|i| {
+                let cols: Vec<Vec<f64>> = chains
+                    .iter()
+                    .map(|c| {
+                        c.kept
+                            .chunks_exact(m)
+                            .take(per_chain)
+                            .map(|x| x[i])
+                            .collect()
+                    })
+                    .collect();
+                let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
+                let (r, e, t) = rhat_ess_bulk_tail(&refs);
+                [r, e, t, mcse_mean(&refs)]
+            })
+            .collect();
+        let col = |k: usize| per_muscle.iter().map(|v| v[k]).collect::<Vec<f64>>();
+        let (rh, ess, tail, mcse) = (col(0), col(1), col(2), col(3));
         FrameDiagnostics {
             n_draws,
             mean,

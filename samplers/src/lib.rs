@@ -22,6 +22,7 @@ pub mod chain;
 pub mod diagnostics;
 pub mod diagnostics_sink;
 pub mod interior;
+mod ordered;
 pub mod parallel;
 pub mod problem;
 pub mod rng;

@@ -7,6 +7,7 @@
 //! plain sequential loops (faer is only used with `Par::Seq`).
 
 use crate::chain::{Chain, ChainConfig, ChainError, ChainReport};
+use crate::ordered::{stream_ordered, Batch};
 use crate::rng::stream;
 use crate::sink::SampleSink;
 use crate::{Basis, FrameProblem};
@@ -111,91 +112,101 @@ where
 /// from it, is the same for any number of threads.
 pub const STREAM_WIDTH: usize = 32;
 
-/// Batches a task may have queued for the writer before it waits.
-pub const STREAM_QUEUE: usize = 2;
+/// Batches a task may have queued for the writer before it is not run
+/// further (back-pressure: memory stays bounded).
+pub const STREAM_QUEUE: usize = 4;
 
-/// Counting semaphore: at most `threads` tasks compute at once; a task
-/// waiting for the writer gives its permit back.
-struct Gate {
-    free: std::sync::Mutex<usize>,
-    cv: std::sync::Condvar,
-}
-
-impl Gate {
-    fn acquire(&self) {
-        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        while *free == 0 {
-            free = self.cv.wait(free).unwrap_or_else(|e| e.into_inner());
-        }
-        *free -= 1;
-    }
-    fn release(&self) {
-        *self.free.lock().unwrap_or_else(|e| e.into_inner()) += 1;
-        self.cv.notify_one();
-    }
-}
-
-/// A task's permit, given back on drop (also when the task panics, so the
-/// other tasks never wait for it).
-struct Permit<'g>(&'g Gate);
-
-impl<'g> Permit<'g> {
-    fn take(gate: &'g Gate) -> Self {
-        gate.acquire();
-        Permit(gate)
-    }
-}
-
-impl Drop for Permit<'_> {
-    fn drop(&mut self) {
-        self.0.release();
-    }
-}
-
-/// A job's side of the writer's queue.
-struct Outbox<'g> {
-    tx: Option<std::sync::mpsc::SyncSender<(u64, Vec<f64>)>>,
-    gate: &'g Gate,
-}
-
-/// Passes each batch to the task's own sink, then queues a copy for the
-/// writer (blocking when the queue is full: back-pressure).
-struct Forward<'o, 'g, S> {
+/// Passes each batch to the task's own sink and keeps a copy for the writer.
+struct Collect<'o, S> {
     inner: &'o mut S,
-    out: &'o Outbox<'g>,
+    out: &'o mut Vec<Batch>,
 }
 
-impl<S: SampleSink> SampleSink for Forward<'_, '_, S> {
+impl<S: SampleSink> SampleSink for Collect<'_, S> {
     type Error = S::Error;
     fn batch(&mut self, f: usize, c: usize, first: u64, samples: &[f64]) -> Result<bool, S::Error> {
-        use std::sync::mpsc::TrySendError;
         let go_on = self.inner.batch(f, c, first, samples)?;
-        let Some(tx) = &self.out.tx else {
-            return Ok(false);
-        };
-        let sent = match tx.try_send((first, samples.to_vec())) {
-            Ok(()) => true,
-            Err(TrySendError::Full(msg)) => {
-                self.out.gate.release();
-                let r = tx.send(msg).is_ok();
-                self.out.gate.acquire();
-                r
-            }
-            // The writer stopped (an error): end the chain.
-            Err(TrySendError::Disconnected(_)) => false,
-        };
-        Ok(go_on && sent)
+        self.out.push((first, samples.to_vec()));
+        Ok(go_on)
     }
 }
 
-/// Runs `tasks` (at most [`STREAM_WIDTH`]) with at most `threads` of them
-/// computing at once, and hands every batch to `write` in a fixed order:
-/// round-robin over the tasks in the given order, one batch each, skipping
-/// finished tasks. The order depends only on the tasks and their configs,
-/// so `write` sees the same sequence for any `threads`. Memory is bounded:
-/// each task holds at most [`STREAM_QUEUE`] batches for the writer, plus the
-/// one it is filling. An error from `write` stops every chain and is
-/// returned. Outputs are in task order.
+/// A task of [`run_tasks_ordered`], run one batch at a time.
+struct Ordered<'t, 'a, S: SampleSink> {
+    task: &'t Task<'a>,
+    chain: Option<Chain<'a>>,
+    sink: Option<S>,
+    left: u64,
+    out: Option<TaskOutput<S>>,
+}
+
+impl<'a, S: SampleSink> Ordered<'_, 'a, S> {
+    /// Starts the chain (checks and burn-in) on the first call, then emits
+    /// its next batch: the draws and batches of one `emit` of all of them.
+    /// Returns whether the task has ended.
+    fn slice<F>(&mut self, seed: u64, make_sink: &F, out: &mut Vec<Batch>) -> bool
+    where
+        F: Fn(usize, usize) -> S,
+    {
+        let t = self.task;
+        if self.out.is_some() {
+            return true;
+        }
+        let sink = self
+            .sink
+            .get_or_insert_with(|| make_sink(t.frame_idx, t.chain_idx));
+        if self.chain.is_none() {
+            let rng = stream(seed, t.frame_idx as u64, t.chain_idx as u64);
+            match Chain::start(t.problem, t.basis, t.start, t.cfg, rng) {
+                Ok(c) => self.chain = Some(c),
+                Err(e) => return self.finish(Err(e)),
+            }
+        }
+        let chain = self.chain.as_mut().expect("started above");
+        let mut collect = Collect { inner: sink, out };
+        match chain.emit_batch(self.left, t.frame_idx, t.chain_idx, &mut collect) {
+            Err(e) => self.finish(Err(e)),
+            Ok(n) => {
+                self.left -= n;
+                if self.left == 0 || chain.is_stopped() {
+                    let report = Ok(chain.report());
+                    self.finish(report)
+                } else {
+                    false
+                }
+            }
+        }
+    }
+
+    fn finish(&mut self, report: Result<ChainReport, ChainError<S::Error>>) -> bool {
+        let t = self.task;
+        let end = match (&report, &self.chain) {
+            (Ok(_), Some(c)) => Some(ChainEnd::of(c)),
+            _ => None,
+        };
+        self.out = Some(TaskOutput {
+            frame_idx: t.frame_idx,
+            chain_idx: t.chain_idx,
+            sink: self
+                .sink
+                .take()
+                .expect("the sink is made before the chain starts"),
+            report,
+            end,
+        });
+        self.chain = None;
+        true
+    }
+}
+
+/// Runs `tasks` (at most [`STREAM_WIDTH`]) on `threads` workers, and hands
+/// every batch to `write` in a fixed order: round-robin over the tasks in
+/// the given order, one batch each, skipping finished tasks. The order
+/// depends only on the tasks and their configs, so `write` sees the same
+/// sequence for any `threads`. Memory is bounded: each task holds at most
+/// [`STREAM_QUEUE`] batches for the writer, plus the one it is filling. An
+/// error from `write` stops every chain and is returned. Outputs are in
+/// task order.
 pub fn run_tasks_ordered<S, F, W, E>(
     tasks: &[Task<'_>],
     seed: u64,
@@ -209,34 +220,32 @@ where
     F: Fn(usize, usize) -> S + Sync,
     W: FnMut(&Task<'_>, u64, &[f64]) -> Result<(), E>,
 {
-    let mut jobs: Vec<(&Task, Option<TaskOutput<S>>)> = tasks.iter().map(|t| (t, None)).collect();
+    assert!(
+        tasks.len() <= STREAM_WIDTH,
+        "at most STREAM_WIDTH tasks per call"
+    );
+    let mut jobs: Vec<Ordered<S>> = tasks
+        .iter()
+        .map(|t| Ordered {
+            task: t,
+            chain: None,
+            sink: None,
+            left: t.cfg.samples,
+            out: None,
+        })
+        .collect();
     let failed = stream_ordered(
         &mut jobs,
         threads,
-        |(t, out), outbox| {
-            let mut sink = make_sink(t.frame_idx, t.chain_idx);
-            let (report, end) = t.run(
-                seed,
-                &mut Forward {
-                    inner: &mut sink,
-                    out: outbox,
-                },
-            );
-            *out = Some(TaskOutput {
-                frame_idx: t.frame_idx,
-                chain_idx: t.chain_idx,
-                sink,
-                report,
-                end,
-            });
-        },
+        STREAM_QUEUE,
+        |job, out| job.slice(seed, &make_sink, out),
         |i, first, rows| write(&tasks[i], first, rows),
     );
     match failed {
         Some(e) => Err(e),
         None => Ok(jobs
             .into_iter()
-            .map(|(_, o)| o.expect("every job ran"))
+            .map(|j| j.out.expect("every job ran"))
             .collect()),
     }
 }
@@ -343,103 +352,40 @@ where
     W: FnMut(usize, usize, u64, &[f64]) -> Result<(), E>,
 {
     assert_eq!(live.len(), counts.len(), "one count per task");
+    assert!(
+        live.len() <= STREAM_WIDTH,
+        "at most STREAM_WIDTH tasks per call"
+    );
     let ids: Vec<(usize, usize)> = live.iter().map(|t| (t.frame_idx, t.chain_idx)).collect();
     let mut jobs: Vec<(&mut LiveTask<'_, S>, u64)> =
         live.iter_mut().zip(counts.iter().copied()).collect();
     let failed = stream_ordered(
         &mut jobs,
         threads,
-        |(t, n), outbox| {
+        STREAM_QUEUE,
+        |(t, left), out| {
             let LiveTask {
                 frame_idx,
                 chain_idx,
                 chain,
                 sink,
             } = &mut **t;
-            let mut fwd = Forward {
-                inner: sink,
-                out: outbox,
+            // One batch per slice: the batches of one emit of all `left`.
+            let Ok(c) = chain else {
+                return true;
             };
-            emit_live(chain, *n, *frame_idx, *chain_idx, &mut fwd);
+            match c.emit_batch(
+                *left,
+                *frame_idx,
+                *chain_idx,
+                &mut Collect { inner: sink, out },
+            ) {
+                Ok(n) => *left -= n,
+                Err(e) => *chain = Err(e),
+            }
+            *left == 0 || chain.as_ref().map_or(true, |c| c.is_stopped())
         },
         |i, first, rows| write(ids[i].0, ids[i].1, first, rows),
     );
     failed.map_or(Ok(()), Err)
-}
-
-/// The engine of the ordered runs: one scoped thread per job (at most
-/// `threads` computing at once, by the gate), each with its own queue to the
-/// writer, which drains them round-robin in job order. Returns the first
-/// error of `write`.
-fn stream_ordered<J, F, W, E>(jobs: &mut [J], threads: usize, work: F, mut write: W) -> Option<E>
-where
-    J: Send,
-    F: Fn(&mut J, &Outbox<'_>) + Sync,
-    W: FnMut(usize, u64, &[f64]) -> Result<(), E>,
-{
-    assert!(
-        jobs.len() <= STREAM_WIDTH,
-        "at most STREAM_WIDTH tasks per call"
-    );
-    let gate = Gate {
-        free: std::sync::Mutex::new(threads.max(1)),
-        cv: std::sync::Condvar::new(),
-    };
-    std::thread::scope(|scope| {
-        let mut rxs = Vec::with_capacity(jobs.len());
-        let mut handles = Vec::with_capacity(jobs.len());
-        for job in jobs.iter_mut() {
-            let (tx, rx) = std::sync::mpsc::sync_channel(STREAM_QUEUE);
-            rxs.push(rx);
-            let (gate, work) = (&gate, &work);
-            handles.push(scope.spawn(move || {
-                let permit = Permit::take(gate);
-                let mut outbox = Outbox { tx: Some(tx), gate };
-                work(job, &outbox);
-                // Closing the queue tells the writer this job is done.
-                drop(outbox.tx.take());
-                drop(permit);
-            }));
-        }
-        let failed = drain_round_robin(&rxs, &mut write);
-        // Unblocks chains waiting on a full queue after an error.
-        rxs.clear();
-        for h in handles {
-            if let Err(panic) = h.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-        failed
-    })
-}
-
-/// The writer's side of [`stream_ordered`]: one batch of each live job in
-/// turn until every queue is closed, or the first error of `write`.
-fn drain_round_robin<W, E>(
-    rxs: &[std::sync::mpsc::Receiver<(u64, Vec<f64>)>],
-    write: &mut W,
-) -> Option<E>
-where
-    W: FnMut(usize, u64, &[f64]) -> Result<(), E>,
-{
-    let mut live: Vec<usize> = (0..rxs.len()).collect();
-    while !live.is_empty() {
-        let mut failed = None;
-        live.retain(|&i| {
-            if failed.is_some() {
-                return true;
-            }
-            match rxs[i].recv() {
-                Ok((first, rows)) => {
-                    failed = write(i, first, &rows).err();
-                    true
-                }
-                Err(_) => false,
-            }
-        });
-        if failed.is_some() {
-            return failed;
-        }
-    }
-    None
 }

@@ -246,3 +246,88 @@ fn chains_advanced_in_rounds_emit_the_draws_of_one_run() {
         assert_eq!(seqs[0], seqs[1], "{name}: streamed order, 1 vs 2 threads");
     }
 }
+
+/// A sink that panics, or asks its chain to stop, at its `at`-th batch.
+struct Trip {
+    at: usize,
+    panic: bool,
+    seen: usize,
+}
+
+impl SampleSink for Trip {
+    type Error = std::convert::Infallible;
+    fn batch(&mut self, _: usize, _: usize, _: u64, _: &[f64]) -> Result<bool, Self::Error> {
+        self.seen += 1;
+        if self.seen == self.at && self.panic {
+            panic!("sink tripped");
+        }
+        Ok(self.seen != self.at)
+    }
+}
+
+/// The ordered stream with a task whose sink asks it to stop after its
+/// third batch: that chain ends there (its report says so), the others run
+/// to the end, for 1 and 2 threads alike. A sink that panics makes the call
+/// panic with its message instead of leaving the writer waiting (checked on
+/// a thread, with a generous deadline, so a hang fails rather than stalls).
+#[test]
+fn ordered_stream_ends_a_stopped_chain_and_passes_a_panic_on() {
+    let fr = frames();
+    let cfg = ChainConfig {
+        batch: 37,
+        ..ChainConfig::new(Walk::HitAndRun { rounding: false }, 300, 1, 50)
+    };
+    let ts = tasks(&fr, 0..2, &cfg);
+    let trip = |panic| {
+        move |f: usize, c: usize| Trip {
+            at: if (f, c) == (1, 1) { 3 } else { usize::MAX },
+            panic,
+            seen: 0,
+        }
+    };
+    let mut per_threads = Vec::new();
+    for threads in [1, 2] {
+        let mut written = vec![0usize; ts.len()];
+        let out = run_tasks_ordered(&ts, 7, threads, trip(false), |t, _, rows| {
+            let k = ts
+                .iter()
+                .position(|u| (u.frame_idx, u.chain_idx) == (t.frame_idx, t.chain_idx));
+            written[k.unwrap()] += rows.len() / fr.problems[0].n_cols;
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+        for (k, o) in out.iter().enumerate() {
+            let rep = o.report.as_ref().unwrap();
+            let stopped = (o.frame_idx, o.chain_idx) == (1, 1);
+            assert_eq!(rep.stopped_early, stopped, "task {k}");
+            assert_eq!(written[k] as u64, rep.emitted, "task {k}");
+            assert_eq!(rep.emitted, if stopped { 3 * 37 } else { 300 }, "task {k}");
+        }
+        per_threads.push(written);
+    }
+    assert_eq!(per_threads[0], per_threads[1]);
+    for threads in [1, 2] {
+        // A detached thread: a hang fails the test at the deadline.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let cfg = cfg.clone();
+        std::thread::spawn(move || {
+            let fr = frames();
+            let ts = tasks(&fr, 0..2, &cfg);
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                run_tasks_ordered(&ts, 7, threads, trip(true), |_, _, _| Ok::<(), ()>(()))
+                    .map(|_| ())
+            }));
+            let msg = r
+                .err()
+                .and_then(|p| p.downcast_ref::<&str>().map(|s| s.to_string()));
+            let _ = tx.send(msg);
+        });
+        let got = rx.recv_timeout(std::time::Duration::from_secs(60));
+        assert_eq!(
+            got.expect("the ordered stream hung after a panic")
+                .as_deref(),
+            Some("sink tripped"),
+            "{threads} threads"
+        );
+    }
+}
