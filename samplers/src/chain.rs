@@ -43,6 +43,10 @@ pub struct ChainConfig {
     /// frame before's distribution, sees shorter chords, and a short burn-in
     /// would freeze too short a trajectory. Ignored by other walks.
     pub chord_point: Option<std::sync::Arc<Vec<f64>>>,
+    /// Coordinate hit-and-run with rounding: rotate only when the burn-in's
+    /// held-out spread is at least this (0: always; the engine passes
+    /// [`crate::ROUND_MIN_SPREAD`]). Ignored by other walks.
+    pub round_min_spread: f64,
 }
 
 impl ChainConfig {
@@ -57,6 +61,7 @@ impl ChainConfig {
             refresh_every: 1000,
             tilt: None,
             chord_point: None,
+            round_min_spread: 0.0,
         }
     }
 
@@ -115,6 +120,10 @@ pub struct ChainReport {
     pub trajectory_length: Option<f64>,
     /// Exact HMC: the travel time per step, chosen in burn-in.
     pub travel_time: Option<f64>,
+    /// Coordinate hit-and-run with the rounding rule
+    /// ([`ChainConfig::round_min_spread`]): the burn-in's held-out spread
+    /// it decided on.
+    pub round_spread: Option<f64>,
     /// Largest `‖A x − b‖∞` over the emitted draws (each one is checked).
     pub max_emitted_residual: f64,
     /// Largest bound violation `max(lo − x, x − hi, 0)` over the emitted draws.
@@ -258,6 +267,7 @@ impl<'a> Chain<'a> {
                 burn!(
                     Coordinate,
                     CoordinateKernel::new(geo, null, z0, rounding, tilt)
+                        .rounding_above(cfg.round_min_spread)
                 )
             }
             Walk::Billiard {
@@ -467,6 +477,7 @@ impl<'a, K: Kernel> Driver<'a, K> {
             rounded: self.kernel.rounded(),
             trajectory_length: self.kernel.trajectory_length(),
             travel_time: self.kernel.travel_time(),
+            round_spread: self.kernel.round_spread(),
             ..self.rep.clone()
         }
     }

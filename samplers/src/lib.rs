@@ -50,7 +50,7 @@ pub use rng::{splitmix64, start_stream, stream, Xoshiro256PlusPlus};
 pub use sink::{CollectSink, SampleSink};
 pub use tilt::{NormTerm, Tilt};
 pub use truncnorm::{truncated_exponential, truncated_normal};
-pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM, TAU_PER_CHORD};
+pub use walk::{StepSize, Walk, REFLECTIONS_PER_DIM, ROUND_MIN_SPREAD, TAU_PER_CHORD};
 
 /// This crate's version (recorded in sample files).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -108,3 +108,41 @@ fn ks_has_power_against_unmixed_chains() {
     let n = xs.len();
     assert!(ks_stat(&mut xs, |x| beta.cdf(x)) > ks_crit(n));
 }
+
+/// The rounding rule (`ChainConfig::round_min_spread`): in a box slice as
+/// wide every way (x ∈ [0, 1]^12, one equality) the coordinate walk keeps
+/// its basis; stretch four of the muscles' boxes to [0, 8] and it rotates
+/// onto the principal axes. With the rule off (0) it always rotates. The
+/// draws stay in the polytope either way.
+#[test]
+fn rounding_rule_keeps_the_basis_on_a_round_body_and_rotates_on_a_long_one() {
+    let m = 12;
+    let slice = |hi_long: f64| FrameProblem {
+        n_rows: 1,
+        n_cols: m,
+        a: vec![1.0; m],
+        b: vec![0.5 * (m as f64 - 4.0) + 0.5 * 4.0 * hi_long],
+        lo: vec![0.0; m],
+        hi: (0..m).map(|i| if i < 4 { hi_long } else { 1.0 }).collect(),
+    };
+    let walk = Walk::CoordinateHitAndRun { rounding: true };
+    let burn = 1000 * (m as u64 - 1);
+    for (hi_long, min_spread, rounds) in [
+        (1.0, ROUND_MIN_SPREAD, false),
+        (8.0, ROUND_MIN_SPREAD, true),
+        (1.0, 0.0, true),
+    ] {
+        let p = slice(hi_long);
+        let cfg = ChainConfig {
+            round_min_spread: min_spread,
+            ..ChainConfig::new(walk, 200, 1, burn)
+        };
+        let (draws, reps) = sample(&p, &cfg, 4, 5);
+        assert!(
+            reps.iter().all(|r| r.rounded == rounds),
+            "boxes up to {hi_long}, rule {min_spread}: rounded {:?}",
+            reps.iter().map(|r| r.rounded).collect::<Vec<_>>()
+        );
+        assert!(draws.chunks_exact(m).all(|x| p.is_feasible(x)));
+    }
+}

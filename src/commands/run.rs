@@ -14,6 +14,7 @@ use crate::pipeline::verdict::{
 };
 use crate::pipeline::RunPlan;
 use crate::progress::ProgressMode;
+use musclespace_samplers::ChainReport;
 use std::path::Path;
 
 /// "  start warm 3/4 burn-in 4300" for a frame with a warm-started chain or
@@ -42,6 +43,22 @@ fn start_note(starts: &[ChainStart]) -> String {
     note
 }
 
+/// Coordinate hit-and-run's rounding rule: how many chains rotated, and
+/// the held-out spreads they read (`sampling.rounding`).
+fn rounding_note(reports: &[ChainReport]) -> String {
+    let spreads: Vec<f64> = reports.iter().filter_map(|r| r.round_spread).collect();
+    if spreads.is_empty() {
+        return String::new();
+    }
+    let lo = spreads.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = spreads.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let n = reports.iter().filter(|r| r.rounded).count();
+    format!(
+        "  rounded {n}/{} (held-out spread {lo:.2}-{hi:.2})",
+        reports.len()
+    )
+}
+
 /// One line per frame for the terminal.
 pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
     out.frames
@@ -58,7 +75,7 @@ pub fn frame_lines(out: &RunOutcome) -> Vec<String> {
                         k => format!("  stop={} after {} rounds", k.name(), stop.rounds),
                     };
                     let acc = reports.iter().map(|r| r.acceptance_rate()).sum::<f64>() / reports.len().max(1) as f64;
-                    let mut stopped = stopped + &start_note(starts);
+                    let mut stopped = stopped + &start_note(starts) + &rounding_note(reports);
                     if !mean_loads.is_empty() {
                         // The tilt's terms where the draws sit: J and each (|F_j|/BW)².
                         stopped += &format!("  mean J={mean_j:.3}");

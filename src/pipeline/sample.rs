@@ -327,6 +327,7 @@ fn chain_configs(
                 let n = chain_samples(s.samples_per_frame(), s.chains(), c);
                 ChainConfig {
                     tilt: tilt.clone(),
+                    round_min_spread: musclespace_samplers::ROUND_MIN_SPREAD,
                     ..ChainConfig::new(walk, n, s.thin_for(d), s.burn_in_for(d))
                 }
             })

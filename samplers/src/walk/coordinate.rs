@@ -13,7 +13,15 @@
 //! hit-and-run in the rounded coordinates `w = Λ^{-1/2} Vᵀ z` (the affine
 //! map `Σ^{-1/2}`), an affine change of variables inside `ker A` with
 //! constant Jacobian: the target stays uniform. The rotation is fixed at the
-//! end of burn-in; all emitted draws use one fixed kernel.
+//! end of burn-in; all emitted draws use one fixed kernel. With
+//! `ChainConfig::round_min_spread` > 0 the chain rotates only where the
+//! burn-in's held-out spread (`Snapshots::held_out_spread`) reaches it: `N`'s
+//! columns are close to single-muscle moves, whose chords end at few
+//! bounds, so on a body about as wide every way they mix better than the
+//! dense principal axes (1.1-17× per draw on synthetic boxes), while on
+//! strongly elongated bodies (real frames) the axes win. The decision is
+//! made from the chain's own burn-in, before the first draw, so the chain
+//! stays one fixed kernel.
 //!
 //! Tilt (`ChainConfig::tilt`, target `∝ exp(−β J)`, `J = ½ xᵀPx + qᵀx`):
 //! along direction `u_j` the target restricted to the chord is the normal
@@ -46,6 +54,10 @@ pub(crate) struct CoordinateKernel<'a> {
     tilt: Option<TiltState>,
     /// The direction of the next step (a cyclic scan).
     next: usize,
+    /// Round only at a held-out spread at least this (0: always).
+    min_spread: f64,
+    /// The held-out spread the rule read.
+    spread: Option<f64>,
 }
 
 /// The tilt in the kernel's directions: `G = Dᵀ P D` (`d × d`) and the
@@ -120,6 +132,8 @@ impl<'a> CoordinateKernel<'a> {
             rounded: false,
             tilt: None,
             next: 0,
+            min_spread: 0.0,
+            spread: None,
         };
         k.build_lists();
         if let Some(t) = tilt {
@@ -128,6 +142,13 @@ impl<'a> CoordinateKernel<'a> {
             k.tilt = Some(TiltState::new(t, &k.dirs, k.geo.m, &x));
         }
         k
+    }
+
+    /// Rounds only where the burn-in's held-out spread is at least
+    /// `min_spread` (0: always).
+    pub fn rounding_above(mut self, min_spread: f64) -> Self {
+        self.min_spread = min_spread;
+        self
     }
 
     fn build_lists(&mut self) {
@@ -156,6 +177,14 @@ impl<'a> CoordinateKernel<'a> {
         let Some(axes) = snaps.axes() else {
             return;
         };
+        if self.min_spread > 0.0 {
+            // A body about as wide every way: the basis columns, close to
+            // single-muscle moves, give longer chords than dense axes.
+            self.spread = snaps.held_out_spread();
+            if !self.spread.is_some_and(|s| s >= self.min_spread) {
+                return;
+            }
+        }
         // Axes only: a coordinate move's length is drawn on the chord.
         let r = axes.rotate(
             &self.dirs,
@@ -336,5 +365,9 @@ impl Kernel for CoordinateKernel<'_> {
 
     fn rounded(&self) -> bool {
         self.rounded
+    }
+
+    fn round_spread(&self) -> Option<f64> {
+        self.spread
     }
 }

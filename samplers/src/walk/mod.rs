@@ -8,8 +8,8 @@
 //! - [`Walk::HitAndRun`]: uniform direction in `ker A`, exact chord, uniform
 //!   point on the chord (Smith 1984).
 //! - [`Walk::CoordinateHitAndRun`]: the same along one column of `N` at a
-//!   time, chosen uniformly at random each step (a random-scan mixture of
-//!   reversible kernels is reversible; a fixed cycle would not be).
+//!   time, the columns in turn (each move leaves the target invariant, so
+//!   the cycle does; it is not reversible, which the target does not need).
 //! - [`Walk::Billiard`]: uniform direction, exponential trajectory length,
 //!   specular reflection at the bounds (Polyak & Gryazina 2014); see
 //!   `walk/billiard.rs`.
@@ -34,6 +34,17 @@ mod rounding;
 
 pub(crate) use billiard::BilliardKernel;
 pub use billiard::{REFLECTIONS_PER_DIM, TAU_PER_CHORD};
+
+/// Coordinate hit-and-run rounds (onto the burn-in's principal axes) only
+/// where the held-out spread of the burn-in (`walk/rounding.rs`) is at least
+/// this. Chosen on 12 frames (`benches/rounding`): synthetic 5 × 43, 13 × 92
+/// and 30 × 300, full and radius, read 1.2-2.5 and rotating lost 1.1-17×
+/// there; the middle frames of gait10dof18musc, gait2392 and Rajagopal's
+/// right leg, full and radius, read 2.8-22 and rotating won 1.3-7×. On 34
+/// frames it did not see, every chain kept its basis on the 10 synthetic
+/// ones (1.4-6.1× always rotating) and rotated on 23 of the 24 real ones;
+/// on the last, read 2.5-2.9, half the chains rotated (0.62× always).
+pub const ROUND_MIN_SPREAD: f64 = 2.6;
 pub(crate) use coordinate::CoordinateKernel;
 pub(crate) use hit_and_run::HitAndRunKernel;
 pub(crate) use hmc::HmcKernel;
@@ -134,6 +145,11 @@ pub(crate) trait Kernel {
     }
     /// Travel time per step (exact HMC only).
     fn travel_time(&self) -> Option<f64> {
+        None
+    }
+    /// The burn-in's held-out spread the rounding rule decided on
+    /// (coordinate hit-and-run with a rule only).
+    fn round_spread(&self) -> Option<f64> {
         None
     }
 }

@@ -49,25 +49,70 @@ impl Snapshots {
 
     /// The axes, or `None` with fewer than `2d` snapshots or no SVD.
     pub fn axes(&self) -> Option<Axes> {
-        let d = self.d;
-        let k = self.data.len() / d;
-        if k < 2 * d {
-            return None;
-        }
-        let mut mean = vec![0.0; d];
-        for row in self.data.chunks_exact(d) {
-            mean.iter_mut()
-                .zip(row)
-                .for_each(|(a, &v)| *a += v / k as f64);
-        }
-        let centred: Vec<f64> = self
-            .data
-            .chunks_exact(d)
-            .flat_map(|row| row.iter().zip(&mean).map(|(v, mu)| v - mu))
-            .collect();
-        let (_, sigma, v) = svd_seq(MatRef::from_row_major_slice(&centred, k, d), false)?;
-        Some(Axes { v, sigma })
+        axes_of(&self.data, self.d)
     }
+
+    /// How anisotropic the body looks, tested on data that did not choose
+    /// the axes: the principal axes of the window's first half, the spreads
+    /// of its second half along them, and the ratio (in sd) of the mean of
+    /// the largest twentieth of those variances to the smallest twentieth.
+    /// The principal spreads of one sample are inflated by noise (at d = 270
+    /// an isotropic body read 7-9 from a burn-in); the held-out spreads are
+    /// not. `None` with fewer than `2d` snapshots per half.
+    pub fn held_out_spread(&self) -> Option<f64> {
+        let d = self.d;
+        let half = (self.data.len() / d / 2) * d;
+        let (first, second) = (&self.data[..half], &self.data[half..2 * half]);
+        let axes = axes_of(first, d)?;
+        let k = second.len() / d;
+        let centred = centre(second, d);
+        let mut var: Vec<f64> = (0..d)
+            .map(|j| {
+                let col = axes.v.col(j);
+                let ss: f64 = centred
+                    .chunks_exact(d)
+                    .map(|row| {
+                        row.iter()
+                            .zip(col.iter())
+                            .map(|(a, b)| a * b)
+                            .sum::<f64>()
+                            .powi(2)
+                    })
+                    .sum();
+                ss / (k - 1) as f64
+            })
+            .collect();
+        var.sort_by(f64::total_cmp);
+        let q = (d / 20).max(1);
+        let lo: f64 = var[..q].iter().sum();
+        let hi: f64 = var[d - q..].iter().sum();
+        (lo > 0.0).then(|| (hi / lo).sqrt())
+    }
+}
+
+/// Rows of `data` (`d` wide) minus their mean.
+fn centre(data: &[f64], d: usize) -> Vec<f64> {
+    let k = data.len() / d;
+    let mut mean = vec![0.0; d];
+    for row in data.chunks_exact(d) {
+        mean.iter_mut()
+            .zip(row)
+            .for_each(|(a, &v)| *a += v / k as f64);
+    }
+    data.chunks_exact(d)
+        .flat_map(|row| row.iter().zip(&mean).map(|(v, mu)| v - mu))
+        .collect()
+}
+
+/// Principal axes of the rows of `data`, `None` with fewer than `2d` rows.
+fn axes_of(data: &[f64], d: usize) -> Option<Axes> {
+    let k = data.len() / d;
+    if d == 0 || k < 2 * d {
+        return None;
+    }
+    let centred = centre(data, d);
+    let (_, sigma, v) = svd_seq(MatRef::from_row_major_slice(&centred, k, d), false)?;
+    Some(Axes { v, sigma })
 }
 
 impl Axes {
@@ -112,4 +157,58 @@ impl Axes {
 pub(crate) struct RotatedDirs {
     pub dirs: Vec<f64>,
     pub z: Vec<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Snapshots;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// Snapshots of iid normal draws with these sds, as a burn-in records
+    /// them (20 d of them).
+    fn snapshots(sd: &[f64], seed: u64) -> Snapshots {
+        let d = sd.len();
+        let mut rng = crate::rng::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut s = Snapshots::new(d);
+        let to = 20 * d as u64;
+        for k in 0..to {
+            let z: Vec<f64> = sd
+                .iter()
+                .map(|&v| {
+                    let g: f64 = StandardNormal.sample(&mut rng);
+                    v * g
+                })
+                .collect();
+            s.record(k, 0, to, &z);
+        }
+        s
+    }
+
+    /// An isotropic cloud at d = 50 reads close to 1 held out, although its
+    /// own principal sds spread by about 1.6 (noise); sds 1-5 read about 5
+    /// (the top and bottom twentieths: 4.8 and 1.1 on average).
+    #[test]
+    fn held_out_spread_sees_anisotropy_not_noise() {
+        let d = 50;
+        for seed in 0..5 {
+            let round = snapshots(&vec![1.0; d], seed);
+            let sigma = round.axes().unwrap().sigma;
+            let own = sigma[0] / sigma[d - 1];
+            let held = round.held_out_spread().unwrap();
+            assert!(
+                own > 1.4 && held < 1.35,
+                "seed {seed}: own {own}, held out {held}"
+            );
+            let sd: Vec<f64> = (0..d)
+                .map(|j| 1.0 + 4.0 * j as f64 / (d - 1) as f64)
+                .collect();
+            let held = snapshots(&sd, seed).held_out_spread().unwrap();
+            assert!(
+                (3.8..5.2).contains(&held),
+                "seed {seed}: long body read {held}"
+            );
+        }
+        assert!(Snapshots::new(3).held_out_spread().is_none());
+    }
 }
