@@ -2,7 +2,9 @@
 //! (5 × 43 and 13 × 92, random A, box [0, 1]). Best of 5 repeats of 1e6 steps.
 //! Run: `cargo bench -p musclespace-samplers --bench steps` (burn-in 20 000 steps;
 //! set `BURN=500000` to let the tuned random walk reach its target acceptance;
-//! `WALKS=coordinate` runs only the walks whose name contains `coordinate`).
+//! `WALKS=coordinate` runs only the walks whose name contains `coordinate`;
+//! `WALKS==billiard` only the one named `billiard`; `STEPS=200000` shortens
+//! each repeat).
 //! Under `cargo test --all-targets` it runs one short pass as a smoke test.
 
 use musclespace_samplers::*;
@@ -71,7 +73,8 @@ fn main() {
     // `cargo bench` passes --bench; under `cargo test` run a quick smoke pass.
     let full = std::env::args().any(|a| a == "--bench");
     let (steps, reps) = if full {
-        (1_000_000u64, 5)
+        let steps = std::env::var("STEPS").ok().and_then(|s| s.parse().ok());
+        (steps.unwrap_or(1_000_000u64), 5)
     } else {
         (10_000u64, 1)
     };
@@ -115,7 +118,7 @@ fn main() {
             },
         ),
     ];
-    // `WALKS=coordinate` runs only the walks whose name contains it.
+    // `WALKS=coordinate` runs only the walks whose name contains it, `WALKS==x` only `x`.
     let only = std::env::var("WALKS").ok();
     for (n, m) in [(5, 43), (13, 92)] {
         let p = problem(n, m);
@@ -138,7 +141,11 @@ fn main() {
             plain * 1e9
         );
         for (name, walk) in walks {
-            if only.as_deref().is_some_and(|o| !name.contains(o)) {
+            let picked = |o: &str| match o.strip_prefix('=') {
+                Some(exact) => name == exact,
+                None => name.contains(o),
+            };
+            if only.as_deref().is_some_and(|o| !picked(o)) {
                 continue;
             }
             let burn: u64 = std::env::var("BURN")

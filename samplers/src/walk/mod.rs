@@ -222,9 +222,28 @@ impl<'a> Geometry<'a> {
     }
 }
 
-/// `out = dirs · v` (dirs column-major m × d).
+/// `out = dirs · v` (dirs column-major m × d). With AVX2 where the CPU has
+/// it: the same operations in the same order (no fused multiply-add), so the
+/// result does not depend on the CPU.
 #[inline]
 pub(crate) fn mat_vec(dirs: &[f64], m: usize, v: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { mat_vec_avx2(dirs, m, v, out) };
+    }
+    mat_vec_lanes(dirs, m, v, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline(never)]
+unsafe fn mat_vec_avx2(dirs: &[f64], m: usize, v: &[f64], out: &mut [f64]) {
+    mat_vec_lanes(dirs, m, v, out)
+}
+
+#[inline(always)]
+fn mat_vec_lanes(dirs: &[f64], m: usize, v: &[f64], out: &mut [f64]) {
     out.iter_mut().for_each(|o| *o = 0.0);
     for (col, &vj) in dirs.chunks_exact(m).zip(v) {
         for (o, &nij) in out.iter_mut().zip(col) {
