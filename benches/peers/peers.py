@@ -368,7 +368,8 @@ def hopsy_run(problem, x0, kind, draws, seed):
         proposal = lambda: hopsy.UniformCoordinateHitAndRunProposal(problem, x0)  # noqa: E731
     else:
         thin, burn = 1, 20 * d
-        # The engine's rule (TAU_PER_CHORD in samplers/src/walk/billiard.rs).
+        # Twice the diameter estimate (HOPS: "roughly the diameter"); the engine
+        # now freezes 4 x (TAU_PER_CHORD), measured for its own cheaper reflections.
         tau = 2.0 * chord_diameter(problem.A, problem.b, x0, 20 * d, seed)
         proposal = lambda: hopsy.BilliardWalkProposal(  # noqa: E731
             problem, x0, stepsize=tau, max_reflections=50 * d)

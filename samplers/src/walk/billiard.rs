@@ -31,10 +31,13 @@ use rand_distr::StandardNormal;
 
 /// The frozen mean trajectory length per longest chord seen in burn-in.
 /// Measured with `benches/peers` (1e5 draws, 4 chains, min bulk ESS per
-/// CPU-second against 1×): 2× gains 32 % and 81 % at 5 × 43 (full, radius),
-/// 53 % and 89 % at 13 × 92, 13-80 % on the three real frames; 3× is worse
-/// at m = 43 and on gait2392, 0.5× loses 40-70 %.
-pub const TAU_PER_CHORD: f64 = 2.0;
+/// CPU-second of the whole run, after the hit search became dense) at 2, 3,
+/// 4 and 6: against 2, 4 gives 1.25× and 1.47× at 30 × 300 (full, radius),
+/// 1.04-1.17× and 1.16× at 13 × 92, 0.94-1.04× and 1.44× at 5 × 43,
+/// 0.98-1.14× on gait2392's and Rajagopal's right leg, and 0.90-0.93× on
+/// gait10dof18musc (d = 18); it is the shortest at which the ESS per draw
+/// passes the accelerated billiard walk of volesti at all three sizes.
+pub const TAU_PER_CHORD: f64 = 4.0;
 
 /// Reflections per step before the step is rejected, per dimension.
 pub const REFLECTIONS_PER_DIM: usize = 50;
