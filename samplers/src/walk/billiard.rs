@@ -351,6 +351,8 @@ fn first_hit(x: &[f64], v: &[f64], lo: &[f64], hi: &[f64], hits: &mut [f64]) -> 
         let up = 0u64.wrapping_sub((v > 0.0) as u64);
         let num = f64::from_bits(((hi - x).to_bits() & up) | ((lo - x).to_bits() & !up));
         let t = num / v;
+        // Exactly 0 only: it divides to ±∞ or NaN; a tiny v gives the huge
+        // finite time it should.
         if v != 0.0 {
             t
         } else {
